@@ -1,10 +1,15 @@
 #!/usr/bin/env bash
 # Installs the Debian/Ubuntu packages physsplat and its tests need, when they are missing:
 # ffmpeg (video encoding) and Mesa's lavapipe Vulkan driver with the loader (GPU tests on the CPU).
+# With `--tests`, also a one-node Slurm (slurmctld, slurmd, the client commands, munge) for the
+# test that runs exported batch scripts on a real cluster (tests/slurm.rs, ci/slurm/start.sh).
 # Runs apt-get through sudo when not root. Safe to run again: it does nothing when all are present.
 set -euo pipefail
 
 packages=(ffmpeg mesa-vulkan-drivers libvulkan1 libegl1 libegl-mesa0 libgl1-mesa-dri)
+if [ "${1:-}" = "--tests" ]; then
+    packages+=(slurmctld slurmd slurm-client munge)
+fi
 missing=()
 for p in "${packages[@]}"; do
     dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
@@ -17,6 +22,13 @@ if [ ${#missing[@]} -gt 0 ]; then
     sudo=""
     if [ "$(id -u)" -ne 0 ]; then sudo="sudo"; fi
     echo "installing ${missing[*]} ..." >&2
+    # Packages with daemons (munge, Slurm) must not start them system-wide while installing: the
+    # tests start their own. policy-rc.d answering 101 tells maintainer scripts so.
+    if [ ! -e /usr/sbin/policy-rc.d ]; then
+        printf '#!/bin/sh\nexit 101\n' | $sudo tee /usr/sbin/policy-rc.d >/dev/null
+        $sudo chmod 755 /usr/sbin/policy-rc.d
+        trap '$sudo rm -f /usr/sbin/policy-rc.d' EXIT
+    fi
     $sudo apt-get update -qq
     DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
 fi

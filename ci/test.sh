@@ -2,7 +2,7 @@
 # The whole test suite, as CI runs it: system packages, formatting, lints, then every test.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-ci/install-deps.sh
+ci/install-deps.sh --tests
 # Quiet Mesa's window-system noise on machines without a display.
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp}"
 cargo fmt --all -- --check

@@ -7,6 +7,7 @@
 pub mod atomic_file;
 pub mod checkpoint;
 pub mod cli;
+pub mod farm;
 pub mod physics;
 pub mod render;
 pub mod scene;

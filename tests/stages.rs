@@ -165,3 +165,36 @@ fn stages_run_separately_and_render_takes_frame_ranges() {
     let out = run(tmp.path(), &["render", s, "--frames", "9-3"]);
     assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
 }
+
+#[test]
+fn a_file_size_limit_is_a_clear_transient_error_and_the_job_resumes_once_lifted() {
+    let want = reference_frames();
+    let tmp = tempfile::tempdir().unwrap();
+    let spec = job_in(tmp.path());
+    // `ulimit -f` (in KiB) stands in for a full disk: writes past it fail with EFBIG.
+    let limited = Command::new("bash")
+        .arg("-c")
+        .arg(format!(
+            "ulimit -f 256; exec {} run {}",
+            env!("CARGO_BIN_EXE_physsplat"),
+            spec.display()
+        ))
+        .current_dir(tmp.path())
+        .output()
+        .unwrap();
+    assert_eq!(limited.status.code(), Some(1), "{}", stderr(&limited));
+    assert!(stderr(&limited).contains("File too large"), "{}", stderr(&limited));
+    // Every file with a final name is complete: the MCAP files that exist all read back.
+    let sim = tmp.path().join("out/resume/sim");
+    for e in std::fs::read_dir(&sim).unwrap() {
+        let path = e.unwrap().path();
+        let name = path.file_name().unwrap().to_string_lossy().into_owned();
+        if name.starts_with("state-") {
+            physsplat::checkpoint::read_checkpoint(&path)
+                .expect("a state with a final name is complete");
+        }
+    }
+    let out = run(tmp.path(), &["run", spec.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    assert_eq!(frames_of(&tmp.path().join("out/resume")), want);
+}

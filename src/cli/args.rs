@@ -61,6 +61,16 @@ pub enum Command {
     Render(RenderArgs),
     /// The encode stage: `frames/` into `video.mp4`.
     Encode(RunArgs),
+    /// Queue a job for the local scheduler (validated first); prints its ID.
+    Submit(crate::cli::farm::SubmitArgs),
+    /// Run queued jobs stage by stage, as child processes, until stopped (or the queue is empty
+    /// with --once). SIGTERM or SIGINT checkpoints the running stages and requeues them.
+    #[command(alias = "serve")]
+    Worker(crate::cli::farm::WorkerArgs),
+    /// Show the queue: each job's state, stage, progress, attempts and last error.
+    Status(crate::cli::farm::StatusArgs),
+    /// Cancel a queued job, or stop a running one and mark it cancelled.
+    Cancel(crate::cli::farm::CancelArgs),
     /// Check job specs without running them: syntax, unknown keys, types, ranges, input files.
     Validate(ValidateArgs),
     /// Print the JSON Schema of the job spec, for editor completion and validation.
@@ -74,6 +84,10 @@ pub enum Command {
     ///
     /// Prints the TOML, or writes it to `--out`. Exit code 3 when the config or folder is unusable.
     ImportPhysgaussian(crate::cli::import::ImportArgs),
+    /// Write files that run a job's stages on a farm manager: Slurm batch scripts or an Open Job
+    /// Description template. Paths in them are absolute; outputs go to shared storage.
+    #[command(subcommand)]
+    Export(crate::cli::export::ExportCommand),
 }
 
 #[derive(Debug, Subcommand)]

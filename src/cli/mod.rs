@@ -5,6 +5,8 @@ pub mod args;
 pub mod bench;
 pub mod encode;
 pub mod exit;
+pub mod export;
+pub mod farm;
 pub mod import;
 pub mod job;
 pub mod logging;
@@ -39,6 +41,12 @@ pub fn main() -> ExitCode {
             };
         }
     };
+    // Past a file-size limit (`ulimit -f`) a write should fail with an error we report, not kill
+    // the process with SIGXFSZ before it can say why.
+    // SAFETY: setting a signal's disposition to SIG_IGN at start-up, before any thread exists.
+    unsafe {
+        libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+    }
     if let Err(e) = logging::init(&cli.global.log_level) {
         eprintln!("error: {e}");
         return ExitCode::from(Exit::InvalidSpec.code());
@@ -57,10 +65,15 @@ pub fn main() -> ExitCode {
         Command::Simulate(a) => run::simulate_command(a, &cli.global),
         Command::Render(a) => run::render_command(a, &cli.global),
         Command::Encode(a) => run::encode_command(a, &cli.global),
+        Command::Submit(a) => farm::submit(a),
+        Command::Worker(a) => farm::worker(a, &cli.global),
+        Command::Status(a) => farm::status(a),
+        Command::Cancel(a) => farm::cancel(a),
         Command::Validate(a) => validate::validate(a),
         Command::Schema => validate::schema(),
         Command::RenderScene(a) => render_scene::render_scene(a),
         Command::ImportPhysgaussian(a) => import::import_physgaussian(a),
+        Command::Export(a) => export::export(a),
         Command::Bench(args::BenchCommand::Render(a)) => bench::bench_render(a),
         Command::Bench(args::BenchCommand::Sim(a)) => bench::bench_sim(a),
     };

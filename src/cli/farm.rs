@@ -1,0 +1,242 @@
+//! `physsplat submit | worker | status | cancel`: the embedded local scheduler ([`crate::farm`]).
+
+use std::ffi::OsString;
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use clap::Args;
+
+use super::args::GlobalArgs;
+use super::exit::{Exit, Failure};
+use crate::farm::{self, CancelOutcome, FarmError, JobState, Queue, RetryPolicy, WorkerOptions};
+
+#[derive(Debug, Clone, Args)]
+pub struct QueueArg {
+    /// The queue folder (default: $PHYSSPLAT_QUEUE, else `./queue`).
+    #[arg(long, value_name = "DIR")]
+    pub queue: Option<PathBuf>,
+}
+
+impl QueueArg {
+    pub fn dir(&self) -> PathBuf {
+        self.queue
+            .clone()
+            .or_else(|| {
+                std::env::var_os("PHYSSPLAT_QUEUE").filter(|v| !v.is_empty()).map(PathBuf::from)
+            })
+            .unwrap_or_else(|| PathBuf::from("queue"))
+    }
+}
+
+#[derive(Debug, Args)]
+pub struct SubmitArgs {
+    /// The job spec (TOML). It stays where it is; the queue records its absolute path.
+    pub job: PathBuf,
+    /// Higher runs first; equal priorities run oldest first.
+    #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
+    pub priority: i32,
+    /// Folder that receives `<job name>/`, instead of the spec's `job.output_dir`.
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    #[command(flatten)]
+    pub queue: QueueArg,
+}
+
+#[derive(Debug, Args)]
+pub struct WorkerArgs {
+    #[command(flatten)]
+    pub queue: QueueArg,
+    /// Simulations at once (one per GPU).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
+    pub sim_slots: u32,
+    /// Render and encode stages at once.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
+    pub render_slots: u32,
+    /// Seconds between scans of the queue folder.
+    #[arg(long, default_value = "1", value_parser = parse_seconds, value_name = "SECONDS")]
+    pub poll: Duration,
+    /// Exit once no job is queued or running.
+    #[arg(long)]
+    pub once: bool,
+    /// Seconds a lease lasts without renewal before its worker is taken for dead.
+    #[arg(long, default_value = "10", value_parser = parse_seconds, value_name = "SECONDS")]
+    pub lease_ttl: Duration,
+    /// Seconds between lease renewals (well under --lease-ttl).
+    #[arg(long, default_value = "2", value_parser = parse_seconds, value_name = "SECONDS")]
+    pub renew: Duration,
+    /// Seconds an orphaned stage of a dead worker gets after SIGTERM before SIGKILL.
+    #[arg(long, default_value = "30", value_parser = parse_seconds, value_name = "SECONDS")]
+    pub kill_grace: Duration,
+    /// Runs of one stage that may fail (exit 1 or 76) before the job fails.
+    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u32).range(1..))]
+    pub max_attempts: u32,
+    /// Seconds before the first retry; each further retry waits twice as long.
+    #[arg(long, default_value = "2", value_parser = parse_seconds, value_name = "SECONDS")]
+    pub backoff: Duration,
+    /// The longest wait between retries, in seconds.
+    #[arg(long, default_value = "300", value_parser = parse_seconds, value_name = "SECONDS")]
+    pub backoff_max: Duration,
+}
+
+#[derive(Debug, Args)]
+pub struct StatusArgs {
+    #[command(flatten)]
+    pub queue: QueueArg,
+    /// Print JSON (`{"queue": …, "jobs": […]}`) instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct CancelArgs {
+    /// The job's ID (or a unique beginning of it).
+    pub id: String,
+    #[command(flatten)]
+    pub queue: QueueArg,
+}
+
+/// Parses a positive number of seconds, fractions allowed.
+fn parse_seconds(s: &str) -> Result<Duration, String> {
+    let bad = || format!("`{s}` is not a number of seconds: give e.g. 2 or 0.5");
+    let v: f64 = s.trim().parse().map_err(|_| bad())?;
+    if !v.is_finite() || v <= 0.0 || v > 1e9 {
+        return Err(bad());
+    }
+    Ok(Duration::from_secs_f64(v))
+}
+
+/// Maps a scheduler error to its exit code.
+fn failure(e: FarmError) -> Failure {
+    match e {
+        FarmError::Spec(errors) => Failure::spec(errors),
+        e @ (FarmError::UnknownJob { .. } | FarmError::AmbiguousJob { .. }) => Failure::spec(e),
+        e => Failure::transient(e),
+    }
+}
+
+pub fn submit(args: &SubmitArgs) -> Result<(), Failure> {
+    let queue = Queue::create(&args.queue.dir()).map_err(failure)?;
+    let now = farm::time::now_ms();
+    let s = farm::submit(&queue, &args.job, args.out.as_deref(), args.priority, now)
+        .map_err(failure)?;
+    if !s.same_output.is_empty() {
+        tracing::warn!(
+            "job(s) {} write to the same folder `{}` and are not finished",
+            s.same_output.join(", "),
+            s.record.job_dir.display()
+        );
+    }
+    tracing::info!(
+        "queued {} ({}: {}) in {}",
+        s.record.id,
+        s.record.name,
+        s.record.stages.iter().map(|s| s.command()).collect::<Vec<_>>().join(" → "),
+        queue.root().display()
+    );
+    println!("{}", s.record.id);
+    Ok(())
+}
+
+pub fn worker(args: &WorkerArgs, global: &GlobalArgs) -> Result<(), Failure> {
+    if args.renew >= args.lease_ttl {
+        return Err(Failure::spec(anyhow::anyhow!(
+            "--renew ({:?}) must be shorter than --lease-ttl ({:?}), or leases run out while renewed",
+            args.renew,
+            args.lease_ttl
+        )));
+    }
+    let exe = std::env::current_exe().map_err(|e| {
+        Failure::transient(anyhow::anyhow!("cannot find the physsplat executable: {e}"))
+    })?;
+    let mut stage_args: Vec<OsString> = vec!["--log-level".into(), global.log_level.clone().into()];
+    if let Some(n) = global.threads {
+        stage_args.extend(["--threads".into(), n.to_string().into()]);
+    }
+    let options = WorkerOptions {
+        queue: args.queue.dir(),
+        sim_slots: args.sim_slots as usize,
+        render_slots: args.render_slots as usize,
+        poll: args.poll,
+        once: args.once,
+        lease_ttl: args.lease_ttl,
+        renew_every: args.renew,
+        kill_grace: args.kill_grace,
+        policy: RetryPolicy {
+            max_attempts: args.max_attempts,
+            backoff_base_ms: args.backoff.as_millis() as u64,
+            backoff_max_ms: args.backoff_max.as_millis() as u64,
+        },
+        exe,
+        stage_args,
+    };
+    farm::worker::run(options).map_err(failure)?;
+    Ok(())
+}
+
+pub fn status(args: &StatusArgs) -> Result<(), Failure> {
+    let queue = Queue::at(&args.queue.dir()).map_err(failure)?;
+    let jobs = farm::queue_status(&queue).map_err(failure)?;
+    let mut out = std::io::stdout().lock();
+    if args.json {
+        let value = serde_json::json!({ "queue": queue.root(), "jobs": jobs });
+        let text =
+            serde_json::to_string_pretty(&value).map_err(|e| Failure::new(Exit::Transient, e))?;
+        let _ = writeln!(out, "{text}");
+        return Ok(());
+    }
+    if jobs.is_empty() {
+        let _ = writeln!(out, "no jobs in {}", queue.root().display());
+        return Ok(());
+    }
+    let _ = writeln!(
+        out,
+        "{:<20}  {:<16}  {:<9}  {:<8}  {:>6}  {:<22}  {:>3}  last error",
+        "id", "name", "state", "stage", "done", "frames", "att"
+    );
+    for j in &jobs {
+        let p = &j.progress;
+        let mut frames = match p.simulated {
+            Some(s) => format!("sim {s}/{} ren {}/{}", p.frames, p.rendered, p.frames),
+            None => format!("ren {}/{}", p.rendered, p.frames),
+        };
+        if let Some(sp) = p.stage_percent {
+            frames.push_str(&format!(" ({sp:.0}%)"));
+        }
+        let mut state = j.state.to_string();
+        if j.cancel_requested {
+            state.push('*');
+        }
+        let stage = j.stage.map_or("-".to_string(), |s| s.to_string());
+        let mut error = j.last_error.clone().unwrap_or_default();
+        if let Some(at) = &j.retry_at {
+            error = format!("[retry at {at}] {error}");
+        }
+        let _ = writeln!(
+            out,
+            "{:<20}  {:<16}  {:<9}  {:<8}  {:>5.1}%  {:<22}  {:>3}  {}",
+            j.id, j.name, state, stage, p.percent, frames, j.attempts, error
+        );
+    }
+    if jobs.iter().any(|j| j.cancel_requested) {
+        let _ = writeln!(out, "* cancel requested; its worker stops it at the next lease renewal");
+    }
+    Ok(())
+}
+
+pub fn cancel(args: &CancelArgs) -> Result<(), Failure> {
+    let queue = Queue::at(&args.queue.dir()).map_err(failure)?;
+    let (id, outcome) = farm::cancel(&queue, &args.id, farm::time::now_ms()).map_err(failure)?;
+    match outcome {
+        CancelOutcome::Cancelled => println!("{id} cancelled"),
+        CancelOutcome::Requested { stage } => println!(
+            "{id}: cancel requested; its worker stops the running {} at its next lease renewal",
+            stage.map_or("stage".to_string(), |s| s.to_string())
+        ),
+        CancelOutcome::AlreadyFinished(state) => {
+            let verb = if state == JobState::Cancelled { "was already" } else { "is already" };
+            println!("{id} {verb} {state}");
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,621 @@
+//! The worker: runs queued jobs stage by stage as child processes (`physsplat simulate|render|
+//! encode SPEC --out OUT`), holding each job's lock and renewing its lease while a stage runs.
+//! Decisions come from `state`; this file is the process, file and tokio glue around them.
+
+use std::collections::{HashMap, HashSet};
+use std::ffi::OsString;
+use std::fs::File;
+use std::io::Write;
+use std::os::unix::process::{CommandExt, ExitStatusExt};
+use std::path::PathBuf;
+use std::process::{ExitStatus, Stdio};
+use std::time::Duration;
+
+use tokio::signal::unix::{SignalKind, signal};
+use tokio::sync::mpsc;
+use tokio::time::Instant;
+
+use super::queue::{FarmError, Queue, log_errors};
+use super::state::{
+    Action, ExitContext, JobRecord, JobState, Lease, OrphanAction, RECORD_FORMAT, RetryPolicy,
+    Slot, Stage, StageExit, Transition, lease_view, next_action, on_exit, orphan_action,
+    schedule_order,
+};
+use super::sys::{self, FileLock};
+use super::time::{self, now_ms};
+
+/// How a worker runs.
+#[derive(Debug, Clone)]
+pub struct WorkerOptions {
+    pub queue: PathBuf,
+    /// Simulations at once (one per GPU).
+    pub sim_slots: usize,
+    /// Render and encode stages at once.
+    pub render_slots: usize,
+    /// How often the queue folder is scanned for work.
+    pub poll: Duration,
+    /// Exit once no job of the queue is queued or running.
+    pub once: bool,
+    /// A lease not renewed for this long is taken for its worker's death.
+    pub lease_ttl: Duration,
+    pub renew_every: Duration,
+    /// How long an orphaned stage gets to checkpoint after SIGTERM before SIGKILL.
+    pub kill_grace: Duration,
+    pub policy: RetryPolicy,
+    /// The `physsplat` executable that runs the stages.
+    pub exe: PathBuf,
+    /// Global flags given to every stage before its subcommand.
+    pub stage_args: Vec<OsString>,
+}
+
+/// What a worker did, once it exits.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct WorkerReport {
+    pub worker: String,
+    pub stages_started: usize,
+    pub stages_finished: usize,
+    /// It left because of SIGTERM or SIGINT.
+    pub signalled: bool,
+}
+
+/// Runs a worker until the queue is empty (`once`) or a signal asks it to stop.
+pub fn run(options: WorkerOptions) -> Result<WorkerReport, FarmError> {
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .map_err(|e| FarmError::Runtime(format!("cannot start the async runtime: {e}")))?;
+    runtime.block_on(run_async(options))
+}
+
+struct Identity {
+    id: String,
+    host: String,
+    pid: u32,
+    start: Option<u64>,
+}
+
+/// A stage this worker runs.
+struct Running {
+    stage: Stage,
+    run: u32,
+    /// Held for the whole stage; the child holds it too (it inherited the descriptor).
+    lock: FileLock,
+    lease: Lease,
+    pgid: Option<u32>,
+    log: PathBuf,
+    cancel: bool,
+    stop_sent: bool,
+    /// Another worker took the lease over: the record is no longer ours to write.
+    lost: bool,
+}
+
+type Exited = (String, std::io::Result<ExitStatus>);
+
+struct Worker {
+    opts: WorkerOptions,
+    queue: Queue,
+    me: Identity,
+    running: HashMap<String, Running>,
+    /// Jobs in a final state, which never change again.
+    finished: HashSet<String>,
+    /// Records that do not parse, reported once.
+    unreadable: HashSet<String>,
+    /// When SIGTERM was sent to an orphaned stage, per job.
+    orphans: HashMap<String, u64>,
+    tx: mpsc::UnboundedSender<Exited>,
+    stopping: bool,
+    report: WorkerReport,
+}
+
+/// What a scan of the queue found.
+struct Scan {
+    /// No job is queued or running.
+    idle: bool,
+    /// The earliest retry that waits for its backoff.
+    wake_at_ms: Option<u64>,
+}
+
+fn ms(d: Duration) -> u64 {
+    d.as_millis().min(u128::from(u64::MAX)) as u64
+}
+
+async fn run_async(opts: WorkerOptions) -> Result<WorkerReport, FarmError> {
+    let queue = Queue::create(&opts.queue)?;
+    queue.remove_partial_jobs();
+    let pid = std::process::id();
+    let host = sys::hostname();
+    let id = format!("{host}-{pid}-{}", time::random_suffix(u64::from(pid)));
+    let me = Identity { id: id.clone(), host, pid, start: sys::process_start(pid) };
+    let (tx, mut rx) = mpsc::unbounded_channel::<Exited>();
+    let signals = |kind: SignalKind| {
+        signal(kind).map_err(|e| FarmError::Runtime(format!("cannot listen for signals: {e}")))
+    };
+    let mut term = signals(SignalKind::terminate())?;
+    let mut int = signals(SignalKind::interrupt())?;
+    let mut w = Worker {
+        opts,
+        queue,
+        me,
+        running: HashMap::new(),
+        finished: HashSet::new(),
+        unreadable: HashSet::new(),
+        orphans: HashMap::new(),
+        tx,
+        stopping: false,
+        report: WorkerReport { worker: id, ..Default::default() },
+    };
+    tracing::info!(
+        "worker {} on {} ({} simulate slot(s), {} render slot(s))",
+        w.me.id,
+        w.queue.root().display(),
+        w.opts.sim_slots,
+        w.opts.render_slots
+    );
+    let mut next_scan = Instant::now();
+    let mut next_renew = Instant::now() + w.opts.renew_every;
+    loop {
+        let now = Instant::now();
+        if now >= next_renew {
+            w.renew();
+            next_renew = now + w.opts.renew_every;
+        }
+        if !w.stopping && now >= next_scan {
+            let scan = w.scan();
+            next_scan = now + w.opts.poll;
+            if let Some(at) = scan.wake_at_ms {
+                let wait = Duration::from_millis(at.saturating_sub(now_ms()));
+                next_scan = next_scan.min(now + wait);
+            }
+            if w.opts.once && scan.idle && w.running.is_empty() {
+                tracing::info!("the queue is empty");
+                break;
+            }
+        }
+        if w.stopping && w.running.is_empty() {
+            break;
+        }
+        let deadline = if w.stopping { next_renew } else { next_scan.min(next_renew) };
+        tokio::select! {
+            Some((job, status)) = rx.recv() => {
+                w.finish(&job, status);
+                // A slot is free: look for work at once.
+                next_scan = Instant::now();
+            }
+            _ = term.recv() => if w.on_signal("SIGTERM") { break },
+            _ = int.recv() => if w.on_signal("SIGINT") { break },
+            () = tokio::time::sleep_until(deadline) => {}
+        }
+    }
+    tracing::info!(
+        "worker {} leaves: {} stage run(s) started, {} finished",
+        w.me.id,
+        w.report.stages_started,
+        w.report.stages_finished
+    );
+    Ok(w.report)
+}
+
+impl Worker {
+    fn slots(&self, slot: Slot) -> usize {
+        match slot {
+            Slot::Sim => self.opts.sim_slots,
+            Slot::Render => self.opts.render_slots,
+        }
+    }
+
+    fn free(&self, slot: Slot) -> bool {
+        let used = self.running.values().filter(|r| r.stage.slot() == slot).count();
+        used < self.slots(slot)
+    }
+
+    /// Reads every unfinished job, recovers lost stages, stops orphans and fills free slots,
+    /// highest priority first, then oldest.
+    fn scan(&mut self) -> Scan {
+        let ids = match self.queue.ids() {
+            Ok(ids) => ids,
+            Err(e) => {
+                tracing::warn!("cannot read the queue: {e}");
+                return Scan { idle: false, wake_at_ms: None };
+            }
+        };
+        let mut pending = 0usize;
+        let mut candidates = vec![];
+        for id in ids {
+            if self.finished.contains(&id) || self.unreadable.contains(&id) {
+                continue;
+            }
+            pending += 1;
+            if self.running.contains_key(&id) {
+                continue;
+            }
+            match self.queue.read_job(&id) {
+                Ok(job) if job.state.is_final() => {
+                    pending -= 1;
+                    self.finished.insert(id);
+                }
+                Ok(job) => candidates.push(job),
+                Err(e @ FarmError::Record { .. }) => {
+                    tracing::error!("job {id} is skipped: {e}");
+                    pending -= 1;
+                    self.unreadable.insert(id);
+                }
+                // A passing I/O problem (a network file system): try again next time.
+                Err(e) => tracing::warn!("job {id}: {e}"),
+            }
+        }
+        candidates.sort_by(schedule_order);
+        let now = now_ms();
+        let mut wake_at_ms: Option<u64> = None;
+        let mut wake = |t: u64| wake_at_ms = Some(wake_at_ms.map_or(t, |w| w.min(t)));
+        for job in candidates {
+            if job.state == JobState::Queued {
+                let cancel = self.queue.cancel_requested(&job.id);
+                if job.not_before_ms > now && !cancel {
+                    wake(job.not_before_ms);
+                    continue;
+                }
+                let slot_free = job.stage.is_some_and(|s| self.free(s.slot()));
+                if !slot_free && !cancel {
+                    continue;
+                }
+            }
+            match self.queue.try_lock(&job.id) {
+                Ok(Some(lock)) => {
+                    self.orphans.remove(&job.id);
+                    if let Some(t) = self.with_lock(&job.id, lock) {
+                        wake(t);
+                    }
+                }
+                Ok(None) if job.state == JobState::Running => self.check_orphan(&job),
+                Ok(None) => {}
+                Err(e) => tracing::warn!("job {}: {e}", job.id),
+            }
+        }
+        Scan { idle: pending == 0, wake_at_ms }
+    }
+
+    /// Acts on a job whose lock this worker just took; returns when to look again for a retry.
+    fn with_lock(&mut self, id: &str, lock: FileLock) -> Option<u64> {
+        let mut job = match self.queue.read_job(id) {
+            Ok(j) => j,
+            Err(e) => {
+                tracing::warn!("job {id}: {e}");
+                return None;
+            }
+        };
+        let mut lease = self.queue.read_lease(id).unwrap_or_else(|e| {
+            tracing::warn!("job {id}: ignoring its lease: {e}");
+            None
+        });
+        loop {
+            let now = now_ms();
+            let cancel = self.queue.cancel_requested(id);
+            let view = lease_view(lease.as_ref(), &self.me.host, now);
+            match next_action(&job, view, cancel, now) {
+                Action::Idle => {
+                    if job.state.is_final() {
+                        self.finished.insert(id.to_string());
+                    }
+                    return None;
+                }
+                Action::Busy => return None,
+                Action::Recover => {
+                    let stage = job.stage?;
+                    let run = job.open_run().map_or(0, |r| r.run);
+                    let ctx = ExitContext { cancel_requested: cancel, stop_requested: false };
+                    let t = on_exit(&job, stage, StageExit::Lost, ctx, &self.opts.policy, now);
+                    job.apply(StageExit::Lost, &t, None, now);
+                    tracing::warn!(
+                        "job {id} ({}): {stage} run {run} was lost with its worker; {}",
+                        job.name,
+                        if t == Transition::Cancelled { "cancelled" } else { "queued again" }
+                    );
+                    if let Err(e) = self.queue.write_job(&job) {
+                        tracing::warn!("job {id}: {e}");
+                        return None;
+                    }
+                    let _ = self.queue.remove_lease(id);
+                    lease = None;
+                }
+                Action::Cancel => {
+                    job.cancel(now);
+                    if let Err(e) = self.queue.write_job(&job) {
+                        tracing::warn!("job {id}: {e}");
+                        return None;
+                    }
+                    let _ = self.queue.remove_lease(id);
+                    tracing::info!("job {id} ({}): cancelled", job.name);
+                    self.finished.insert(id.to_string());
+                    return None;
+                }
+                Action::Wait { until_ms } => return Some(until_ms),
+                Action::Start(stage) => {
+                    if self.free(stage.slot()) {
+                        self.start(job, stage, lock);
+                    }
+                    return None;
+                }
+            }
+        }
+    }
+
+    /// Records the start of `stage`, writes the lease and spawns the stage process.
+    fn start(&mut self, mut job: JobRecord, stage: Stage, lock: FileLock) {
+        let id = job.id.clone();
+        let run = job.next_run(stage);
+        let log_name = Queue::log_name(stage, run);
+        let log = self.queue.job_dir(&id).join(&log_name);
+        let now = now_ms();
+        let mut lease = Lease {
+            format: RECORD_FORMAT,
+            worker: self.me.id.clone(),
+            host: self.me.host.clone(),
+            worker_pid: self.me.pid,
+            worker_start: self.me.start,
+            stage,
+            run,
+            child_pid: None,
+            child_start: None,
+            acquired_ms: now,
+            renewed_ms: now,
+            expires_ms: now + ms(self.opts.lease_ttl),
+        };
+        // Lease first: a crash after it leaves a lease that runs out, never a run without one.
+        if let Err(e) = self.queue.write_lease(&id, &lease) {
+            tracing::warn!("job {id}: {e}");
+            return;
+        }
+        job.start(stage, run, &self.me.id, &self.me.host, log_name, now);
+        if let Err(e) = self.queue.write_job(&job) {
+            tracing::warn!("job {id}: {e}");
+            let _ = self.queue.remove_lease(&id);
+            return;
+        }
+        let child = match self.spawn(&job, stage, run, &lock, &log) {
+            Ok(c) => c,
+            Err(e) => {
+                let now = now_ms();
+                let exit = StageExit::SpawnFailed;
+                let t = on_exit(&job, stage, exit, ExitContext::default(), &self.opts.policy, now);
+                let detail = format!("cannot start `{}`: {e}", self.opts.exe.display());
+                tracing::error!("job {id}: {detail}");
+                job.apply(exit, &t, Some(&detail), now);
+                if self.queue.write_job(&job).is_ok() {
+                    let _ = self.queue.remove_lease(&id);
+                }
+                return;
+            }
+        };
+        let pgid = child.id();
+        lease.child_pid = pgid;
+        lease.child_start = pgid.and_then(sys::process_start);
+        if let Err(e) = self.queue.write_lease(&id, &lease) {
+            tracing::warn!("job {id}: {e}");
+        }
+        tracing::info!(
+            "job {id} ({}): {stage} run {run} started (pid {})",
+            job.name,
+            pgid.map_or_else(|| "?".to_string(), |p| p.to_string())
+        );
+        let tx = self.tx.clone();
+        let key = id.clone();
+        let mut child = child;
+        tokio::spawn(async move {
+            let status = child.wait().await;
+            let _ = tx.send((key, status));
+        });
+        self.report.stages_started += 1;
+        self.running.insert(
+            id,
+            Running {
+                stage,
+                run,
+                lock,
+                lease,
+                pgid,
+                log,
+                cancel: false,
+                stop_sent: false,
+                lost: false,
+            },
+        );
+    }
+
+    fn spawn(
+        &self,
+        job: &JobRecord,
+        stage: Stage,
+        run: u32,
+        lock: &FileLock,
+        log: &std::path::Path,
+    ) -> std::io::Result<tokio::process::Child> {
+        let mut out = File::create(log)?;
+        writeln!(
+            out,
+            "physsplat worker {}: job {} {stage} run {run}, {}",
+            self.me.id,
+            job.id,
+            time::format_utc(now_ms())
+        )?;
+        let err = out.try_clone()?;
+        let mut cmd = std::process::Command::new(&self.opts.exe);
+        cmd.args(&self.opts.stage_args)
+            .args(["--progress", "openjd", stage.command()])
+            .arg(&job.spec)
+            .arg("--out")
+            .arg(&job.out)
+            .env("PHYSSPLAT_FARM_JOB", &job.id)
+            .env("PHYSSPLAT_FARM_LOCK_FD", lock.raw_fd().to_string())
+            .stdin(Stdio::null())
+            .stdout(out)
+            .stderr(err)
+            // Its own group: a terminal's Ctrl-C reaches only the worker, which forwards SIGTERM,
+            // and signals reach the stage's own children (ffmpeg) too.
+            .process_group(0);
+        // The stage holds the job's lock for as long as it lives, even if this worker dies.
+        sys::inherit_fd(&mut cmd, lock.raw_fd());
+        tokio::process::Command::from(cmd).spawn()
+    }
+
+    /// Records how a stage ended and lets go of its job.
+    fn finish(&mut self, id: &str, status: std::io::Result<ExitStatus>) {
+        let Some(r) = self.running.remove(id) else { return };
+        self.report.stages_finished += 1;
+        let exit = match status {
+            Ok(s) => match (s.code(), s.signal()) {
+                (Some(c), _) => StageExit::Code(c),
+                (None, Some(sig)) => StageExit::Signal(sig),
+                (None, None) => StageExit::Code(1),
+            },
+            Err(e) => {
+                tracing::warn!("job {id}: cannot wait for its {}: {e}", r.stage);
+                StageExit::Lost
+            }
+        };
+        if r.lost {
+            tracing::warn!("job {id}: {} ended ({exit}) after its lease was taken over", r.stage);
+            return;
+        }
+        let mut job = match self.queue.read_job(id) {
+            Ok(j) => j,
+            Err(e) => {
+                // The lease is kept: it runs out and the next scan recovers the run.
+                tracing::warn!("job {id}: {e}");
+                return;
+            }
+        };
+        let now = now_ms();
+        let ctx = ExitContext {
+            cancel_requested: r.cancel || self.queue.cancel_requested(id),
+            stop_requested: r.stop_sent,
+        };
+        let t = on_exit(&job, r.stage, exit, ctx, &self.opts.policy, now);
+        let detail = matches!(t, Transition::Retry { .. } | Transition::Failed { .. }).then(|| {
+            match log_errors(&r.log) {
+                Some(e) => format!("{e} (log: {})", r.log.display()),
+                None => format!("see {}", r.log.display()),
+            }
+        });
+        job.apply(exit, &t, detail.as_deref(), now);
+        if let Err(e) = self.queue.write_job(&job) {
+            tracing::warn!("job {id}: {e}");
+            return;
+        }
+        // The lease goes before the lock, so a lease seen under the lock is always stale.
+        let _ = self.queue.remove_lease(id);
+        drop(r.lock);
+        let what = match &t {
+            Transition::Next(next) => format!("{next} queued"),
+            Transition::Done => "job done".to_string(),
+            Transition::Retry { reason, .. } | Transition::Failed { reason, .. } => reason.clone(),
+            Transition::Requeued => "queued again".to_string(),
+            Transition::Cancelled => "job cancelled".to_string(),
+        };
+        tracing::info!("job {id} ({}): {} run {} {exit}: {what}", job.name, r.stage, r.run);
+        if job.state == JobState::Done && job.remove_frames {
+            let frames = job.job_dir.join("frames");
+            if let Err(e) = std::fs::remove_dir_all(&frames) {
+                tracing::warn!("job {id}: cannot remove `{}`: {e}", frames.display());
+            }
+        }
+        if job.state.is_final() {
+            self.finished.insert(id.to_string());
+        }
+    }
+
+    /// Renews the leases of running stages and passes cancel requests on to them.
+    fn renew(&mut self) {
+        let now = now_ms();
+        let ttl = ms(self.opts.lease_ttl);
+        for (id, r) in &mut self.running {
+            if r.lost {
+                continue;
+            }
+            if let Ok(Some(l)) = self.queue.read_lease(id) {
+                if l.worker != self.me.id {
+                    // Only possible where locks do not reach across hosts: yield to the new owner.
+                    tracing::error!(
+                        "job {id}: worker {} took the lease of {} over; killing our run",
+                        l.worker,
+                        r.stage
+                    );
+                    r.lost = true;
+                    if let Some(p) = r.pgid {
+                        let _ = sys::signal_group(p, sys::SIGKILL);
+                    }
+                    continue;
+                }
+            }
+            r.lease.renewed_ms = now;
+            r.lease.expires_ms = now + ttl;
+            if let Err(e) = self.queue.write_lease(id, &r.lease) {
+                tracing::warn!("job {id}: cannot renew the lease: {e}");
+            }
+            if !r.cancel && self.queue.cancel_requested(id) {
+                r.cancel = true;
+                tracing::info!("job {id}: cancel requested; stopping its {}", r.stage);
+                if let Some(p) = r.pgid {
+                    let _ = sys::signal_group(p, sys::SIGTERM);
+                }
+            }
+        }
+    }
+
+    /// A stage of a dead worker of this host still holds the job's lock: stop it, so that a new
+    /// run does not wait for it (or, if it cannot be identified, leave the lock to guard it).
+    fn check_orphan(&mut self, job: &JobRecord) {
+        let Ok(Some(lease)) = self.queue.read_lease(&job.id) else { return };
+        let now = now_ms();
+        let owner_alive =
+            lease.host == self.me.host && sys::process_alive(lease.worker_pid, lease.worker_start);
+        let sent = self.orphans.get(&job.id).copied();
+        let grace = ms(self.opts.kill_grace);
+        let action =
+            orphan_action(&lease, &self.me.host, &self.me.id, owner_alive, sent, grace, now);
+        let Some(pid) = lease.child_pid else { return };
+        let signal = match action {
+            OrphanAction::Leave => return,
+            OrphanAction::Term => sys::SIGTERM,
+            OrphanAction::Kill => sys::SIGKILL,
+        };
+        if !sys::group_is(pid, lease.child_start) {
+            return;
+        }
+        tracing::warn!(
+            "job {} ({}): {} run {} (process group {pid}) outlived its worker {}; sending {}",
+            job.id,
+            job.name,
+            lease.stage,
+            lease.run,
+            lease.worker,
+            if signal == sys::SIGTERM { "SIGTERM" } else { "SIGKILL" }
+        );
+        let _ = sys::signal_group(pid, signal);
+        if action == OrphanAction::Term {
+            self.orphans.insert(job.id.clone(), now);
+        }
+    }
+
+    /// SIGTERM or SIGINT: forward SIGTERM to every stage and leave once they ended. A second one
+    /// leaves at once; the stages' leases then run out and another worker recovers them.
+    fn on_signal(&mut self, name: &str) -> bool {
+        self.report.signalled = true;
+        if self.stopping {
+            tracing::warn!("second {name}: leaving without waiting for the stages");
+            return true;
+        }
+        self.stopping = true;
+        tracing::info!(
+            "{name}: asking {} running stage(s) to checkpoint and stop",
+            self.running.len()
+        );
+        for r in self.running.values_mut() {
+            r.stop_sent = true;
+            if let Some(p) = r.pgid {
+                let _ = sys::signal_group(p, sys::SIGTERM);
+            }
+        }
+        false
+    }
+}

@@ -1,0 +1,523 @@
+//! The local scheduler through the real binary: `submit`, `worker` (killed, signalled, two at
+//! once), `status` and `cancel`, on tiny jobs. The job records' histories are the evidence: every
+//! run of every stage with its start, end, exit and outcome.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use physsplat::farm::{JobRecord, JobState, Queue, Stage, StageExit};
+
+fn bin() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_physsplat"));
+    c.env("RUST_LOG", "physsplat=info").env_remove("PHYSSPLAT_QUEUE");
+    c
+}
+
+fn run(dir: &Path, args: &[&str]) -> Output {
+    bin().args(args).current_dir(dir).output().expect("the physsplat binary runs")
+}
+
+fn text(bytes: &[u8]) -> String {
+    String::from_utf8_lossy(bytes).into_owned()
+}
+
+/// Short leases and waits, so recoveries take a fraction of a second.
+const FAST: &[&str] = &[
+    "--poll",
+    "0.1",
+    "--renew",
+    "0.1",
+    "--lease-ttl",
+    "0.6",
+    "--kill-grace",
+    "1",
+    "--backoff",
+    "0.2",
+];
+
+fn worker_cmd(queue: &Path, extra: &[&str]) -> Command {
+    let mut c = bin();
+    c.arg("worker").arg("--queue").arg(queue).args(FAST).args(extra);
+    c
+}
+
+fn spawn_worker(queue: &Path, extra: &[&str], log: &Path) -> Child {
+    let f = std::fs::OpenOptions::new().create(true).append(true).open(log).unwrap();
+    worker_cmd(queue, extra).stdout(Stdio::null()).stderr(f).spawn().expect("a worker starts")
+}
+
+/// Waits for a child, killing it and failing past `limit` (a safety net, not a timing check).
+fn wait_for(child: &mut Child, limit: Duration, what: &str) -> i32 {
+    let start = Instant::now();
+    loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            return s.code().unwrap_or(-1);
+        }
+        if start.elapsed() > limit {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("{what} did not finish within {limit:?}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Polls `cond` until it holds, failing past `limit`.
+fn wait_until(limit: Duration, what: &str, mut cond: impl FnMut() -> bool) {
+    let start = Instant::now();
+    while !cond() {
+        assert!(start.elapsed() < limit, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Tiny job specs; each kind renders different frames.
+fn spec_text(name: &str, kind: &str) -> String {
+    let (scene, camera, output, physics) = match kind {
+        "static" => (
+            "builtin = \"ball\"\ncount = 300",
+            "width = 32\nheight = 24",
+            "frames = 3\nfps = 3\nvideo = false\nkeep_frames = true",
+            "",
+        ),
+        "cube" => (
+            "builtin = \"cube\"\ncount = 300",
+            "width = 32\nheight = 24",
+            "frames = 4\nfps = 4\nvideo = false\nkeep_frames = true",
+            "",
+        ),
+        "video" => (
+            "builtin = \"torus\"\ncount = 300",
+            "width = 32\nheight = 24",
+            "frames = 3\nfps = 3\nvideo = true\nkeep_frames = true",
+            "",
+        ),
+        "sim" => (
+            "builtin = \"ball\"\ncount = 300",
+            "width = 32\nheight = 24",
+            "frames = 3\nfps = 3\nvideo = false\nkeep_frames = true",
+            "[material]\nmodel = \"elastic\"\n[simulation]\ngrid_resolution = 16\n",
+        ),
+        "sim_long" => (
+            "builtin = \"ball\"\ncount = 2000\nmargin = 0.3",
+            "width = 32\nheight = 24",
+            "frames = 8\nfps = 8\nvideo = false\nkeep_frames = true",
+            "[material]\nmodel = \"elastic\"\nE = 2e4\n[simulation]\ngrid_resolution = 16\ncheckpoint_every = 2\n",
+        ),
+        // Some seconds of simulation, for stopping it half-way.
+        "sim_big" => (
+            "builtin = \"ball\"\ncount = 6000\nmargin = 0.3",
+            "width = 64\nheight = 48",
+            "frames = 200\nfps = 24\nvideo = false\nkeep_frames = true",
+            "[material]\nmodel = \"elastic\"\nE = 2e4\n[simulation]\ngrid_resolution = 32\ncheckpoint_every = 3\n",
+        ),
+        other => panic!("no kind {other}"),
+    };
+    format!(
+        "[job]\nname = \"{name}\"\n[scene]\n{scene}\n[camera]\n{camera}\n[output]\n{output}\n{physics}"
+    )
+}
+
+fn write_spec(dir: &Path, name: &str, kind: &str) -> PathBuf {
+    let p = dir.join(format!("{name}.toml"));
+    std::fs::write(&p, spec_text(name, kind)).unwrap();
+    p
+}
+
+fn submit(dir: &Path, queue: &Path, spec: &Path, extra: &[&str]) -> String {
+    let out = bin()
+        .arg("submit")
+        .arg(spec)
+        .arg("--queue")
+        .arg(queue)
+        .args(extra)
+        .current_dir(dir)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    let id = text(&out.stdout).trim().to_string();
+    assert_eq!(id.len(), 20, "an ID like 20261214-231500-xxxx: {id}");
+    id
+}
+
+fn job(queue: &Path, id: &str) -> JobRecord {
+    Queue::at(queue).unwrap().read_job(id).unwrap()
+}
+
+fn frames_of(job_dir: &Path) -> Vec<Vec<u8>> {
+    let mut names: Vec<PathBuf> = std::fs::read_dir(job_dir.join("frames"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "png"))
+        .collect();
+    names.sort();
+    names.iter().map(|p| std::fs::read(p).unwrap()).collect()
+}
+
+/// Frames of an uninterrupted `physsplat run` of a kind.
+fn reference_frames(kind: &str) -> Vec<Vec<u8>> {
+    let tmp = tempfile::tempdir().unwrap();
+    let spec = write_spec(tmp.path(), "reference", kind);
+    let out = run(tmp.path(), &["run", spec.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    frames_of(&tmp.path().join("out/reference"))
+}
+
+/// No two runs of one stage of a job overlap in time, and every run has ended.
+fn assert_no_overlaps(j: &JobRecord) {
+    let mut by_stage: BTreeMap<Stage, Vec<(u64, u64)>> = BTreeMap::new();
+    for r in &j.history {
+        let end = r
+            .ended_ms
+            .unwrap_or_else(|| panic!("job {}: {} run {} never ended", j.id, r.stage, r.run));
+        assert!(end >= r.started_ms);
+        by_stage.entry(r.stage).or_default().push((r.started_ms, end));
+    }
+    for (stage, mut runs) in by_stage {
+        runs.sort();
+        for w in runs.windows(2) {
+            assert!(w[1].0 >= w[0].1, "job {}: two runs of {stage} overlap: {:?}", j.id, w);
+        }
+    }
+}
+
+/// Each stage of the job succeeded once, in order: every success starts after the previous
+/// stage's success ended.
+fn assert_stages_in_order(j: &JobRecord) {
+    let mut last_end = 0;
+    for stage in &j.stages {
+        let ok: Vec<_> = j
+            .history
+            .iter()
+            .filter(|r| r.stage == *stage && r.exit == Some(StageExit::Code(0)))
+            .collect();
+        assert!(!ok.is_empty(), "job {}: {stage} never succeeded", j.id);
+        let first = ok[0];
+        assert!(
+            first.started_ms >= last_end,
+            "job {}: {stage} ran before the stage before it",
+            j.id
+        );
+        last_end = first.ended_ms.unwrap();
+    }
+}
+
+#[test]
+fn twenty_jobs_survive_five_sigkills_of_the_worker_with_identical_frames() {
+    let started = Instant::now();
+    let kinds = ["static", "sim", "cube", "sim_long", "video"];
+    let want: BTreeMap<&str, Vec<Vec<u8>>> =
+        kinds.iter().map(|k| (*k, reference_frames(k))).collect();
+    let tmp = tempfile::tempdir().unwrap();
+    let queue = tmp.path().join("queue");
+    let mut ids = vec![];
+    for i in 0..20 {
+        let kind = kinds[i % kinds.len()];
+        let spec = write_spec(tmp.path(), &format!("j{i:02}"), kind);
+        ids.push((submit(tmp.path(), &queue, &spec, &[]), kind));
+    }
+    let log = tmp.path().join("workers.log");
+    // Fixed, spread-out kill times after each start; a kill may land in any stage or between.
+    for ms in [350u64, 600, 250, 800, 450] {
+        let mut w = spawn_worker(&queue, &["--render-slots", "2"], &log);
+        std::thread::sleep(Duration::from_millis(ms));
+        w.kill().unwrap();
+        w.wait().unwrap();
+    }
+    let mut w = spawn_worker(&queue, &["--render-slots", "2", "--once"], &log);
+    let code = wait_for(&mut w, Duration::from_secs(120), "the last worker");
+    assert_eq!(code, 0, "{}", std::fs::read_to_string(&log).unwrap());
+    let mut lost = 0;
+    for (id, kind) in &ids {
+        let j = job(&queue, id);
+        assert_eq!(j.state, JobState::Done, "job {id}: {:?}", j.last_error);
+        assert_no_overlaps(&j);
+        assert_stages_in_order(&j);
+        lost += j.history.iter().filter(|r| r.exit == Some(StageExit::Lost)).count();
+        assert!(
+            frames_of(&j.job_dir) == want[kind],
+            "job {id} ({kind}): frames differ from an uninterrupted run"
+        );
+        if *kind == "video" {
+            assert!(j.job_dir.join("video.mp4").is_file());
+        }
+        assert!(!Queue::at(&queue).unwrap().job_dir(id).join("lease.json").exists());
+    }
+    let log_text = std::fs::read_to_string(&log).unwrap();
+    let orphans = log_text.matches("outlived its worker").count();
+    eprintln!(
+        "20 jobs, 5 SIGKILLs: {lost} runs lost with their worker, {orphans} orphaned stages stopped, {:.1} s",
+        started.elapsed().as_secs_f64()
+    );
+}
+
+#[test]
+fn two_workers_on_one_queue_run_each_stage_exactly_once() {
+    let tmp = tempfile::tempdir().unwrap();
+    let queue = tmp.path().join("queue");
+    let kinds =
+        ["static", "sim", "cube", "sim", "static", "sim_long", "cube", "sim", "static", "sim"];
+    let ids: Vec<String> = kinds
+        .iter()
+        .enumerate()
+        .map(|(i, k)| submit(tmp.path(), &queue, &write_spec(tmp.path(), &format!("t{i}"), k), &[]))
+        .collect();
+    let log = tmp.path().join("workers.log");
+    let mut a = spawn_worker(&queue, &["--once"], &log);
+    let mut b = spawn_worker(&queue, &["--once"], &log);
+    assert_eq!(wait_for(&mut a, Duration::from_secs(120), "worker a"), 0);
+    assert_eq!(wait_for(&mut b, Duration::from_secs(120), "worker b"), 0);
+    let mut workers = std::collections::BTreeSet::new();
+    for id in &ids {
+        let j = job(&queue, id);
+        assert_eq!(j.state, JobState::Done, "job {id}: {:?}", j.last_error);
+        assert_no_overlaps(&j);
+        for stage in &j.stages {
+            let runs: Vec<_> = j.history.iter().filter(|r| r.stage == *stage).collect();
+            assert_eq!(runs.len(), 1, "job {id}: {stage} ran {} times", runs.len());
+            assert_eq!(runs[0].exit, Some(StageExit::Code(0)));
+        }
+        assert_eq!(j.history.len(), j.stages.len());
+        workers.extend(j.history.iter().map(|r| r.worker.clone()));
+    }
+    eprintln!("stages were run by {} worker(s)", workers.len());
+}
+
+#[test]
+fn exit_codes_fail_at_once_or_retry_with_backoff() {
+    let tmp = tempfile::tempdir().unwrap();
+    let queue = tmp.path().join("queue");
+    // Invalid after submitting: exit 2, no retry.
+    let edited = write_spec(tmp.path(), "edited", "sim");
+    let edited_id = submit(tmp.path(), &queue, &edited, &[]);
+    std::fs::write(&edited, spec_text("edited", "sim").replace("frames = 3", "fram = 3")).unwrap();
+    // A scene file deleted after submitting: exit 3, no retry.
+    let scene = physsplat::scene::procedural::generate(
+        physsplat::scene::procedural::Builtin::Ball,
+        200,
+        0,
+        1,
+    );
+    physsplat::scene::load::save_ply(&tmp.path().join("scene.ply"), &scene).unwrap();
+    let gone = tmp.path().join("gone.toml");
+    std::fs::write(
+        &gone,
+        spec_text("gone", "static")
+            .replace("builtin = \"ball\"\ncount = 300", "path = \"scene.ply\""),
+    )
+    .unwrap();
+    let gone_id = submit(tmp.path(), &queue, &gone, &[]);
+    std::fs::remove_file(tmp.path().join("scene.ply")).unwrap();
+    // No ffmpeg on PATH: encode exits 1, is retried with backoff, then fails with its log.
+    let video = write_spec(tmp.path(), "video", "video");
+    let video_id = submit(tmp.path(), &queue, &video, &[]);
+
+    let mut w = worker_cmd(&queue, &["--once", "--max-attempts", "3"])
+        .env("PATH", "/nonexistent")
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let code = wait_for(&mut w, Duration::from_secs(60), "the worker");
+    let mut err = String::new();
+    std::io::Read::read_to_string(w.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert_eq!(code, 0, "{err}");
+
+    let j = job(&queue, &edited_id);
+    assert_eq!(j.state, JobState::Failed);
+    assert_eq!(j.history.len(), 1, "exit 2 is not retried");
+    assert_eq!(j.history[0].exit, Some(StageExit::Code(2)));
+    let e = j.last_error.unwrap();
+    assert!(e.contains("exit 2") && e.contains("fram"), "the spec's own error: {e}");
+
+    let j = job(&queue, &gone_id);
+    assert_eq!(j.state, JobState::Failed);
+    assert_eq!(j.history.len(), 1, "exit 3 is not retried");
+    assert_eq!(j.history[0].exit, Some(StageExit::Code(3)));
+    assert!(j.last_error.unwrap().contains("scene.ply"));
+
+    let j = job(&queue, &video_id);
+    assert_eq!(j.state, JobState::Failed);
+    let encodes: Vec<_> = j.history.iter().filter(|r| r.stage == Stage::Encode).collect();
+    assert_eq!(encodes.len(), 3, "three attempts");
+    assert_eq!(j.attempts, 3);
+    assert!(encodes.iter().all(|r| r.exit == Some(StageExit::Code(1))));
+    // Each retry waited for its backoff (0.2 s, then 0.4 s) after the failure before it.
+    for (k, pair) in encodes.windows(2).enumerate() {
+        let gap = pair[1].started_ms - pair[0].ended_ms.unwrap();
+        assert!(gap >= 200 << k, "retry {} came {gap} ms after the failure", k + 1);
+    }
+    let e = j.last_error.unwrap();
+    assert!(e.contains("ffmpeg") && e.contains("3 attempts") && e.contains("encode-3.log"), "{e}");
+    let dir = Queue::at(&queue).unwrap().job_dir(&video_id);
+    for n in 1..=3 {
+        let log = std::fs::read_to_string(dir.join(format!("logs/encode-{n}.log"))).unwrap();
+        assert!(log.contains("ffmpeg"), "the log of attempt {n} holds the stage's stderr: {log}");
+    }
+
+    // Status shows all three failed, with their errors.
+    let out = run(tmp.path(), &["status", "--queue", queue.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(0));
+    let table = text(&out.stdout);
+    let failed = table.lines().filter(|l| l.split_whitespace().nth(2) == Some("failed")).count();
+    assert_eq!(failed, 3, "{table}");
+}
+
+#[test]
+fn a_spec_that_fails_validation_is_refused_at_submit() {
+    let tmp = tempfile::tempdir().unwrap();
+    let spec = tmp.path().join("bad.toml");
+    std::fs::write(&spec, spec_text("bad", "static").replace("frames = 3", "fram = 3")).unwrap();
+    let out = run(tmp.path(), &["submit", "bad.toml"]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = text(&out.stderr);
+    assert!(err.contains("unknown key `fram`") && err.contains("bad.toml:"), "{err}");
+    // Nothing was queued (the default queue is ./queue).
+    let ids = Queue::at(&tmp.path().join("queue")).unwrap().ids().unwrap();
+    assert!(ids.is_empty());
+}
+
+#[test]
+fn status_json_shows_states_and_cancel_stops_queued_jobs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let queue = tmp.path().join("queue");
+    let q = queue.to_str().unwrap();
+    let ids: Vec<String> = (0..3)
+        .map(|i| {
+            let spec = write_spec(tmp.path(), &format!("s{i}"), "static");
+            submit(tmp.path(), &queue, &spec, &["--priority", &i.to_string()])
+        })
+        .collect();
+    let status = || {
+        let out = run(tmp.path(), &["status", "--queue", q, "--json"]);
+        assert_eq!(out.status.code(), Some(0));
+        let v: serde_json::Value =
+            serde_json::from_slice(&out.stdout).expect("status --json is JSON");
+        v["jobs"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|j| (j["id"].as_str().unwrap().to_string(), j.clone()))
+            .collect::<BTreeMap<_, _>>()
+    };
+    // A unique beginning of the ID is enough.
+    let prefix = &ids[1][..18];
+    let ambiguous = ids.iter().filter(|i| i.starts_with(prefix)).count() > 1;
+    let handle = if ambiguous { ids[1].as_str() } else { prefix };
+    let out = run(tmp.path(), &["cancel", handle, "--queue", q]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    assert!(text(&out.stdout).contains("cancelled"));
+    let s = status();
+    assert_eq!(s.len(), 3);
+    assert_eq!(s[&ids[0]]["state"], "queued");
+    assert_eq!(s[&ids[1]]["state"], "cancelled");
+    assert_eq!(s[&ids[2]]["stage"], "render");
+    assert_eq!(s[&ids[2]]["priority"], 2);
+    assert_eq!(s[&ids[2]]["progress"]["frames"], 3);
+
+    let mut w = worker_cmd(&queue, &["--once"]).stderr(Stdio::null()).spawn().unwrap();
+    assert_eq!(wait_for(&mut w, Duration::from_secs(60), "the worker"), 0);
+    let s = status();
+    for i in [0, 2] {
+        assert_eq!(s[&ids[i]]["state"], "done");
+        assert_eq!(s[&ids[i]]["progress"]["rendered"], 3);
+        assert_eq!(s[&ids[i]]["progress"]["percent"], 100.0);
+    }
+    assert_eq!(s[&ids[1]]["state"], "cancelled");
+    assert_eq!(s[&ids[1]]["runs"], 0, "a cancelled job never ran");
+    // Highest priority first.
+    let (a, b) = (job(&queue, &ids[0]), job(&queue, &ids[2]));
+    assert!(b.history[0].started_ms <= a.history[0].started_ms);
+
+    let out = run(tmp.path(), &["cancel", &ids[0], "--queue", q]);
+    assert_eq!(out.status.code(), Some(0));
+    assert!(text(&out.stdout).contains("already done"));
+    let out = run(tmp.path(), &["cancel", "nope", "--queue", q]);
+    assert_eq!(out.status.code(), Some(2));
+    let out = run(tmp.path(), &["status", "--queue", q]);
+    assert!(text(&out.stdout).contains("cancelled"), "{}", text(&out.stdout));
+}
+
+#[test]
+fn an_orphan_of_a_killed_worker_is_stopped_and_a_running_job_can_be_cancelled() {
+    let tmp = tempfile::tempdir().unwrap();
+    let queue = tmp.path().join("queue");
+    let spec = write_spec(tmp.path(), "big", "sim_big");
+    let id = submit(tmp.path(), &queue, &spec, &[]);
+    let q = Queue::at(&queue).unwrap();
+    let log = tmp.path().join("workers.log");
+    let mut w = spawn_worker(&queue, &[], &log);
+    wait_until(Duration::from_secs(30), "the simulation to start", || {
+        q.read_lease(&id).ok().flatten().is_some_and(|l| l.child_pid.is_some())
+    });
+    let orphan = q.read_lease(&id).unwrap().unwrap().child_pid.unwrap();
+    w.kill().unwrap();
+    w.wait().unwrap();
+    let alive = |pid: u32| {
+        Path::new(&format!("/proc/{pid}")).exists() && {
+            let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+            !stat.rsplit(')').next().unwrap_or("").trim_start().starts_with('Z')
+        }
+    };
+    assert!(alive(orphan), "the stage outlives its SIGKILLed worker");
+
+    let mut w = spawn_worker(&queue, &[], &log);
+    wait_until(Duration::from_secs(30), "a second simulate run", || {
+        job(&queue, &id).history.iter().any(|r| r.stage == Stage::Simulate && r.run == 2)
+    });
+    assert!(!alive(orphan), "the orphan was stopped before the new run started");
+    let j = job(&queue, &id);
+    assert_eq!(j.history[0].exit, Some(StageExit::Lost));
+    // The second run is still going; it started only after the first had ended.
+    assert!(j.history[0].ended_ms.unwrap() <= j.history[1].started_ms);
+    let first = std::fs::read_to_string(q.job_dir(&id).join("logs/simulate-1.log")).unwrap();
+    assert!(first.contains("interrupted by a signal"), "SIGTERM let it checkpoint: {first}");
+
+    let out = run(tmp.path(), &["cancel", &id, "--queue", queue.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(0));
+    assert!(text(&out.stdout).contains("cancel requested"), "{}", text(&out.stdout));
+    wait_until(Duration::from_secs(30), "the cancel", || {
+        job(&queue, &id).state == JobState::Cancelled
+    });
+    let j = job(&queue, &id);
+    assert_eq!(j.history.last().unwrap().exit, Some(StageExit::Code(75)), "it checkpointed");
+    assert_no_overlaps(&j);
+    // SIGTERM with nothing running: the worker leaves with 0.
+    let _ = Command::new("kill").arg("-TERM").arg(w.id().to_string()).status();
+    assert_eq!(wait_for(&mut w, Duration::from_secs(30), "the worker"), 0);
+}
+
+#[test]
+fn sigterm_to_the_worker_checkpoints_requeues_and_the_job_completes() {
+    let want = reference_frames("sim_long");
+    let tmp = tempfile::tempdir().unwrap();
+    let queue = tmp.path().join("queue");
+    let big = write_spec(tmp.path(), "big", "sim_big");
+    let big_id = submit(tmp.path(), &queue, &big, &[]);
+    let small = write_spec(tmp.path(), "small", "sim_long");
+    let small_id = submit(tmp.path(), &queue, &small, &[]);
+    let q = Queue::at(&queue).unwrap();
+    let log = tmp.path().join("worker.log");
+    let mut w = spawn_worker(&queue, &[], &log);
+    wait_until(Duration::from_secs(30), "the simulation to start", || {
+        q.read_lease(&big_id).ok().flatten().is_some_and(|l| l.child_pid.is_some())
+    });
+    let _ = Command::new("kill").arg("-TERM").arg(w.id().to_string()).status();
+    assert_eq!(wait_for(&mut w, Duration::from_secs(60), "the stopping worker"), 0);
+    let j = job(&queue, &big_id);
+    assert_eq!(j.state, JobState::Queued);
+    assert_eq!(j.attempts, 0, "an interruption is not a failed attempt");
+    assert_eq!(j.history[0].exit, Some(StageExit::Code(75)));
+    assert!(!q.job_dir(&big_id).join("lease.json").exists());
+    // The small job takes over the simulate slot; the big one is cancelled to keep this short.
+    let out = run(tmp.path(), &["cancel", &big_id, "--queue", queue.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(0));
+    let mut w = spawn_worker(&queue, &["--once"], &log);
+    assert_eq!(wait_for(&mut w, Duration::from_secs(60), "the worker"), 0);
+    let j = job(&queue, &small_id);
+    assert_eq!(j.state, JobState::Done, "{:?}", j.last_error);
+    assert!(frames_of(&j.job_dir) == want);
+    assert_eq!(job(&queue, &big_id).state, JobState::Cancelled);
+}
