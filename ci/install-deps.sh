@@ -39,3 +39,22 @@ if command -v rustup >/dev/null 2>&1; then
         rustup component list --installed 2>/dev/null | grep -q "^$c" || rustup component add "$c" >/dev/null 2>&1 || true
     done
 fi
+
+# With `--tests`: the Open Job Description runner (PyPI `openjd-cli`) in a virtual environment
+# under target/, for the test that runs an exported job template (tests/openjd.rs).
+if [ "${1:-}" = "--tests" ]; then
+    venv="$(cd "$(dirname "$0")/.." && pwd)/target/test-tools/openjd"
+    if [ ! -x "$venv/bin/openjd" ]; then
+        echo "installing openjd-cli into $venv ..." >&2
+        rm -rf "$venv"
+        if ! python3 -m venv "$venv" >/dev/null 2>&1; then
+            # Debian's python3 makes virtual environments only with python3-venv.
+            rm -rf "$venv"
+            sudo=""
+            if [ "$(id -u)" -ne 0 ]; then sudo="sudo"; fi
+            DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq --no-install-recommends python3 python3-venv >/dev/null
+            python3 -m venv "$venv"
+        fi
+        "$venv/bin/pip" install -q --disable-pip-version-check "openjd-cli==0.8.0"
+    fi
+fi

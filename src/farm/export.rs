@@ -547,8 +547,11 @@ submit() {
     s
 }
 
-/// The Open Job Description export: one job template (`job.template.yaml`, specification
-/// `jobtemplate-2023-09`) with the steps simulate → render (one task per frame range) → encode.
+/// The Open Job Description export: a job template (`job.template.yaml`, specification
+/// `jobtemplate-2023-09`) with the steps simulate → render (one task per frame range) → encode, and
+/// the values of its path parameters (`parameters.json`). OpenJD allows a PATH parameter only a
+/// default inside the template's folder, so the template has none and the absolute paths travel
+/// beside it: `openjd run job.template.yaml -p file://parameters.json ...`.
 pub fn openjd(plan: &Plan, opts: &OpenJdOptions) -> Result<Vec<ExportFile>, ExportError> {
     check_plan(plan)?;
     if !(1..=600).contains(&opts.notify_period) {
@@ -570,14 +573,26 @@ pub fn openjd(plan: &Plan, opts: &OpenJdOptions) -> Result<Vec<ExportFile>, Expo
             });
         }
     }
-    Ok(vec![ExportFile {
-        name: "job.template.yaml",
-        contents: openjd_template(plan, opts, &paths),
-        executable: false,
-    }])
+    let parameters = serde_json::json!({
+        "Physsplat": paths.physsplat,
+        "JobSpec": paths.spec,
+        "JobOut": paths.job_out,
+    });
+    Ok(vec![
+        ExportFile {
+            name: "job.template.yaml",
+            contents: openjd_template(plan, opts),
+            executable: false,
+        },
+        ExportFile {
+            name: "parameters.json",
+            contents: format!("{parameters:#}\n"),
+            executable: false,
+        },
+    ])
 }
 
-fn openjd_template(plan: &Plan, opts: &OpenJdOptions, paths: &Paths) -> String {
+fn openjd_template(plan: &Plan, opts: &OpenJdOptions) -> String {
     let mut s = String::new();
     let _ = write!(
         s,
@@ -586,6 +601,9 @@ fn openjd_template(plan: &Plan, opts: &OpenJdOptions, paths: &Paths) -> String {
 # openjd`. Steps: {steps}. The job's folder is JobOut/{name}/, on storage every worker shares.
 # physsplat exits 75 when the simulate step is cancelled after it wrote a checkpoint: a retry of
 # the task resumes from it. 1 (transient) and 76 (GPU error) are worth retrying; 2, 3 and 4 are not.
+# The path parameters have no defaults (OpenJD allows none outside the template's folder): their
+# values are in parameters.json beside it, e.g.
+#   openjd run job.template.yaml -p file://parameters.json --step {last} --run-dependencies
 specificationVersion: 'jobtemplate-2023-09'
 name: {job}
 description: {description}
@@ -595,19 +613,16 @@ parameterDefinitions:
   objectType: FILE
   dataFlow: NONE
   description: 'The physsplat binary, as every worker sees it.'
-  default: {physsplat}
 - name: JobSpec
   type: PATH
   objectType: FILE
   dataFlow: IN
   description: 'The job spec (TOML).'
-  default: {spec}
 - name: JobOut
   type: PATH
   objectType: DIRECTORY
   dataFlow: OUT
   description: 'The folder that receives the job folder (the stages'' --out).'
-  default: {job_out}
 steps:
 ",
         name = plan.job_name,
@@ -622,9 +637,7 @@ steps:
             "Simulates, renders and encodes physsplat job {} ({} frames).",
             plan.job_name, plan.frames
         )),
-        physsplat = yaml_quote(&paths.physsplat),
-        spec = yaml_quote(&paths.spec),
-        job_out = yaml_quote(&paths.job_out),
+        last = if plan.encode { "encode" } else { "render" },
     );
     let action = |s: &mut String, stage: &str, extra: &[&str]| {
         s.push_str("  script:\n    actions:\n      onRun:\n");
@@ -824,7 +837,23 @@ mod tests {
         let sim = slurm(&p, &SlurmOptions::default(), Path::new("/e")).unwrap();
         assert!(file(&sim, "simulate.sbatch").contains(r"spec='/jobs/it'\''s.toml'"));
         let t = openjd(&p, &OpenJdOptions::default()).unwrap();
-        assert!(file(&t, "job.template.yaml").contains("default: '/jobs/it''s.toml'"));
+        let params: serde_json::Value = serde_json::from_str(file(&t, "parameters.json")).unwrap();
+        assert_eq!(params["JobSpec"], "/jobs/it's.toml");
+    }
+
+    #[test]
+    fn openjd_paths_travel_in_parameters_json_not_as_defaults() {
+        let files = openjd(&plan(4, 2), &OpenJdOptions::default()).unwrap();
+        let t = file(&files, "job.template.yaml");
+        assert!(!t.contains("default:"), "OpenJD refuses absolute PATH defaults: {t}");
+        for name in ["Physsplat", "JobSpec", "JobOut"] {
+            assert!(t.contains(&format!("- name: {name}\n  type: PATH\n")), "{t}");
+        }
+        let params: serde_json::Value =
+            serde_json::from_str(file(&files, "parameters.json")).unwrap();
+        assert_eq!(params["Physsplat"], "/opt/physsplat/bin/physsplat");
+        assert_eq!(params["JobSpec"], "/shared/jobs/s.toml");
+        assert_eq!(params["JobOut"], "/shared/out");
     }
 
     #[test]
