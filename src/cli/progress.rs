@@ -18,6 +18,8 @@ pub struct Progress {
     openjd: bool,
     started: Instant,
     last_line: Instant,
+    /// Shown after the counts: the stage's own rate or state.
+    message: String,
 }
 
 /// Plain progress lines at most this often.
@@ -52,6 +54,7 @@ impl Progress {
             openjd,
             started: now,
             last_line: now,
+            message: String::new(),
         }
     }
 
@@ -65,7 +68,8 @@ impl Progress {
         if self.plain && (now - self.last_line >= PLAIN_INTERVAL || last) {
             let secs = (now - self.started).as_secs_f64();
             let rate = if secs > 0.0 { done as f64 / secs } else { 0.0 };
-            tracing::info!("{}: {done}/{} ({rate:.2}/s)", self.label, self.total);
+            let msg = &self.message;
+            tracing::info!("{}: {done}/{} ({rate:.2}/s) {msg}", self.label, self.total);
             self.last_line = now;
         }
         if self.openjd {
@@ -73,6 +77,14 @@ impl Progress {
             println!("openjd_progress: {pct:.1}");
             let _ = std::io::stdout().flush();
         }
+    }
+
+    /// Text shown after the counts from the next update on (e.g. `812 substeps/s`).
+    pub fn set_message(&mut self, message: String) {
+        if let Some(bar) = &self.bar {
+            bar.set_message(message.clone());
+        }
+        self.message = message;
     }
 
     /// Seconds since the stage started.

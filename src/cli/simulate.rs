@@ -130,6 +130,10 @@ pub fn simulate_stage(
             segment
                 .write_frame(&frame_state(&gaussians, frame, sim.state.time), &colours, &stats)
                 .map_err(failure)?;
+            let secs = progress.elapsed();
+            if substeps > 0 && secs > 0.0 {
+                progress.set_message(format!("{:.0} substeps/s", substeps as f64 / secs));
+            }
             progress.set(frame as u64 + 1);
             frame += 1;
             if stop.requested() && frame <= last {
