@@ -43,9 +43,34 @@ fn worker_cmd(queue: &Path, extra: &[&str]) -> Command {
     c
 }
 
-fn spawn_worker(queue: &Path, extra: &[&str], log: &Path) -> Child {
+/// A worker process, killed when dropped, so a failing test leaves no worker behind.
+struct Worker(Child);
+
+impl std::ops::Deref for Worker {
+    type Target = Child;
+    fn deref(&self) -> &Child {
+        &self.0
+    }
+}
+
+impl std::ops::DerefMut for Worker {
+    fn deref_mut(&mut self) -> &mut Child {
+        &mut self.0
+    }
+}
+
+impl Drop for Worker {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn spawn_worker(queue: &Path, extra: &[&str], log: &Path) -> Worker {
     let f = std::fs::OpenOptions::new().create(true).append(true).open(log).unwrap();
-    worker_cmd(queue, extra).stdout(Stdio::null()).stderr(f).spawn().expect("a worker starts")
+    Worker(
+        worker_cmd(queue, extra).stdout(Stdio::null()).stderr(f).spawn().expect("a worker starts"),
+    )
 }
 
 /// Waits for a child, killing it and failing past `limit` (a safety net, not a timing check).
@@ -163,6 +188,15 @@ fn reference_frames(kind: &str) -> Vec<Vec<u8>> {
     let out = run(tmp.path(), &["run", spec.to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
     frames_of(&tmp.path().join("out/reference"))
+}
+
+/// The job's first simulate run is past start-up: its signal handlers are installed (a SIGTERM
+/// before that ends it as a signal, not with a checkpoint) and it is simulating.
+fn simulating(q: &Queue, id: &str) -> bool {
+    let started = q.read_lease(id).ok().flatten().is_some_and(|l| l.child_pid.is_some());
+    let log =
+        std::fs::read_to_string(q.job_dir(id).join("logs/simulate-1.log")).unwrap_or_default();
+    started && log.contains("simulating ")
 }
 
 /// No two runs of one stage of a job overlap in time, and every run has ended.
@@ -314,12 +348,14 @@ fn exit_codes_fail_at_once_or_retry_with_backoff() {
     let video = write_spec(tmp.path(), "video", "video");
     let video_id = submit(tmp.path(), &queue, &video, &[]);
 
-    let mut w = worker_cmd(&queue, &["--once", "--max-attempts", "3"])
-        .env("PATH", "/nonexistent")
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut w = Worker(
+        worker_cmd(&queue, &["--once", "--max-attempts", "3"])
+            .env("PATH", "/nonexistent")
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
     let code = wait_for(&mut w, Duration::from_secs(60), "the worker");
     let mut err = String::new();
     std::io::Read::read_to_string(w.stderr.as_mut().unwrap(), &mut err).unwrap();
@@ -417,7 +453,7 @@ fn status_json_shows_states_and_cancel_stops_queued_jobs() {
     assert_eq!(s[&ids[2]]["priority"], 2);
     assert_eq!(s[&ids[2]]["progress"]["frames"], 3);
 
-    let mut w = worker_cmd(&queue, &["--once"]).stderr(Stdio::null()).spawn().unwrap();
+    let mut w = Worker(worker_cmd(&queue, &["--once"]).stderr(Stdio::null()).spawn().unwrap());
     assert_eq!(wait_for(&mut w, Duration::from_secs(60), "the worker"), 0);
     let s = status();
     for i in [0, 2] {
@@ -449,9 +485,7 @@ fn an_orphan_of_a_killed_worker_is_stopped_and_a_running_job_can_be_cancelled() 
     let q = Queue::at(&queue).unwrap();
     let log = tmp.path().join("workers.log");
     let mut w = spawn_worker(&queue, &[], &log);
-    wait_until(Duration::from_secs(30), "the simulation to start", || {
-        q.read_lease(&id).ok().flatten().is_some_and(|l| l.child_pid.is_some())
-    });
+    wait_until(Duration::from_secs(30), "the simulation to start", || simulating(&q, &id));
     let orphan = q.read_lease(&id).unwrap().unwrap().child_pid.unwrap();
     w.kill().unwrap();
     w.wait().unwrap();
@@ -501,9 +535,7 @@ fn sigterm_to_the_worker_checkpoints_requeues_and_the_job_completes() {
     let q = Queue::at(&queue).unwrap();
     let log = tmp.path().join("worker.log");
     let mut w = spawn_worker(&queue, &[], &log);
-    wait_until(Duration::from_secs(30), "the simulation to start", || {
-        q.read_lease(&big_id).ok().flatten().is_some_and(|l| l.child_pid.is_some())
-    });
+    wait_until(Duration::from_secs(30), "the simulation to start", || simulating(&q, &big_id));
     let _ = Command::new("kill").arg("-TERM").arg(w.id().to_string()).status();
     assert_eq!(wait_for(&mut w, Duration::from_secs(60), "the stopping worker"), 0);
     let j = job(&queue, &big_id);

@@ -232,6 +232,13 @@ impl Worker {
             match self.queue.read_job(&id) {
                 Ok(job) if job.state.is_final() => {
                     pending -= 1;
+                    // A worker killed between writing the final record and removing the lease
+                    // leaves the lease behind; under the lock it is stale.
+                    if matches!(self.queue.read_lease(&id), Ok(Some(_)))
+                        && let Ok(Some(_lock)) = self.queue.try_lock(&id)
+                    {
+                        let _ = self.queue.remove_lease(&id);
+                    }
                     self.finished.insert(id);
                 }
                 Ok(job) => candidates.push(job),
