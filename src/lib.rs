@@ -12,4 +12,5 @@ pub mod physics;
 pub mod render;
 pub mod scene;
 pub mod spec;
+pub mod train;
 pub mod video;

@@ -88,6 +88,13 @@ pub enum Command {
     /// Description template. Paths in them are absolute; outputs go to shared storage.
     #[command(subcommand)]
     Export(crate::cli::export::ExportCommand),
+    /// Score a scene on a dataset split: render each camera, print PSNR and SSIM per image and
+    /// their means. Exit code 3 when the scene or the dataset is unusable.
+    Eval(crate::cli::eval::EvalArgs),
+    /// Train a 3DGS scene on a NeRF-synthetic / Blender dataset (with PhysGaussian's anisotropy
+    /// regulariser on request); writes the PLY and `cameras.json` and scores a test split.
+    /// Exit code 3 when the dataset is unusable.
+    Train(crate::cli::train::TrainArgs),
 }
 
 #[derive(Debug, Subcommand)]

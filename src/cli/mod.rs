@@ -4,6 +4,7 @@
 pub mod args;
 pub mod bench;
 pub mod encode;
+pub mod eval;
 pub mod exit;
 pub mod export;
 pub mod farm;
@@ -17,6 +18,7 @@ pub mod render_scene;
 pub mod run;
 pub mod signals;
 pub mod simulate;
+pub mod train;
 pub mod validate;
 
 use std::process::ExitCode;
@@ -74,6 +76,8 @@ pub fn main() -> ExitCode {
         Command::RenderScene(a) => render_scene::render_scene(a),
         Command::ImportPhysgaussian(a) => import::import_physgaussian(a),
         Command::Export(a) => export::export(a),
+        Command::Eval(a) => eval::eval(a),
+        Command::Train(a) => train::train(a, &cli.global),
         Command::Bench(args::BenchCommand::Render(a)) => bench::bench_render(a),
         Command::Bench(args::BenchCommand::Sim(a)) => bench::bench_sim(a),
     };

@@ -169,10 +169,19 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("lock");
         let lock = FileLock::try_acquire(&p).unwrap().unwrap();
-        let mut child = std::process::Command::new("sleep").arg("0.5").spawn().unwrap();
+        let mut child = std::process::Command::new("sleep").arg("5").spawn().unwrap();
         drop(lock);
-        assert!(FileLock::try_acquire(&p).unwrap().is_some());
+        // A child that another test thread forks at this moment holds a copy of the descriptor
+        // until its exec closes it: allow that instant, not the 5 s the sleeping child lives.
+        let start = std::time::Instant::now();
+        let mut free = false;
+        while !free && start.elapsed() < std::time::Duration::from_secs(1) {
+            free = FileLock::try_acquire(&p).unwrap().is_some();
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
+        child.kill().unwrap();
         child.wait().unwrap();
+        assert!(free, "the child that was not given the descriptor holds the lock");
     }
 
     #[test]

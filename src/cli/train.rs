@@ -1,0 +1,474 @@
+//! `physsplat train`: reconstruct a 3DGS scene from a NeRF-synthetic / Blender dataset, write it
+//! as a 3DGS PLY with `cameras.json` beside it, and score it on a test split.
+
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use clap::Args;
+use glam::Vec3;
+use indicatif::{ProgressBar, ProgressStyle};
+
+use super::args::{GlobalArgs, ProgressMode};
+use super::exit::{Exit, Failure, WithExit};
+use super::logging;
+use crate::atomic_file;
+use crate::render::Camera;
+use crate::scene::{load, repair};
+use crate::train::dataset::{self, Background, load_split};
+use crate::train::metrics;
+use crate::train::trainer::{self, Init, TrainOptions, TrainProgress};
+
+/// Arguments of `physsplat train`.
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// A NeRF-synthetic / Blender dataset folder with `transforms_train.json` and its images.
+    pub dataset: PathBuf,
+    /// The scene to write (3DGS PLY); `cameras.json` is written beside it.
+    #[arg(long, short)]
+    pub out: PathBuf,
+    /// Training iterations; the SH, densification and opacity-reset schedule scales with them.
+    #[arg(long, default_value_t = trainer::DEFAULT_ITERATIONS)]
+    pub iterations: u32,
+    /// r of the anisotropy regulariser mean(max(max S / min S, r) − r) (PhysGaussian Eq. 12).
+    #[arg(long, default_value_t = trainer::DEFAULT_ANISO_RATIO)]
+    pub aniso_ratio: f32,
+    /// Weight of the anisotropy regulariser (0: off).
+    #[arg(long, default_value_t = 0.0)]
+    pub aniso_weight: f32,
+    /// Background the images are composited on and the scene rendered over.
+    #[arg(long, value_enum, default_value_t = Background::Black)]
+    pub background: Background,
+    /// Seed of the initial points, the view order and the splits. Same seed, same PLY.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Split to score the result on (default: test_rest when the dataset has it).
+    #[arg(long, value_name = "SPLIT")]
+    pub eval: Option<String>,
+    /// Do not score the result.
+    #[arg(long, conflicts_with = "eval")]
+    pub no_eval: bool,
+    /// Start from this point cloud instead of random points in the cameras' common view: a PLY
+    /// with `x y z` (and optional `red green blue`), or a 3DGS PLY (positions and DC colours).
+    #[arg(long, value_name = "PLY")]
+    pub init_points: Option<PathBuf>,
+    /// Random initial points (without --init-points).
+    #[arg(long, default_value_t = trainer::DEFAULT_INIT_POINTS, value_name = "N")]
+    pub init_count: usize,
+    /// Densification never takes the Gaussian count above this.
+    #[arg(long, default_value_t = trainer::DEFAULT_MAX_GAUSSIANS, value_name = "N")]
+    pub max_gaussians: usize,
+    /// Highest SH degree (0..=3).
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(0..=3))]
+    pub sh_degree: u32,
+}
+
+pub fn train(args: &TrainArgs, global: &GlobalArgs) -> Result<(), Failure> {
+    if args.iterations == 0 {
+        return Err(Failure::spec(anyhow::anyhow!("--iterations must be at least 1")));
+    }
+    if !(args.aniso_ratio >= 1.0 && args.aniso_ratio.is_finite()) {
+        return Err(Failure::spec(anyhow::anyhow!(
+            "--aniso-ratio must be a number ≥ 1 (max scale / min scale), got {}",
+            args.aniso_ratio
+        )));
+    }
+    if !(args.aniso_weight >= 0.0 && args.aniso_weight.is_finite()) {
+        return Err(Failure::spec(anyhow::anyhow!(
+            "--aniso-weight must be a number ≥ 0, got {}",
+            args.aniso_weight
+        )));
+    }
+    if args.init_count == 0 || args.max_gaussians == 0 {
+        return Err(Failure::spec(anyhow::anyhow!(
+            "--init-count and --max-gaussians must be at least 1"
+        )));
+    }
+    let train_set = load_split(&args.dataset, "train", args.background).exit(Exit::BadInput)?;
+    let eval_split = match (&args.eval, args.no_eval) {
+        (_, true) => None,
+        (Some(split), false) => Some(split.clone()),
+        (None, false) => dataset::transforms_path(&args.dataset, "test_rest")
+            .is_file()
+            .then(|| "test_rest".to_string()),
+    };
+    // Load the evaluation split first, so a broken one fails before minutes of training.
+    let eval_set = match &eval_split {
+        Some(split) => {
+            Some(load_split(&args.dataset, split, args.background).exit(Exit::BadInput)?)
+        }
+        None => None,
+    };
+
+    let mut options = TrainOptions::for_iterations(args.iterations);
+    options.seed = args.seed;
+    options.background = args.background;
+    options.aniso_ratio = args.aniso_ratio;
+    options.aniso_weight = args.aniso_weight;
+    options.sh_degree = args.sh_degree;
+    options.densify.max_gaussians = args.max_gaussians;
+    options.init = match &args.init_points {
+        Some(path) => point_cloud(path)?,
+        None => Init::Random { count: args.init_count },
+    };
+    let (w, h) = train_set.image_size();
+    tracing::info!(
+        "training on {} views of {}×{} from {} for {} iterations",
+        train_set.views.len(),
+        w,
+        h,
+        args.dataset.display(),
+        args.iterations
+    );
+
+    let mut bar = TrainBar::new(global.progress, args.iterations);
+    let start = Instant::now();
+    let output = trainer::train(&train_set, &options, &mut |p| bar.update(p)).map_err(|e| {
+        let exit = match e {
+            trainer::TrainError::Diverged { .. } => Exit::Unstable,
+            _ => Exit::BadInput,
+        };
+        Failure::new(exit, e)
+    })?;
+    let seconds = start.elapsed().as_secs_f64();
+    drop(bar);
+
+    let scene = output.params.to_scene();
+    load::save_ply(&args.out, &scene).exit(Exit::Transient)?;
+    let cameras_path = args.out.with_file_name("cameras.json");
+    let cameras: Vec<(String, Camera)> =
+        train_set.views.iter().map(|v| (v.name.clone(), v.camera)).collect();
+    atomic_file::write(&cameras_path, cameras_json(&cameras).as_bytes()).map_err(|e| {
+        Failure::transient(anyhow::anyhow!("cannot write `{}`: {e}", cameras_path.display()))
+    })?;
+    let p99 = trainer::anisotropy_percentile(&scene.log_scales, 0.99);
+    println!(
+        "wrote {} ({} Gaussians) and {}",
+        args.out.display(),
+        scene.len(),
+        cameras_path.display()
+    );
+    println!(
+        "training: {} iterations in {:.1} s, final loss {:.4}, train PSNR {:.2} dB",
+        args.iterations, seconds, output.last.loss, output.last.psnr
+    );
+    println!("Gaussians {}  p99 max S / min S {:.3}", scene.len(), p99);
+    if let Some(eval_set) = eval_set {
+        let e = metrics::evaluate(&scene, &eval_set);
+        println!(
+            "{}: mean PSNR {:.2} SSIM {:.4} over {} views",
+            e.split,
+            e.mean_psnr,
+            e.mean_ssim,
+            e.images.len()
+        );
+    }
+    Ok(())
+}
+
+/// The initial point cloud: a plain PLY point cloud (`x y z`, optional `red green blue`, as
+/// COLMAP's `points3D.ply` or 3DGS's random `points3d.ply`), or a 3DGS PLY (positions and DC
+/// colours).
+fn point_cloud(path: &Path) -> Result<Init, Failure> {
+    let bytes = std::fs::read(path).map_err(|e| {
+        Failure::input(anyhow::anyhow!("cannot read the point cloud `{}`: {e}", path.display()))
+    })?;
+    let (positions, colors) = match parse_point_cloud(&bytes) {
+        Ok(points) => points,
+        Err(plain_error) => {
+            let mut scene = load::parse_scene(path, &bytes).map_err(|e| {
+                Failure::input(anyhow::anyhow!(
+                    "`{}` is neither a PLY point cloud ({plain_error}) nor a 3DGS scene ({e})",
+                    path.display()
+                ))
+            })?;
+            let report = repair::drop_invalid(&mut scene);
+            if !report.is_clean() {
+                tracing::warn!("{}: {report}", path.display());
+            }
+            let k = scene.sh_coeffs() * 3;
+            let colors = scene
+                .sh
+                .chunks_exact(k)
+                .map(|c| {
+                    let rgb = crate::render::sh::dc_to_rgb(Vec3::new(c[0], c[1], c[2]));
+                    rgb.clamp(Vec3::ZERO, Vec3::ONE)
+                })
+                .collect();
+            (scene.positions, colors)
+        }
+    };
+    // Only finite points are usable.
+    let (positions, colors): (Vec<Vec3>, Vec<Vec3>) =
+        positions.into_iter().zip(colors).filter(|(p, c)| p.is_finite() && c.is_finite()).unzip();
+    if positions.is_empty() {
+        return Err(Failure::input(anyhow::anyhow!(
+            "the point cloud `{}` has no usable points",
+            path.display()
+        )));
+    }
+    Ok(Init::Points { positions, colors })
+}
+
+/// A PLY scalar type and its size in bytes.
+fn ply_scalar(name: &str) -> Option<usize> {
+    Some(match name {
+        "char" | "uchar" | "int8" | "uint8" => 1,
+        "short" | "ushort" | "int16" | "uint16" => 2,
+        "int" | "uint" | "int32" | "uint32" | "float" | "float32" => 4,
+        "double" | "float64" => 8,
+        _ => return None,
+    })
+}
+
+/// Reads a little-endian binary scalar of PLY type `ty` as f64.
+fn ply_value(ty: &str, b: &[u8]) -> f64 {
+    match ty {
+        "char" | "int8" => b[0] as i8 as f64,
+        "uchar" | "uint8" => b[0] as f64,
+        "short" | "int16" => i16::from_le_bytes([b[0], b[1]]) as f64,
+        "ushort" | "uint16" => u16::from_le_bytes([b[0], b[1]]) as f64,
+        "int" | "int32" => i32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64,
+        "uint" | "uint32" => u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64,
+        "float" | "float32" => f32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64,
+        _ => f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]),
+    }
+}
+
+/// Positions and colours in [0, 1] of a PLY point cloud whose first element is `vertex` with
+/// scalar properties `x y z` and optionally `red green blue` (integers are scaled by their
+/// maximum, floats taken as they are; grey without them). ASCII or binary little-endian.
+pub fn parse_point_cloud(bytes: &[u8]) -> Result<(Vec<Vec3>, Vec<Vec3>), String> {
+    let end = bytes
+        .windows(11)
+        .position(|w| w == b"end_header\n")
+        .ok_or("no `end_header` line: not a PLY file")?;
+    let header = std::str::from_utf8(&bytes[..end]).map_err(|_| "the header is not text")?;
+    let body = &bytes[end + 11..];
+    let mut lines = header.lines().map(str::trim);
+    if lines.next() != Some("ply") {
+        return Err("the file does not start with `ply`".into());
+    }
+    let mut ascii = None;
+    let mut count = None;
+    let mut props: Vec<(String, String)> = Vec::new();
+    for line in lines {
+        let words: Vec<&str> = line.split_whitespace().collect();
+        match words.as_slice() {
+            ["format", "ascii", _] => ascii = Some(true),
+            ["format", "binary_little_endian", _] => ascii = Some(false),
+            ["format", other, _] => return Err(format!("format `{other}` is not supported")),
+            ["element", "vertex", n] if count.is_none() => {
+                count = Some(n.parse::<usize>().map_err(|_| format!("bad vertex count `{n}`"))?)
+            }
+            ["element", other, ..] if count.is_none() => {
+                return Err(format!("the first element is `{other}`, not `vertex`"));
+            }
+            ["element", ..] => break,
+            ["property", "list", ..] => {
+                return Err("vertex list properties are not supported".into());
+            }
+            ["property", ty, name] => {
+                ply_scalar(ty).ok_or_else(|| format!("unknown property type `{ty}`"))?;
+                props.push((ty.to_string(), name.to_string()));
+            }
+            _ => {}
+        }
+    }
+    let ascii = ascii.ok_or("no `format` line")?;
+    let count = count.ok_or("no `element vertex` line")?;
+    let find = |n: &str| props.iter().position(|(_, name)| name == n);
+    let (Some(x), Some(y), Some(z)) = (find("x"), find("y"), find("z")) else {
+        return Err("the vertices have no `x y z` properties".into());
+    };
+    let rgb = match (find("red"), find("green"), find("blue")) {
+        (Some(r), Some(g), Some(b)) => Some([r, g, b]),
+        _ => None,
+    };
+    let scale = |i: usize| match props[i].0.as_str() {
+        "uchar" | "uint8" => 1.0 / 255.0,
+        "ushort" | "uint16" => 1.0 / 65535.0,
+        _ => 1.0,
+    };
+    let mut rows: Vec<Vec<f64>> = Vec::with_capacity(count.min(1 << 24));
+    if ascii {
+        let text = std::str::from_utf8(body).map_err(|_| "the ASCII body is not text")?;
+        for (k, line) in text.lines().filter(|l| !l.trim().is_empty()).take(count).enumerate() {
+            let row: Result<Vec<f64>, _> = line.split_whitespace().map(str::parse::<f64>).collect();
+            let row = row.map_err(|_| format!("vertex {k} is not a list of numbers"))?;
+            if row.len() < props.len() {
+                return Err(format!(
+                    "vertex {k} has {} values, expected {}",
+                    row.len(),
+                    props.len()
+                ));
+            }
+            rows.push(row);
+        }
+    } else {
+        let stride: usize = props.iter().filter_map(|(ty, _)| ply_scalar(ty)).sum();
+        if body.len() < stride * count {
+            return Err(format!("the file ends before its {count} vertices"));
+        }
+        for v in body.chunks_exact(stride).take(count) {
+            let mut o = 0;
+            let row = props
+                .iter()
+                .map(|(ty, _)| {
+                    let size = ply_scalar(ty).unwrap_or(4);
+                    let value = ply_value(ty, &v[o..o + size]);
+                    o += size;
+                    value
+                })
+                .collect();
+            rows.push(row);
+        }
+    }
+    if rows.len() < count {
+        return Err(format!("the file holds {} of its {count} vertices", rows.len()));
+    }
+    let positions = rows.iter().map(|r| Vec3::new(r[x] as f32, r[y] as f32, r[z] as f32)).collect();
+    let colors = rows
+        .iter()
+        .map(|r| match rgb {
+            Some([i, j, k]) => Vec3::new(
+                (r[i] * scale(i)) as f32,
+                (r[j] * scale(j)) as f32,
+                (r[k] * scale(k)) as f32,
+            )
+            .clamp(Vec3::ZERO, Vec3::ONE),
+            None => Vec3::splat(0.5),
+        })
+        .collect();
+    Ok((positions, colors))
+}
+
+/// 3DGS `cameras.json`: per camera id, img_name, width, height, position, rotation
+/// (camera-to-world, rows, OpenCV axes), fy, fx.
+pub fn cameras_json(cameras: &[(String, Camera)]) -> String {
+    let entries: Vec<serde_json::Value> = cameras
+        .iter()
+        .enumerate()
+        .map(|(id, (name, cam))| {
+            let c2w = cam.rotation.transpose();
+            let rows: Vec<[f32; 3]> = (0..3).map(|r| c2w.row(r).to_array()).collect();
+            serde_json::json!({
+                "id": id,
+                "img_name": name,
+                "width": cam.width,
+                "height": cam.height,
+                "position": cam.position().to_array(),
+                "rotation": rows,
+                "fy": cam.fy,
+                "fx": cam.fx,
+            })
+        })
+        .collect();
+    serde_json::Value::Array(entries).to_string()
+}
+
+/// Training progress: a bar with loss, PSNR and Gaussian count on a terminal, plain log lines
+/// otherwise, or Open Job Description lines (as `super::progress::Progress`).
+struct TrainBar {
+    bar: Option<ProgressBar>,
+    plain: bool,
+    openjd: bool,
+    last_line: Instant,
+}
+
+const PLAIN_INTERVAL: Duration = Duration::from_secs(5);
+
+impl TrainBar {
+    fn new(mode: ProgressMode, total: u32) -> Self {
+        let terminal = std::io::stderr().is_terminal();
+        let use_bar = matches!(mode, ProgressMode::Bar) || (mode == ProgressMode::Auto && terminal);
+        let bar = use_bar.then(|| {
+            let bar = ProgressBar::new(total as u64);
+            let style = ProgressStyle::with_template(
+                "{prefix:>8} [{bar:30.cyan/blue}] {pos}/{len} {per_sec} ETA {eta} {msg}",
+            )
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> ");
+            bar.set_style(style);
+            bar.set_prefix("train");
+            logging::set_active_bar(Some(bar.clone()));
+            bar
+        });
+        let openjd = mode == ProgressMode::Openjd;
+        if openjd {
+            println!("openjd_status: train");
+        }
+        Self {
+            bar,
+            plain: mode == ProgressMode::Plain || (mode == ProgressMode::Auto && !terminal),
+            openjd,
+            last_line: Instant::now(),
+        }
+    }
+
+    fn update(&mut self, p: &TrainProgress) {
+        let msg = format!(
+            "loss {:.4} PSNR {:.2} Gaussians {} SH {}",
+            p.loss, p.psnr, p.gaussians, p.sh_degree
+        );
+        if let Some(bar) = &self.bar {
+            bar.set_position(p.iteration as u64);
+            bar.set_message(msg.clone());
+        }
+        let now = Instant::now();
+        let last = p.iteration >= p.iterations;
+        if self.plain && (now - self.last_line >= PLAIN_INTERVAL || last) {
+            tracing::info!("train: {}/{} {msg}", p.iteration, p.iterations);
+            self.last_line = now;
+        }
+        if self.openjd {
+            let pct = 100.0 * p.iteration as f64 / p.iterations.max(1) as f64;
+            println!("openjd_progress: {pct:.1}");
+            let _ = std::io::stdout().flush();
+        }
+    }
+}
+
+impl Drop for TrainBar {
+    fn drop(&mut self) {
+        if let Some(bar) = self.bar.take() {
+            bar.finish_and_clear();
+            logging::set_active_bar(None);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn point_clouds_in_ascii_and_binary() {
+        let ascii =
+            b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\n\
+property float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n\
+1 2 3 255 0 51\n-1 0.5 0 0 255 255\n";
+        let (p, c) = parse_point_cloud(ascii).unwrap();
+        assert_eq!(p, [Vec3::new(1.0, 2.0, 3.0), Vec3::new(-1.0, 0.5, 0.0)]);
+        assert!((c[0] - Vec3::new(1.0, 0.0, 0.2)).length() < 1e-6);
+
+        // Binary with doubles, normals and no colour: grey.
+        let mut bin = b"ply\nformat binary_little_endian 1.0\ncomment x\nelement vertex 1\n\
+property double x\nproperty double y\nproperty double z\nproperty float nx\nend_header\n"
+            .to_vec();
+        for v in [0.25f64, -4.0, 8.0] {
+            bin.extend_from_slice(&v.to_le_bytes());
+        }
+        bin.extend_from_slice(&1.0f32.to_le_bytes());
+        let (p, c) = parse_point_cloud(&bin).unwrap();
+        assert_eq!((p[0], c[0]), (Vec3::new(0.25, -4.0, 8.0), Vec3::splat(0.5)));
+        // Truncated, or no positions: clear errors.
+        let err = parse_point_cloud(&bin[..bin.len() - 3]).unwrap_err();
+        assert!(err.contains("ends before"), "{err}");
+        let err = parse_point_cloud(
+            b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float q\nend_header\n1\n",
+        );
+        assert!(err.unwrap_err().contains("x y z"));
+        assert!(parse_point_cloud(b"hello").unwrap_err().contains("not a PLY"));
+    }
+}
