@@ -20,6 +20,8 @@ pub struct Progress {
     last_line: Instant,
     /// Shown after the counts: the stage's own rate or state.
     message: String,
+    /// The count last reported, so a repeated final count prints no second line.
+    reported: Option<u64>,
 }
 
 /// Plain progress lines at most this often.
@@ -55,6 +57,7 @@ impl Progress {
             started: now,
             last_line: now,
             message: String::new(),
+            reported: None,
         }
     }
 
@@ -63,13 +66,18 @@ impl Progress {
         if let Some(bar) = &self.bar {
             bar.set_position(done);
         }
+        if self.reported == Some(done) {
+            return;
+        }
+        self.reported = Some(done);
         let now = Instant::now();
         let last = done >= self.total;
         if self.plain && (now - self.last_line >= PLAIN_INTERVAL || last) {
             let secs = (now - self.started).as_secs_f64();
             let rate = if secs > 0.0 { done as f64 / secs } else { 0.0 };
-            let msg = &self.message;
-            tracing::info!("{}: {done}/{} ({rate:.2}/s) {msg}", self.label, self.total);
+            let msg =
+                if self.message.is_empty() { String::new() } else { format!(" {}", self.message) };
+            tracing::info!("{}: {done}/{} ({rate:.2}/s){msg}", self.label, self.total);
             self.last_line = now;
         }
         if self.openjd {
