@@ -20,16 +20,16 @@ use crate::scene::Covariance;
 
 /// Tile side in pixels (3DGS `BLOCK_X`, `BLOCK_Y`).
 pub const TILE_SIZE: u32 = 16;
-const TILE_PIXELS: usize = (TILE_SIZE * TILE_SIZE) as usize;
+pub(crate) const TILE_PIXELS: usize = (TILE_SIZE * TILE_SIZE) as usize;
 
 /// Smallest α that is blended (3DGS `renderCUDA`).
-const ALPHA_MIN: f32 = 1.0 / 255.0;
+pub(crate) const ALPHA_MIN: f32 = 1.0 / 255.0;
 /// Largest α, so a single Gaussian never makes a pixel fully opaque (3DGS).
-const ALPHA_MAX: f32 = 0.99;
+pub(crate) const ALPHA_MAX: f32 = 0.99;
 /// A pixel stops before the Gaussian that would take its transmittance below this (3DGS).
-const T_MIN: f32 = 0.0001;
+pub(crate) const T_MIN: f32 = 0.0001;
 /// Low-pass dilation added to the 2D covariance's diagonal (3DGS `computeCov2D`).
-const DILATION: f32 = 0.3;
+pub(crate) const DILATION: f32 = 0.3;
 
 /// What the rasteriser needs per Gaussian. All slices have one entry per Gaussian.
 ///
@@ -161,21 +161,34 @@ pub fn rasterize_with_stats(
 
 /// The 16×16 tile grid covering the image (3DGS `tile_grid`).
 #[derive(Debug, Clone, Copy)]
-struct TileGrid {
-    width: u32,
-    height: u32,
+pub(crate) struct TileGrid {
+    pub(crate) width: u32,
+    pub(crate) height: u32,
     /// Tiles across and down, rounded up.
-    nx: u32,
-    ny: u32,
+    pub(crate) nx: u32,
+    pub(crate) ny: u32,
 }
 
 impl TileGrid {
-    fn new(width: u32, height: u32) -> Self {
+    pub(crate) fn new(width: u32, height: u32) -> Self {
         Self { width, height, nx: width.div_ceil(TILE_SIZE), ny: height.div_ceil(TILE_SIZE) }
     }
 
-    fn len(&self) -> usize {
+    pub(crate) fn len(&self) -> usize {
         self.nx as usize * self.ny as usize
+    }
+
+    /// 3DGS `getRect`: the tiles of the square of half side `radius` around (x, y), with the
+    /// same float arithmetic and truncation.
+    pub(crate) fn rect(&self, x: f32, y: f32, radius: f32) -> [u32; 4] {
+        let tile = TILE_SIZE as f32;
+        let lo = |p: f32, n: u32| (((p - radius) / tile) as i32).max(0).min(n as i32) as u32;
+        let hi = |p: f32, n: u32| {
+            (((p + radius + tile - 1.0) / tile) as i32).max(0).min(n as i32) as u32
+        };
+        let (x0, y0) = (lo(x, self.nx), lo(y, self.ny));
+        // Never below the lower bound, even where huge centres absorb the radius.
+        [x0, y0, hi(x, self.nx).max(x0), hi(y, self.ny).max(y0)]
     }
 }
 
@@ -334,7 +347,7 @@ impl Projector {
         // Projected centre u = fx·x/z + cx, minus half a pixel as 3DGS `ndc2Pix` does.
         let x = self.fx * t.x / t.z + self.cx - 0.5;
         let y = self.fy * t.y / t.z + self.cy - 0.5;
-        let rect = self.rect(x, y, radius);
+        let rect = self.grid.rect(x, y, radius);
         if rect[0] == rect[2] || rect[1] == rect[3] {
             return Err(Cull::Invisible);
         }
@@ -366,20 +379,6 @@ impl Projector {
         };
         Ok(Projection { splat, depth: t.z, rect })
     }
-
-    /// 3DGS `getRect`: the tiles of the square of half side `radius` around the centre, with the
-    /// same float arithmetic and truncation.
-    fn rect(&self, x: f32, y: f32, radius: f32) -> [u32; 4] {
-        let tile = TILE_SIZE as f32;
-        let lo = |p: f32, n: u32| (((p - radius) / tile) as i32).max(0).min(n as i32) as u32;
-        let hi = |p: f32, n: u32| {
-            (((p + radius + tile - 1.0) / tile) as i32).max(0).min(n as i32) as u32
-        };
-        let (nx, ny) = (self.grid.nx, self.grid.ny);
-        let (x0, y0) = (lo(x, nx), lo(y, ny));
-        // Never below the lower bound, even where huge centres absorb the radius.
-        [x0, y0, hi(x, nx).max(x0), hi(y, ny).max(y0)]
-    }
 }
 
 /// Half extents of a box that holds every pixel where the blending loop could compute α ≥ 1/255.
@@ -388,7 +387,7 @@ impl Projector {
 /// conic, and for a conic with condition number ≤ 1e4 the f32 evaluation of the power is within
 /// 1% of the exact value (each term has relative error ≤ 4·2⁻²⁴, and the terms sum to at most
 /// 4·cond·|power|), which that margin covers. Worse-conditioned conics get the whole tile.
-fn reach(a: f32, b: f32, c: f32, opacity: f32) -> (f32, f32) {
+pub(crate) fn reach(a: f32, b: f32, c: f32, opacity: f32) -> (f32, f32) {
     let (a, b, c) = (a as f64, b as f64, c as f64);
     let det = a * c - b * b;
     let mid = 0.5 * (a + c);
@@ -450,7 +449,7 @@ struct Bins {
 }
 
 /// A u32 whose unsigned order is the total order of the float (negative depths included).
-fn depth_key(depth: f32) -> u32 {
+pub(crate) fn depth_key(depth: f32) -> u32 {
     let bits = depth.to_bits();
     if bits & 0x8000_0000 != 0 { !bits } else { bits | 0x8000_0000 }
 }

@@ -24,16 +24,14 @@ use glam::{Mat3, Vec3};
 use rayon::prelude::*;
 
 use super::params::GaussianParams;
+// The 3DGS limits, the tile grid and the culling boxes are the reference rasteriser's own, so the
+// two cannot drift apart.
+pub use crate::render::rasterize::TILE_SIZE;
+use crate::render::rasterize::{
+    ALPHA_MAX, ALPHA_MIN, DILATION, T_MIN, TILE_PIXELS, TileGrid, depth_key, reach,
+};
 use crate::render::{Camera, sh};
 use crate::scene::{Covariance, sigmoid};
-
-/// Tile side in pixels (3DGS `BLOCK_X`, `BLOCK_Y`).
-pub const TILE_SIZE: u32 = 16;
-const TILE_PIXELS: usize = (TILE_SIZE * TILE_SIZE) as usize;
-const ALPHA_MIN: f32 = 1.0 / 255.0;
-const ALPHA_MAX: f32 = 0.99;
-const T_MIN: f32 = 0.0001;
-const DILATION: f32 = 0.3;
 /// Floats per tile-list entry in the backward pass: mean x, y; conic a, b, c; opacity; rgb.
 const PAIR_GRADS: usize = 9;
 
@@ -123,23 +121,6 @@ pub struct Backward {
     /// Per Gaussian, |dL/d(2D mean)| in normalised device coordinates (pixel gradient · W/2,
     /// H/2), the quantity 3DGS densifies on; 0 for Gaussians not visible.
     pub view_space_grad_norm: Vec<f32>,
-}
-
-#[derive(Debug, Clone, Copy)]
-struct TileGrid {
-    width: u32,
-    height: u32,
-    nx: u32,
-    ny: u32,
-}
-
-impl TileGrid {
-    fn new(width: u32, height: u32) -> Self {
-        Self { width, height, nx: width.div_ceil(TILE_SIZE), ny: height.div_ceil(TILE_SIZE) }
-    }
-    fn len(&self) -> usize {
-        self.nx as usize * self.ny as usize
-    }
 }
 
 /// Per-camera constants of the projection (as in the reference rasteriser).
@@ -273,8 +254,11 @@ impl Projector {
         }
         let x = self.fx * t.x / t.z + self.cx - 0.5;
         let y = self.fy * t.y / t.z + self.cy - 0.5;
-        let rect =
-            if self.smooth { [0, 0, self.grid.nx, self.grid.ny] } else { self.rect(x, y, radius) };
+        let rect = if self.smooth {
+            [0, 0, self.grid.nx, self.grid.ny]
+        } else {
+            self.grid.rect(x, y, radius)
+        };
         if rect[0] == rect[2] || rect[1] == rect[3] {
             return None;
         }
@@ -303,38 +287,6 @@ impl Projector {
         };
         Some((splat, t.z, rect, radius))
     }
-
-    /// 3DGS `getRect`.
-    fn rect(&self, x: f32, y: f32, radius: f32) -> [u32; 4] {
-        let tile = TILE_SIZE as f32;
-        let lo = |p: f32, n: u32| (((p - radius) / tile) as i32).max(0).min(n as i32) as u32;
-        let hi = |p: f32, n: u32| {
-            (((p + radius + tile - 1.0) / tile) as i32).max(0).min(n as i32) as u32
-        };
-        let (nx, ny) = (self.grid.nx, self.grid.ny);
-        let (x0, y0) = (lo(x, nx), lo(y, ny));
-        [x0, y0, hi(x, nx).max(x0), hi(y, ny).max(y0)]
-    }
-}
-
-/// The reference rasteriser's box outside which α < 1/255 for sure (see its `reach`).
-fn reach(a: f32, b: f32, c: f32, opacity: f32) -> (f32, f32) {
-    let (a, b, c) = (a as f64, b as f64, c as f64);
-    let det = a * c - b * b;
-    let mid = 0.5 * (a + c);
-    let disc = (mid * mid - det).max(0.0).sqrt();
-    let (l_max, l_min) = (mid + disc, mid - disc);
-    if !(det > 0.0 && l_min > 0.0 && l_max <= 1e4 * l_min) {
-        return (f32::INFINITY, f32::INFINITY);
-    }
-    let power = 1.05 * ((ALPHA_MIN as f64 / opacity as f64).ln() - 1.0);
-    let s = -2.0 * power;
-    (((s * c / det).sqrt() + 1.0) as f32, ((s * a / det).sqrt() + 1.0) as f32)
-}
-
-fn depth_key(depth: f32) -> u32 {
-    let bits = depth.to_bits();
-    if bits & 0x8000_0000 != 0 { !bits } else { bits | 0x8000_0000 }
 }
 
 /// Pixels of tile (x0, y0)–(x1, y1) inside a splat's reach box, as local offsets.
