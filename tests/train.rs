@@ -349,4 +349,16 @@ fn train_command_writes_ply_and_cameras_and_scores_test_rest() {
     assert!(!tmp.path().join("x.ply").exists(), "nothing is trained before the splits load");
     let out = physsplat(tmp.path(), &["train", "data", "--out", "x.ply", "--aniso-ratio", "0.5"]);
     assert_eq!(out.status.code(), Some(2));
+    // An unusable --out is refused before training, not after it.
+    let out = physsplat(tmp.path(), &["train", "data", "--out", "out", "--no-eval"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("is a folder"));
+    std::fs::write(tmp.path().join("file"), "").unwrap();
+    let start = std::time::Instant::now();
+    let args = ["train", "data", "--out", "file/x.ply", "--iterations", "100000", "--no-eval"];
+    let out = physsplat(tmp.path(), &args);
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("cannot create the folder") && err.contains("file"), "{err}");
+    assert!(start.elapsed().as_secs() < 60, "it failed before 100000 iterations of training");
 }

@@ -101,6 +101,35 @@ fn report(f: Failure) -> ExitCode {
 pub fn print_error(error: &anyhow::Error) {
     match error.downcast_ref::<crate::spec::SpecErrors>() {
         Some(errors) => errors.0.iter().for_each(|e| eprintln!("error: {e}")),
-        None => eprintln!("error: {error:#}"),
+        None => eprintln!("error: {}", error_text(error)),
+    }
+}
+
+/// The error and its causes, `: `-separated, leaving out a cause whose text the message already
+/// holds (many error types print their source inside their own message).
+fn error_text(error: &anyhow::Error) -> String {
+    let mut text = error.to_string();
+    for cause in error.chain().skip(1) {
+        let cause = cause.to_string();
+        if !text.contains(&cause) {
+            text.push_str(": ");
+            text.push_str(&cause);
+        }
+    }
+    text
+}
+
+#[cfg(test)]
+mod tests {
+    use super::error_text;
+
+    #[test]
+    fn a_cause_already_in_the_message_is_not_repeated() {
+        let io = std::io::Error::new(std::io::ErrorKind::NotFound, "no such file");
+        let e = crate::scene::load::SceneError::Write { path: "/x/s.ply".into(), source: io };
+        let text = error_text(&anyhow::Error::new(e));
+        assert_eq!(text, "cannot write scene file `/x/s.ply`: no such file");
+        let wrapped = anyhow::anyhow!("outer").context("context");
+        assert_eq!(error_text(&wrapped), "context: outer");
     }
 }

@@ -84,6 +84,7 @@ pub fn train(args: &TrainArgs, global: &GlobalArgs) -> Result<(), Failure> {
             "--init-count and --max-gaussians must be at least 1"
         )));
     }
+    prepare_output(&args.out)?;
     let train_set = load_split(&args.dataset, "train", args.background).exit(Exit::BadInput)?;
     let eval_split = match (&args.eval, args.no_eval) {
         (_, true) => None,
@@ -163,6 +164,31 @@ pub fn train(args: &TrainArgs, global: &GlobalArgs) -> Result<(), Failure> {
             e.images.len()
         );
     }
+    Ok(())
+}
+
+/// Checks before minutes of training that the scene can be written: `--out` is not a folder, and
+/// its folder exists (created when missing) and takes files.
+fn prepare_output(out: &Path) -> Result<(), Failure> {
+    if out.is_dir() {
+        return Err(Failure::spec(anyhow::anyhow!(
+            "--out `{}` is a folder; give the scene file to write, e.g. `{}`",
+            out.display(),
+            out.join("scene.ply").display()
+        )));
+    }
+    let dir = match out.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    std::fs::create_dir_all(&dir).map_err(|e| {
+        Failure::transient(anyhow::anyhow!("cannot create the folder `{}`: {e}", dir.display()))
+    })?;
+    let probe = dir.join(format!(".physsplat-write-test-{}", std::process::id()));
+    std::fs::write(&probe, b"").map_err(|e| {
+        Failure::transient(anyhow::anyhow!("cannot write into `{}`: {e}", dir.display()))
+    })?;
+    let _ = std::fs::remove_file(&probe);
     Ok(())
 }
 
