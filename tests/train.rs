@@ -7,7 +7,7 @@
 use std::path::PathBuf;
 
 use glam::Vec3;
-use physsplat::render::{Camera, RenderOptions, SplatInput, rasterize};
+use physsplat::render::{Camera, RenderOptions, SceneSplats, rasterize};
 use physsplat::scene::procedural::{Builtin, generate};
 use physsplat::scene::{GaussianScene, load};
 use physsplat::train::adam::{Adam, StepRates};
@@ -33,16 +33,8 @@ fn sphere_cameras(n: usize, size: u32) -> Vec<Camera> {
 }
 
 fn render(scene: &GaussianScene, camera: &Camera, background: Background) -> Vec<f32> {
-    let covariances = scene.covariances();
-    let opacities = scene.opacities();
-    let input = SplatInput {
-        positions: &scene.positions,
-        covariances: &covariances,
-        opacities: &opacities,
-        sh_degree: scene.sh_degree,
-        sh: &scene.sh,
-        view_rotations: None,
-    };
+    let splats = SceneSplats::new(scene);
+    let input = splats.input();
     let options =
         RenderOptions { background: Vec3::from(background.rgb()), ..RenderOptions::default() };
     let img = rasterize(&input, camera, &options);

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 use glam::Vec3;
-use physsplat::render::{Camera, RenderOptions, SplatInput, rasterize};
+use physsplat::render::{Camera, RenderOptions, SceneSplats, rasterize};
 use physsplat::scene::procedural::{Builtin, generate};
 use physsplat::scene::{GaussianScene, load};
 
@@ -66,16 +66,8 @@ fn blender_matrix(camera: &Camera) -> serde_json::Value {
 
 /// Straight-alpha RGBA8 PNG of a render on black (colour C, alpha 1 − T): rgb = C / α.
 fn straight_alpha_png(scene: &GaussianScene, camera: &Camera) -> Vec<u8> {
-    let covariances = scene.covariances();
-    let opacities = scene.opacities();
-    let input = SplatInput {
-        positions: &scene.positions,
-        covariances: &covariances,
-        opacities: &opacities,
-        sh_degree: scene.sh_degree,
-        sh: &scene.sh,
-        view_rotations: None,
-    };
+    let splats = SceneSplats::new(scene);
+    let input = splats.input();
     let image = rasterize(&input, camera, &RenderOptions::default());
     let to_u8 = |v: f32| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
     let data: Vec<u8> = image

@@ -11,7 +11,7 @@ use crate::physics::solver::{Workspace, step};
 use crate::physics::{Particles, PlasticState};
 use crate::render::camera_path::{Orbit, OrbitBasis};
 use crate::render::rasterize::rasterize_with_stats;
-use crate::render::{RenderOptions, SplatInput};
+use crate::render::{RenderOptions, SceneSplats};
 use crate::scene::{load, procedural, repair};
 
 pub fn bench_render(args: &BenchRenderArgs) -> Result<(), Failure> {
@@ -38,16 +38,8 @@ pub fn bench_render(args: &BenchRenderArgs) -> Result<(), Failure> {
         return Err(Failure::input(anyhow::anyhow!("{source} has no usable Gaussians")));
     };
     let load_secs = load_start.elapsed().as_secs_f64();
-    let covariances = scene.covariances();
-    let opacities = scene.opacities();
-    let input = SplatInput {
-        positions: &scene.positions,
-        covariances: &covariances,
-        opacities: &opacities,
-        sh_degree: scene.sh_degree,
-        sh: &scene.sh,
-        view_rotations: None,
-    };
+    let splats = SceneSplats::new(&scene);
+    let input = splats.input();
     let fov = 45.0;
     let orbit = Orbit {
         center: bounds.center(),

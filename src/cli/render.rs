@@ -16,7 +16,7 @@ use super::progress::Progress;
 use crate::checkpoint;
 use crate::physics::setup;
 use crate::physics::simulation::RenderLayout;
-use crate::render::{RenderOptions, SplatInput, rasterize};
+use crate::render::{RenderOptions, SceneSplats, SplatInput, rasterize};
 use crate::spec::JobSpec;
 use crate::video;
 
@@ -94,18 +94,14 @@ pub fn render_stage(
 
 /// Where a frame's Gaussians come from.
 enum FrameSource<'a> {
-    Static { job: &'a PreparedJob, covariances: Vec<crate::scene::Covariance>, opacities: Vec<f32> },
+    Static(SceneSplats<'a>),
     Simulated { layout: RenderLayout, sim_dir: std::path::PathBuf },
 }
 
 impl<'a> FrameSource<'a> {
     fn new(job: &'a PreparedJob, out: &OutputLayout) -> Result<Self, Failure> {
         if job.spec.material.is_none() {
-            return Ok(Self::Static {
-                job,
-                covariances: job.scene.covariances(),
-                opacities: job.scene.opacities(),
-            });
+            return Ok(Self::Static(SceneSplats::new(&job.scene)));
         }
         // The set-up is deterministic, so it gives the simulate stage's particle-to-Gaussian map.
         let sim = setup::build(&job.spec, &job.scene).map_err(Failure::spec)?;
@@ -117,14 +113,7 @@ impl<'a> FrameSource<'a> {
 
     fn input(&mut self, frame: u32) -> Result<SplatInput<'_>, Failure> {
         match self {
-            Self::Static { job, covariances, opacities } => Ok(SplatInput {
-                positions: &job.scene.positions,
-                covariances,
-                opacities,
-                sh_degree: job.scene.sh_degree,
-                sh: &job.scene.sh,
-                view_rotations: None,
-            }),
+            Self::Static(splats) => Ok(splats.input()),
             Self::Simulated { layout, sim_dir } => {
                 let state = checkpoint::read_frame(sim_dir, frame).map_err(|e| {
                     Failure::new(

@@ -7,7 +7,7 @@ use super::exit::{Exit, Failure, WithExit};
 use super::job::fitting_radius;
 use crate::atomic_file;
 use crate::render::camera_path::{CameraPath, Orbit, OrbitBasis};
-use crate::render::{RenderOptions, SplatInput, rasterize};
+use crate::render::{RenderOptions, SceneSplats, rasterize};
 use crate::scene::{load, procedural, repair};
 
 pub fn render_scene(args: &RenderSceneArgs) -> Result<(), Failure> {
@@ -56,16 +56,8 @@ pub fn render_scene(args: &RenderSceneArgs) -> Result<(), Failure> {
         basis: OrbitBasis::Axis,
     };
     let camera = CameraPath::Orbit(orbit).camera_at(0, 1, 1.0);
-    let covariances = scene.covariances();
-    let opacities = scene.opacities();
-    let input = SplatInput {
-        positions: &scene.positions,
-        covariances: &covariances,
-        opacities: &opacities,
-        sh_degree: scene.sh_degree,
-        sh: &scene.sh,
-        view_rotations: None,
-    };
+    let splats = SceneSplats::new(&scene);
+    let input = splats.input();
     let options =
         RenderOptions { background: Vec3::from(args.background), ..RenderOptions::default() };
     let start = std::time::Instant::now();

@@ -12,4 +12,4 @@ pub mod sh;
 
 pub use camera::Camera;
 pub use image::Image;
-pub use rasterize::{RenderOptions, SplatInput, rasterize};
+pub use rasterize::{RenderOptions, SceneSplats, SplatInput, rasterize};

@@ -103,6 +103,33 @@ impl SplatInput<'_> {
     }
 }
 
+/// A scene as it was trained, ready to splat: the activated covariances and opacities that
+/// [`SplatInput`] borrows, computed once. `SceneSplats::new(&scene).input()`.
+#[derive(Debug, Clone)]
+pub struct SceneSplats<'a> {
+    scene: &'a crate::scene::GaussianScene,
+    covariances: Vec<Covariance>,
+    opacities: Vec<f32>,
+}
+
+impl<'a> SceneSplats<'a> {
+    pub fn new(scene: &'a crate::scene::GaussianScene) -> Self {
+        Self { scene, covariances: scene.covariances(), opacities: scene.opacities() }
+    }
+
+    /// The rasteriser's input: the scene's Gaussians, undeformed.
+    pub fn input(&self) -> SplatInput<'_> {
+        SplatInput {
+            positions: &self.scene.positions,
+            covariances: &self.covariances,
+            opacities: &self.opacities,
+            sh_degree: self.scene.sh_degree,
+            sh: &self.scene.sh,
+            view_rotations: None,
+        }
+    }
+}
+
 /// Rasteriser settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RenderOptions {

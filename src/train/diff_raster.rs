@@ -860,21 +860,13 @@ fn sh_basis_with_grad(degree: u32, d: Vec3) -> ([f32; 16], [Vec3; 16]) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::render::{RenderOptions, SplatInput, rasterize};
+    use crate::render::{RenderOptions, SceneSplats, rasterize};
     use crate::scene::procedural::{Builtin, SplitMix64, generate};
 
     fn reference_render(params: &GaussianParams, cam: &Camera, opts: &RasterOptions) -> Vec<f32> {
         let scene = params.to_scene();
-        let covariances = scene.covariances();
-        let opacities = scene.opacities();
-        let input = SplatInput {
-            positions: &scene.positions,
-            covariances: &covariances,
-            opacities: &opacities,
-            sh_degree: scene.sh_degree,
-            sh: &scene.sh,
-            view_rotations: None,
-        };
+        let splats = SceneSplats::new(&scene);
+        let input = splats.input();
         let ro = RenderOptions {
             background: opts.background,
             near_plane: opts.near_plane,

@@ -19,7 +19,7 @@ use glam::Vec3;
 use rayon::prelude::*;
 
 use super::dataset::{Background, Dataset, View};
-use crate::render::{Camera, RenderOptions, SplatInput, rasterize};
+use crate::render::{Camera, RenderOptions, SceneSplats, rasterize};
 use crate::scene::GaussianScene;
 
 /// Side of the SSIM window (3DGS `window_size`).
@@ -282,29 +282,13 @@ pub struct Evaluation {
 /// Renders `scene` from `camera` on `background` with the reference rasteriser: `width · height ·
 /// 3` values clamped to [0, 1], as 3DGS clamps a render before scoring it.
 pub fn render_rgb(scene: &GaussianScene, camera: &Camera, background: Background) -> Vec<f32> {
-    let covariances = scene.covariances();
-    let opacities = scene.opacities();
-    render_prepared(scene, &covariances, &opacities, camera, background)
+    render_prepared(&SceneSplats::new(scene), camera, background)
 }
 
-fn render_prepared(
-    scene: &GaussianScene,
-    covariances: &[crate::scene::Covariance],
-    opacities: &[f32],
-    camera: &Camera,
-    background: Background,
-) -> Vec<f32> {
-    let input = SplatInput {
-        positions: &scene.positions,
-        covariances,
-        opacities,
-        sh_degree: scene.sh_degree,
-        sh: &scene.sh,
-        view_rotations: None,
-    };
+fn render_prepared(splats: &SceneSplats, camera: &Camera, background: Background) -> Vec<f32> {
     let options =
         RenderOptions { background: Vec3::from(background.rgb()), ..RenderOptions::default() };
-    let image = rasterize(&input, camera, &options);
+    let image = rasterize(&splats.input(), camera, &options);
     image.rgba.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).map(|v| v.clamp(0.0, 1.0)).collect()
 }
 
@@ -320,12 +304,10 @@ pub fn evaluate_each(
     dataset: &Dataset,
     mut visit: impl FnMut(&View, &[f32], &ImageScore),
 ) -> Evaluation {
-    let covariances = scene.covariances();
-    let opacities = scene.opacities();
+    let splats = SceneSplats::new(scene);
     let mut images = Vec::with_capacity(dataset.views.len());
     for view in &dataset.views {
-        let rendered =
-            render_prepared(scene, &covariances, &opacities, &view.camera, dataset.background);
+        let rendered = render_prepared(&splats, &view.camera, dataset.background);
         let (w, h) = (view.camera.width, view.camera.height);
         let score = ImageScore {
             name: view.name.clone(),
