@@ -469,10 +469,10 @@ fn preprocess(
 }
 
 /// Tile lists: `keys[offsets[t]..offsets[t + 1]]` are tile t's splats.
-struct Bins {
-    offsets: Vec<usize>,
+pub(crate) struct Bins {
+    pub(crate) offsets: Vec<usize>,
     /// (depth key << 32) | splat index; sorted per tile when rendered.
-    keys: Vec<u64>,
+    pub(crate) keys: Vec<u64>,
 }
 
 /// A u32 whose unsigned order is the total order of the float (negative depths included).
@@ -483,9 +483,14 @@ pub(crate) fn depth_key(depth: f32) -> u32 {
 
 /// Stage 2: list every splat in each tile of its rectangle, by counting and a prefix sum.
 fn bin(splats: &Projected, grid: &TileGrid) -> Bins {
+    bin_rects(&splats.rects, &splats.depths, grid)
+}
+
+/// Splat `i` (tile rectangle `rects[i]`, depth `depths[i]`) listed in each tile of its rectangle.
+pub(crate) fn bin_rects(rects: &[[u32; 4]], depths: &[f32], grid: &TileGrid) -> Bins {
     let nx = grid.nx as usize;
     let mut counts = vec![0usize; grid.len()];
-    for r in &splats.rects {
+    for r in rects {
         for ty in r[1] as usize..r[3] as usize {
             for c in &mut counts[ty * nx + r[0] as usize..ty * nx + r[2] as usize] {
                 *c += 1;
@@ -503,7 +508,7 @@ fn bin(splats: &Projected, grid: &TileGrid) -> Bins {
         *c = start;
     }
     let mut keys = vec![0u64; total];
-    for (i, (r, &depth)) in splats.rects.iter().zip(&splats.depths).enumerate() {
+    for (i, (r, &depth)) in rects.iter().zip(depths).enumerate() {
         let key = (depth_key(depth) as u64) << 32 | i as u64;
         for ty in r[1] as usize..r[3] as usize {
             for cursor in &mut counts[ty * nx + r[0] as usize..ty * nx + r[2] as usize] {
@@ -516,7 +521,7 @@ fn bin(splats: &Projected, grid: &TileGrid) -> Bins {
 }
 
 /// Splits `keys` into each tile's list.
-fn tile_lists<'a>(mut keys: &'a mut [u64], offsets: &[usize]) -> Vec<&'a mut [u64]> {
+pub(crate) fn tile_lists<'a>(mut keys: &'a mut [u64], offsets: &[usize]) -> Vec<&'a mut [u64]> {
     let mut lists = Vec::with_capacity(offsets.len().saturating_sub(1));
     for w in offsets.windows(2) {
         let (list, rest) = std::mem::take(&mut keys).split_at_mut(w[1] - w[0]);

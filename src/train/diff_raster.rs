@@ -28,7 +28,8 @@ use super::params::GaussianParams;
 // two cannot drift apart.
 pub use crate::render::rasterize::TILE_SIZE;
 use crate::render::rasterize::{
-    ALPHA_MAX, ALPHA_MIN, DILATION, T_MIN, TILE_PIXELS, TileGrid, depth_key, reach,
+    ALPHA_MAX, ALPHA_MIN, Bins, DILATION, T_MIN, TILE_PIXELS, TileGrid, bin_rects, depth_key,
+    reach, tile_lists,
 };
 use crate::render::{Camera, sh};
 use crate::scene::{Covariance, sigmoid};
@@ -344,35 +345,9 @@ pub fn forward(params: &GaussianParams, camera: &Camera, options: &RasterOptions
         }
     }
 
-    // Binning: count, prefix sum, scatter, then each tile's list sorted by (depth, index).
+    // Binning as the reference rasteriser does; each tile's list is sorted by (depth, index).
+    let Bins { offsets, mut keys } = bin_rects(&rects, &depths, &grid);
     let nx = grid.nx as usize;
-    let mut counts = vec![0usize; grid.len()];
-    for r in &rects {
-        for ty in r[1] as usize..r[3] as usize {
-            for c in &mut counts[ty * nx + r[0] as usize..ty * nx + r[2] as usize] {
-                *c += 1;
-            }
-        }
-    }
-    let mut offsets = Vec::with_capacity(counts.len() + 1);
-    let mut total = 0usize;
-    offsets.push(0);
-    for c in &mut counts {
-        let start = total;
-        total += *c;
-        offsets.push(total);
-        *c = start;
-    }
-    let mut keys = vec![0u64; total];
-    for (s, (r, &depth)) in rects.iter().zip(&depths).enumerate() {
-        let key = (depth_key(depth) as u64) << 32 | s as u64;
-        for ty in r[1] as usize..r[3] as usize {
-            for cursor in &mut counts[ty * nx + r[0] as usize..ty * nx + r[2] as usize] {
-                keys[*cursor] = key;
-                *cursor += 1;
-            }
-        }
-    }
 
     let mut tile_rgb = vec![0.0f32; grid.len() * TILE_PIXELS * 3];
     let mut final_t = vec![1.0f32; grid.len() * TILE_PIXELS];
@@ -380,7 +355,7 @@ pub fn forward(params: &GaussianParams, camera: &Camera, options: &RasterOptions
     let smooth = options.cutoffs == Cutoffs::Smooth;
     let bg = options.background.to_array();
     {
-        let lists = split_lists(&mut keys, &offsets);
+        let lists = tile_lists(&mut keys, &offsets);
         lists
             .into_par_iter()
             .zip(tile_rgb.par_chunks_mut(TILE_PIXELS * 3))
@@ -423,16 +398,6 @@ pub fn forward(params: &GaussianParams, camera: &Camera, options: &RasterOptions
         final_t,
         n_contrib,
     }
-}
-
-fn split_lists<'a>(mut keys: &'a mut [u64], offsets: &[usize]) -> Vec<&'a mut [u64]> {
-    let mut lists = Vec::with_capacity(offsets.len().saturating_sub(1));
-    for w in offsets.windows(2) {
-        let (list, rest) = std::mem::take(&mut keys).split_at_mut(w[1] - w[0]);
-        lists.push(list);
-        keys = rest;
-    }
-    lists
 }
 
 /// Front-to-back blending of one tile, Gaussian-major as the reference rasteriser.
