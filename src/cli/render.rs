@@ -95,7 +95,7 @@ pub fn render_stage(
 /// Where a frame's Gaussians come from.
 enum FrameSource<'a> {
     Static(SceneSplats<'a>),
-    Simulated { layout: RenderLayout, sim_dir: std::path::PathBuf },
+    Simulated { layout: RenderLayout<'a>, sim_dir: std::path::PathBuf },
 }
 
 impl<'a> FrameSource<'a> {

@@ -168,7 +168,7 @@ pub fn simulate_stage(
     Ok(SimulateOutcome::Done { substeps, clamped })
 }
 
-fn frame_state(layout: &RenderLayout, frame: u32, time: f64) -> FrameState {
+fn frame_state(layout: &RenderLayout<'_>, frame: u32, time: f64) -> FrameState {
     let (positions, covariances, rotations) = layout.particle_state();
     FrameState {
         frame,

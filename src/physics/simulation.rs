@@ -3,6 +3,7 @@
 
 use glam::{Mat3, Vec3};
 use rayon::prelude::*;
+use std::borrow::Cow;
 
 use super::fast::{self, Workspace};
 use super::kinematics;
@@ -109,9 +110,11 @@ fn advance_incremental(inc: &mut IncrementalState, particles: &super::Particles,
 /// The Gaussians of every frame in a fixed order — static ones first, then rendered particles by
 /// id — with the parts that never change (colour, opacity, static geometry) built once.
 #[derive(Debug, Clone)]
-pub struct RenderLayout {
+pub struct RenderLayout<'a> {
     pub sh_degree: u32,
-    pub sh: Vec<f32>,
+    /// In slot order: the scene's own array when the slots are the scene's Gaussians in order
+    /// (the common case: nothing static, dropped or filled), else a copy in slot order.
+    pub sh: Cow<'a, [f32]>,
     pub opacities: Vec<f32>,
     /// Static Gaussians come first in these per-frame arrays and never change.
     pub positions: Vec<Vec3>,
@@ -122,8 +125,8 @@ pub struct RenderLayout {
     slot_of_id: Vec<u32>,
 }
 
-impl RenderLayout {
-    pub fn new(sim: &Simulation, scene: &GaussianScene) -> Self {
+impl<'a> RenderLayout<'a> {
+    pub fn new(sim: &Simulation, scene: &'a GaussianScene) -> Self {
         let k = scene.sh_coeffs() * 3;
         let rendered_ids: Vec<usize> = (0..sim.source_gaussian.len())
             .filter(|&id| id < sim.gaussian_particles || sim.render_filled)
@@ -133,12 +136,21 @@ impl RenderLayout {
             .iter()
             .copied()
             .chain(rendered_ids.iter().map(|&id| sim.source_gaussian[id]));
-        let mut sh = Vec::with_capacity((sim.static_gaussians.len() + rendered_ids.len()) * k);
+        let in_scene_order = sim.static_gaussians.is_empty()
+            && rendered_ids.len() == scene.len()
+            && rendered_ids.iter().enumerate().all(|(i, &id)| sim.source_gaussian[id] == i);
+        let mut sh = Vec::new();
+        if !in_scene_order {
+            sh.reserve((sim.static_gaussians.len() + rendered_ids.len()) * k);
+        }
         let mut opacities = Vec::new();
         for g in sources {
-            sh.extend_from_slice(scene.sh_of(g));
+            if !in_scene_order {
+                sh.extend_from_slice(scene.sh_of(g));
+            }
             opacities.push(scene.opacity(g));
         }
+        let sh = if in_scene_order { Cow::Borrowed(&scene.sh[..]) } else { Cow::Owned(sh) };
         let statics = sim.static_gaussians.len();
         let n = statics + rendered_ids.len();
         let mut positions = vec![Vec3::ZERO; n];
@@ -256,5 +268,50 @@ impl RenderLayout {
             sh: &self.sh,
             view_rotations: Some(&self.view_rotations),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scene::procedural::{Builtin, generate};
+
+    /// The SH of every slot, copied through the particle-to-Gaussian map.
+    fn sh_by_slot(sim: &Simulation, scene: &GaussianScene, layout: &RenderLayout) -> Vec<f32> {
+        let mut gaussian_of_slot = vec![usize::MAX; layout.positions.len()];
+        for (slot, &g) in sim.static_gaussians.iter().enumerate() {
+            gaussian_of_slot[slot] = g;
+        }
+        for (id, &slot) in layout.slot_of_id.iter().enumerate() {
+            if slot != u32::MAX {
+                gaussian_of_slot[slot as usize] = sim.source_gaussian[id];
+            }
+        }
+        gaussian_of_slot.iter().flat_map(|&g| scene.sh_of(g).to_vec()).collect()
+    }
+
+    fn layout_case(extra_scene_keys: &str) -> (bool, bool) {
+        let text = format!(
+            "[job]\nname = \"t\"\n[scene]\nbuiltin = \"ball\"\ncount = 400\nsh_degree = 2\n\
+             {extra_scene_keys}\n[material]\nmodel = \"elastic\"\n[simulation]\n\
+             grid_resolution = 16\n"
+        );
+        let spec = crate::spec::parse(&text, "t.toml").unwrap();
+        let scene = generate(Builtin::Ball, 400, 2, 0);
+        let sim = crate::physics::setup::build(&spec, &scene).unwrap();
+        let layout = RenderLayout::new(&sim, &scene);
+        let borrowed = matches!(layout.sh, Cow::Borrowed(_));
+        (borrowed, layout.sh[..] == sh_by_slot(&sim, &scene, &layout)[..])
+    }
+
+    #[test]
+    fn layout_sh_is_the_scenes_own_array_only_when_slots_are_in_scene_order() {
+        // Everything simulated: no copy, and the scene's array is the slot order.
+        assert_eq!(layout_case(""), (true, true));
+        // Half the ball static: a copy in slot order (statics first).
+        assert_eq!(
+            layout_case("sim_region = [-10.0, 10.0, -10.0, 10.0, 0.0, 10.0]"),
+            (false, true)
+        );
     }
 }
