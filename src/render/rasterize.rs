@@ -268,31 +268,28 @@ enum Cull {
     NonFinite,
 }
 
-/// Per-camera constants of the projection.
-struct Projector {
-    rotation: Mat3,
-    translation: Vec3,
-    position: Vec3,
-    fx: f32,
-    fy: f32,
-    cx: f32,
-    cy: f32,
+/// A camera's constants of the EWA projection, shared with the training rasteriser.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct ViewProjection {
+    pub(crate) rotation: Mat3,
+    pub(crate) translation: Vec3,
+    pub(crate) position: Vec3,
+    pub(crate) fx: f32,
+    pub(crate) fy: f32,
+    pub(crate) cx: f32,
+    pub(crate) cy: f32,
     /// Bounds of t.x/t.z and t.y/t.z for the Jacobian (gsplat `persp_proj`).
-    lim_x_neg: f32,
-    lim_x_pos: f32,
-    lim_y_neg: f32,
-    lim_y_pos: f32,
-    near_plane: f32,
-    sh_degree: u32,
-    grid: TileGrid,
+    pub(crate) lim_x_neg: f32,
+    pub(crate) lim_x_pos: f32,
+    pub(crate) lim_y_neg: f32,
+    pub(crate) lim_y_pos: f32,
 }
 
-impl Projector {
-    fn new(camera: &Camera, options: &RenderOptions, input: &SplatInput, grid: &TileGrid) -> Self {
+impl ViewProjection {
+    pub(crate) fn new(camera: &Camera) -> Self {
         let (w, h) = (camera.width as f32, camera.height as f32);
         let tan_fovx = 0.5 * w / camera.fx;
         let tan_fovy = 0.5 * h / camera.fy;
-        let sh_degree = input.sh_degree.min(options.max_sh_degree.unwrap_or(u32::MAX)).min(3);
         Self {
             rotation: camera.rotation,
             translation: camera.translation,
@@ -305,6 +302,23 @@ impl Projector {
             lim_x_pos: (w - camera.cx) / camera.fx + 0.3 * tan_fovx,
             lim_y_neg: camera.cy / camera.fy + 0.3 * tan_fovy,
             lim_y_pos: (h - camera.cy) / camera.fy + 0.3 * tan_fovy,
+        }
+    }
+}
+
+/// Per-camera constants of the projection.
+struct Projector {
+    view: ViewProjection,
+    near_plane: f32,
+    sh_degree: u32,
+    grid: TileGrid,
+}
+
+impl Projector {
+    fn new(camera: &Camera, options: &RenderOptions, input: &SplatInput, grid: &TileGrid) -> Self {
+        let sh_degree = input.sh_degree.min(options.max_sh_degree.unwrap_or(u32::MAX)).min(3);
+        Self {
+            view: ViewProjection::new(camera),
             near_plane: options.near_plane,
             sh_degree,
             grid: *grid,
@@ -320,7 +334,7 @@ impl Projector {
         sh: &[f32],
         view_rotation: Option<&Mat3>,
     ) -> Result<Projection, Cull> {
-        let t = self.rotation * p + self.translation;
+        let t = self.view.rotation * p + self.view.translation;
         if !(t.is_finite() && opacity.is_finite() && cov.is_finite()) {
             return Err(Cull::NonFinite);
         }
@@ -334,14 +348,14 @@ impl Projector {
 
         // EWA splatting (Zwicker et al. 2002, 3DGS Eq. 5): Σ' = J W Σ Wᵀ Jᵀ, with the mean's
         // x/z, y/z clamped before forming J so off-screen Gaussians do not blow up.
-        let txtz = (t.x / t.z).max(-self.lim_x_neg).min(self.lim_x_pos);
-        let tytz = (t.y / t.z).max(-self.lim_y_neg).min(self.lim_y_pos);
+        let txtz = (t.x / t.z).max(-self.view.lim_x_neg).min(self.view.lim_x_pos);
+        let tytz = (t.y / t.z).max(-self.view.lim_y_neg).min(self.view.lim_y_pos);
         let (tx, ty) = (txtz * t.z, tytz * t.z);
         let tz2 = t.z * t.z;
         // Rows of the 2×3 matrix J·W (the third row of J is zero).
-        let j0 = Vec3::new(self.fx / t.z, 0.0, -(self.fx * tx) / tz2);
-        let j1 = Vec3::new(0.0, self.fy / t.z, -(self.fy * ty) / tz2);
-        let wt = self.rotation.transpose();
+        let j0 = Vec3::new(self.view.fx / t.z, 0.0, -(self.view.fx * tx) / tz2);
+        let j1 = Vec3::new(0.0, self.view.fy / t.z, -(self.view.fy * ty) / tz2);
+        let wt = self.view.rotation.transpose();
         let (m0, m1) = (wt * j0, wt * j1);
         let s = cov.to_mat3();
         let (s0, s1) = (s * m0, s * m1);
@@ -372,15 +386,15 @@ impl Projector {
         }
 
         // Projected centre u = fx·x/z + cx, minus half a pixel as 3DGS `ndc2Pix` does.
-        let x = self.fx * t.x / t.z + self.cx - 0.5;
-        let y = self.fy * t.y / t.z + self.cy - 0.5;
+        let x = self.view.fx * t.x / t.z + self.view.cx - 0.5;
+        let y = self.view.fy * t.y / t.z + self.view.cy - 0.5;
         let rect = self.grid.rect(x, y, radius);
         if rect[0] == rect[2] || rect[1] == rect[3] {
             return Err(Cull::Invisible);
         }
 
         // Colour at the (optionally rotated) view direction (3DGS `computeColorFromSH`, paper Eq. 9).
-        let mut dir = (p - self.position).normalize();
+        let mut dir = (p - self.view.position).normalize();
         if let Some(r) = view_rotation {
             dir = r.transpose() * dir;
         }

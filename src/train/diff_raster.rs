@@ -28,8 +28,8 @@ use super::params::GaussianParams;
 // two cannot drift apart.
 pub use crate::render::rasterize::TILE_SIZE;
 use crate::render::rasterize::{
-    ALPHA_MAX, ALPHA_MIN, Bins, DILATION, T_MIN, TILE_PIXELS, TileGrid, bin_rects, depth_key,
-    reach, tile_lists,
+    ALPHA_MAX, ALPHA_MIN, Bins, DILATION, T_MIN, TILE_PIXELS, TileGrid, ViewProjection, bin_rects,
+    depth_key, reach, tile_lists,
 };
 use crate::render::{Camera, sh};
 use crate::scene::{Covariance, sigmoid};
@@ -126,17 +126,7 @@ pub struct Backward {
 
 /// Per-camera constants of the projection (as in the reference rasteriser).
 struct Projector {
-    rotation: Mat3,
-    translation: Vec3,
-    position: Vec3,
-    fx: f32,
-    fy: f32,
-    cx: f32,
-    cy: f32,
-    lim_x_neg: f32,
-    lim_x_pos: f32,
-    lim_y_neg: f32,
-    lim_y_pos: f32,
+    view: ViewProjection,
     near_plane: f32,
     sh_degree: u32,
     grid: TileGrid,
@@ -166,21 +156,8 @@ struct Projection {
 
 impl Projector {
     fn new(camera: &Camera, options: &RasterOptions, sh_degree: u32, grid: &TileGrid) -> Self {
-        let (w, h) = (camera.width as f32, camera.height as f32);
-        let tan_fovx = 0.5 * w / camera.fx;
-        let tan_fovy = 0.5 * h / camera.fy;
         Self {
-            rotation: camera.rotation,
-            translation: camera.translation,
-            position: camera.position(),
-            fx: camera.fx,
-            fy: camera.fy,
-            cx: camera.cx,
-            cy: camera.cy,
-            lim_x_neg: camera.cx / camera.fx + 0.3 * tan_fovx,
-            lim_x_pos: (w - camera.cx) / camera.fx + 0.3 * tan_fovx,
-            lim_y_neg: camera.cy / camera.fy + 0.3 * tan_fovy,
-            lim_y_pos: (h - camera.cy) / camera.fy + 0.3 * tan_fovy,
+            view: ViewProjection::new(camera),
             near_plane: options.near_plane,
             sh_degree: options.sh_degree.min(sh_degree).min(3),
             grid: *grid,
@@ -190,16 +167,16 @@ impl Projector {
 
     /// EWA projection of Gaussian `i` (the arithmetic of the reference rasteriser).
     fn projection(&self, p: Vec3, scale: Vec3, rotation: Mat3) -> Projection {
-        let t = self.rotation * p + self.translation;
+        let t = self.view.rotation * p + self.view.translation;
         let rx = t.x / t.z;
         let ry = t.y / t.z;
-        let txtz = rx.max(-self.lim_x_neg).min(self.lim_x_pos);
-        let tytz = ry.max(-self.lim_y_neg).min(self.lim_y_pos);
+        let txtz = rx.max(-self.view.lim_x_neg).min(self.view.lim_x_pos);
+        let tytz = ry.max(-self.view.lim_y_neg).min(self.view.lim_y_pos);
         let (tx, ty) = (txtz * t.z, tytz * t.z);
         let tz2 = t.z * t.z;
-        let j0 = Vec3::new(self.fx / t.z, 0.0, -(self.fx * tx) / tz2);
-        let j1 = Vec3::new(0.0, self.fy / t.z, -(self.fy * ty) / tz2);
-        let wt = self.rotation.transpose();
+        let j0 = Vec3::new(self.view.fx / t.z, 0.0, -(self.view.fx * tx) / tz2);
+        let j1 = Vec3::new(0.0, self.view.fy / t.z, -(self.view.fy * ty) / tz2);
+        let wt = self.view.rotation.transpose();
         let (m0, m1) = (wt * j0, wt * j1);
         let rs = rotation * Mat3::from_diagonal(scale);
         // The reference goes through the six stored numbers; so do we, for the same rounding.
@@ -226,7 +203,7 @@ impl Projector {
         let p = params.positions[i];
         let opacity = sigmoid(params.opacity_logits[i]);
         let scale = params.scale(i);
-        let t = self.rotation * p + self.translation;
+        let t = self.view.rotation * p + self.view.translation;
         if !(t.is_finite() && opacity.is_finite() && scale.is_finite()) {
             return None;
         }
@@ -253,8 +230,8 @@ impl Projector {
         {
             return None;
         }
-        let x = self.fx * t.x / t.z + self.cx - 0.5;
-        let y = self.fy * t.y / t.z + self.cy - 0.5;
+        let x = self.view.fx * t.x / t.z + self.view.cx - 0.5;
+        let y = self.view.fy * t.y / t.z + self.view.cy - 0.5;
         let rect = if self.smooth {
             [0, 0, self.grid.nx, self.grid.ny]
         } else {
@@ -263,7 +240,7 @@ impl Projector {
         if rect[0] == rect[2] || rect[1] == rect[3] {
             return None;
         }
-        let dir = (p - self.position).normalize();
+        let dir = (p - self.view.position).normalize();
         let raw = sh::eval_sh(self.sh_degree, params.sh_of(i), dir);
         if !raw.is_finite() {
             return None;
@@ -660,7 +637,7 @@ fn gaussian_backward(
     };
 
     // Colour: rgb = max(SH(d) + 0.5, 0), d = normalize(p − camera centre).
-    let v = p - proj.position;
+    let v = p - proj.view.position;
     let len = v.length();
     let dir = v / len;
     let coeffs = params.sh_of(i);
@@ -685,7 +662,7 @@ fn gaussian_backward(
 
     let pr = proj.projection(p, scale, rotation);
     let t = pr.t;
-    let (fx, fy) = (proj.fx, proj.fy);
+    let (fx, fy) = (proj.view.fx, proj.view.fy);
     let tz2 = t.z * t.z;
     let tz3 = tz2 * t.z;
     // 2D mean: x = fx·t.x/t.z + cx − ½.
@@ -710,8 +687,8 @@ fn gaussian_backward(
     let d_m0 = 2.0 * d_cxx * s0 + d_cxy * s1;
     let d_m1 = 2.0 * d_cyy * s1 + d_cxy * s0;
     // m = Wᵀ j.
-    let d_j0 = proj.rotation * d_m0;
-    let d_j1 = proj.rotation * d_m1;
+    let d_j0 = proj.view.rotation * d_m0;
+    let d_j1 = proj.view.rotation * d_m1;
     d_t.z += -d_j0.x * fx / tz2 - d_j1.y * fy / tz2;
     if pr.clamped_x {
         // j0.z = −fx·L/t.z with L fixed.
@@ -726,7 +703,7 @@ fn gaussian_backward(
         d_t.y += -d_j1.z * fy / tz2;
         d_t.z += d_j1.z * 2.0 * fy * pr.ty / tz3;
     }
-    out.position += proj.rotation.transpose() * d_t;
+    out.position += proj.view.rotation.transpose() * d_t;
 
     // dL/dΣ (symmetric), then Σ = M Mᵀ with M = R·diag(s): dL/dM = 2·dL/dΣ·M.
     let outer = |u: Vec3, w: Vec3| Mat3::from_cols(u * w.x, u * w.y, u * w.z);
