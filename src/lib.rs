@@ -7,7 +7,9 @@
 pub mod atomic_file;
 pub mod checkpoint;
 pub mod cli;
+pub mod exit;
 pub mod farm;
+pub mod math;
 pub mod physics;
 pub mod render;
 pub mod scene;

@@ -1,32 +1,8 @@
-//! Exit codes (fixed: farm adapters rely on them) and the error type that carries one.
+//! The error type that carries an exit code out of a command.
 
 use std::fmt;
 
-/// The process exit codes of `reference/checkpoints-and-farm.md`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u8)]
-pub enum Exit {
-    /// Done.
-    Done = 0,
-    /// Failed, worth retrying (I/O trouble, a missing tool).
-    Transient = 1,
-    /// Invalid job spec or command line: never retry.
-    InvalidSpec = 2,
-    /// Bad input data (unreadable PLY, camera file, dataset): never retry.
-    BadInput = 3,
-    /// The simulation went unstable: never retry as is.
-    Unstable = 4,
-    /// Interrupted by a signal after writing a checkpoint: requeue.
-    Interrupted = 75,
-    /// GPU error: retry on another host.
-    Gpu = 76,
-}
-
-impl Exit {
-    pub fn code(self) -> u8 {
-        self as u8
-    }
-}
+pub use crate::exit::{Exit, ExitClass};
 
 /// An error on its way out of the program, with the exit code it maps to.
 pub struct Failure {
@@ -53,6 +29,16 @@ impl Failure {
     pub fn quiet(mut self) -> Self {
         self.quiet = true;
         self
+    }
+}
+
+/// A library error that knows its exit class becomes a failure with that class.
+impl<E> From<E> for Failure
+where
+    E: ExitClass + std::error::Error + Send + Sync + 'static,
+{
+    fn from(error: E) -> Self {
+        Self::new(error.exit(), error)
     }
 }
 

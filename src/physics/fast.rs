@@ -45,7 +45,7 @@ use super::boundary;
 use super::grid::{BLOCK, BLOCK_NODES, GridSpec, SparseGrid, SparseIndex, bspline_weights};
 use super::material::{self, Material, Model, PlasticState};
 use super::solver::{SimParams, SimState, StepStats, rpic};
-use super::svd::{self, LANES, Mat3Lanes};
+use crate::math::svd::{self, LANES, Mat3Lanes};
 
 /// Side of a block's node window: the block plus one node before and three after (a particle
 /// drifted one cell out reaches 4b − 1 … 4b + 6).

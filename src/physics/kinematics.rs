@@ -10,7 +10,7 @@
 use glam::{Mat3, Vec3};
 use rayon::prelude::*;
 
-use super::svd::polar;
+use crate::math::svd::polar;
 use crate::scene::Covariance;
 use crate::scene::prepare::SimTransform;
 

@@ -19,7 +19,7 @@
 
 use glam::{DVec3, Mat3, Vec3};
 
-use super::svd::{Svd, svd3};
+use crate::math::svd::{Svd, svd3};
 
 /// Lower clamp on singular values before a logarithm (the official code's 0.01).
 pub const SIGMA_FLOOR: f32 = 0.01;
@@ -556,8 +556,8 @@ fn rotate_diagonal(u: &Mat3, d: Vec3) -> Mat3 {
 mod tests {
     use glam::DMat3;
 
-    use super::super::svd::svd3_f64;
     use super::*;
+    use crate::math::svd::svd3_f64;
 
     const E: f32 = 1e5;
     const NU: f32 = 0.3;
@@ -1150,7 +1150,7 @@ mod tests {
         for _ in 0..20 {
             let f_trial = (Mat3::IDENTITY + rng.mat(0.2)) * f;
             let (next, tau) = project_and_stress(&mat, f_trial, &mut state, DT);
-            let (r, _) = crate::physics::svd::polar(&f_trial);
+            let (r, _) = crate::math::svd::polar(&f_trial);
             assert!(frobenius(&(next - r)) < 1e-5, "{next:?} vs {r:?}");
             assert!((next.determinant() - 1.0).abs() < 1e-4);
             assert_eq!(tau, Mat3::ZERO);

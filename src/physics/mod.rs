@@ -13,7 +13,6 @@ pub mod material;
 pub mod setup;
 pub mod simulation;
 pub mod solver;
-pub mod svd;
 
 use glam::{Mat3, Vec3};
 

@@ -37,7 +37,7 @@ use glam::{DMat3, DVec3, Vec3};
 use rayon::prelude::*;
 
 use super::{Aabb, Covariance};
-use crate::physics::svd::svd3_f64;
+use crate::math::svd::svd3_f64;
 
 /// One of the six axis directions, numbered as in the official code: 0 +x, 1 −x, 2 +y, 3 −y, 4 +z, 5 −z.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]

@@ -4,7 +4,6 @@
 //! quaternion) so that a read-write round trip is bit-exact; the accessors apply the activations of
 //! `reference/gaussian-splatting.md`.
 
-pub mod covariance;
 pub mod fill;
 pub mod load;
 pub mod ply;
@@ -15,7 +14,7 @@ pub mod splat;
 
 use glam::{Mat3, Quat, Vec3};
 
-pub use covariance::Covariance;
+pub use crate::math::Covariance;
 
 /// Highest spherical-harmonics degree 3DGS uses.
 pub const MAX_SH_DEGREE: u32 = 3;
