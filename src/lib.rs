@@ -5,10 +5,12 @@
 //! CPU, [`video`] encodes frames through the system ffmpeg, and [`cli`] ties the stages together.
 
 pub mod atomic_file;
+pub mod backend;
 pub mod checkpoint;
 pub mod cli;
 pub mod exit;
 pub mod farm;
+pub mod job;
 pub mod math;
 pub mod physics;
 pub mod render;

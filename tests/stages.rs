@@ -154,7 +154,7 @@ fn stages_run_separately_and_render_takes_frame_ranges() {
     // Rendering before simulating is a clear, retryable error.
     let out = run(tmp.path(), &["render", s, "--frames", "0-3"]);
     assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
-    assert!(stderr(&out).contains("not available from the simulate stage"), "{}", stderr(&out));
+    assert!(stderr(&out).contains("run the simulate stage first"), "{}", stderr(&out));
     assert_eq!(run(tmp.path(), &["simulate", s]).status.code(), Some(0));
     assert_eq!(run(tmp.path(), &["render", s, "--frames", "10-23"]).status.code(), Some(0));
     let out = run(tmp.path(), &["render", s, "--frames", "0-9"]);

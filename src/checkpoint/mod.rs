@@ -13,6 +13,7 @@
 mod error;
 mod foxglove;
 mod layout;
+mod map;
 mod mcapio;
 mod payload;
 mod segment;
@@ -32,11 +33,11 @@ use mcap::records::{MessageHeader, Metadata};
 use sha2::{Digest, Sha256};
 
 pub use error::{CheckpointError, Unusable};
+pub use map::{GaussianMap, map_path, read_gaussian_map, write_gaussian_map};
 pub use segment::{SegmentReader, SegmentWriter};
 
 use crate::atomic_file::{self, partial_path};
-use crate::physics::SimState;
-use crate::physics::simulation::IncrementalState;
+use crate::physics::{IncrementalState, SimState};
 use crate::scene::Covariance;
 use mcapio::{Compression, McapIn, McapOut};
 
@@ -227,6 +228,18 @@ fn read_state(path: &Path) -> Result<SolverCheckpoint, Unusable> {
         .metadata(STATE_METADATA)?
         .ok_or_else(|| invalid(format!("it has no `{STATE_METADATA}` metadata")))?;
     let want = meta.get("sha256").cloned().unwrap_or_default();
+    let data = single_message(&mut f, channel)?;
+    let got = hex(&Sha256::digest(&data));
+    if got != want {
+        return Err(Unusable::BadChecksum(format!(
+            "SHA-256 of the state is {got}, its metadata says {want:?}"
+        )));
+    }
+    payload::decode_state(&data).map_err(invalid)
+}
+
+/// The data of the one message of `channel` in a file that must hold exactly one.
+fn single_message(f: &mut McapIn, channel: u16) -> Result<Vec<u8>, Unusable> {
     let mut chunks = f.summary.chunk_indexes.clone();
     chunks.sort_by_key(|c| c.chunk_start_offset);
     let mut messages = Vec::new();
@@ -236,14 +249,8 @@ fn read_state(path: &Path) -> Result<SolverCheckpoint, Unusable> {
         messages.extend(f.chunk_messages(c, |h| h.channel_id == channel)?);
     }
     let [(_, data)] = <[_; 1]>::try_from(messages)
-        .map_err(|m| invalid(format!("it holds {} state messages, not one", m.len())))?;
-    let got = hex(&Sha256::digest(&data));
-    if got != want {
-        return Err(Unusable::BadChecksum(format!(
-            "SHA-256 of the state is {got}, its metadata says {want:?}"
-        )));
-    }
-    payload::decode_state(&data).map_err(invalid)
+        .map_err(|m| Unusable::Invalid(format!("it holds {} messages, not one", m.len())))?;
+    Ok(data)
 }
 
 /// What a file in a run's folder is.

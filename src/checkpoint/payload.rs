@@ -5,15 +5,14 @@ use glam::{Mat3, Quat, Vec3};
 
 use super::layout::{self, DType, Field, Payload};
 use super::{FrameState, SolverCheckpoint};
-use crate::physics::simulation::IncrementalState;
-use crate::physics::{Particles, PlasticState, SimState};
+use crate::physics::{IncrementalState, Particles, PlasticState, SimState};
 use crate::scene::Covariance;
 
 pub const FRAME_KIND: &str = "frame";
 pub const STATE_KIND: &str = "state";
 
 /// (name, type, components, element count) of each array, for the schema text and the docs.
-type ArrayDoc = (&'static str, DType, u32, &'static str);
+pub(super) type ArrayDoc = (&'static str, DType, u32, &'static str);
 
 const FRAME_ARRAYS: [ArrayDoc; 6] = [
     ("frame", DType::U32, 1, "1"),
@@ -43,7 +42,7 @@ const STATE_ARRAYS: [ArrayDoc; 16] = [
     ("incremental_rotations", DType::F32, 9, "ids (only with incremental kinematics)"),
 ];
 
-fn schema_json(kind: &str, arrays: &[ArrayDoc]) -> Vec<u8> {
+pub(super) fn schema_json(kind: &str, arrays: &[ArrayDoc]) -> Vec<u8> {
     let arrays: Vec<serde_json::Value> = arrays
         .iter()
         .map(|(name, dtype, components, elements)| {

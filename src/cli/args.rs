@@ -30,7 +30,8 @@ pub struct GlobalArgs {
     /// runners.
     #[arg(long, global = true, value_enum, default_value_t = ProgressMode::Auto)]
     pub progress: ProgressMode,
-    /// Worker threads for rendering (default: one per core). Output does not depend on it.
+    /// Size of the thread pool that simulates, renders, trains and evaluates (default: one
+    /// thread per core). Outputs do not depend on it.
     #[arg(long, global = true, value_name = "N")]
     pub threads: Option<usize>,
 }
@@ -172,6 +173,26 @@ pub struct RunArgs {
     /// Start over: ignore checkpoints and frames left by an earlier run.
     #[arg(long)]
     pub fresh: bool,
+    /// Where to simulate and render, overriding the spec's `simulation.backend` and
+    /// `render.backend`. The choice is not part of the job's identity: outputs from the same
+    /// inputs are reused whichever backend made them.
+    #[arg(long, value_enum, value_name = "BACKEND")]
+    pub backend: Option<BackendArg>,
+}
+
+/// The backends a stage can run on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum BackendArg {
+    /// The CPU solver and rasteriser.
+    Cpu,
+}
+
+impl From<BackendArg> for crate::spec::Backend {
+    fn from(b: BackendArg) -> Self {
+        match b {
+            BackendArg::Cpu => crate::spec::Backend::Cpu,
+        }
+    }
 }
 
 #[derive(Debug, Args)]

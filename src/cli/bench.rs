@@ -4,14 +4,13 @@ use std::time::Instant;
 
 use super::args::{BenchRenderArgs, BenchSimArgs};
 use super::exit::{Exit, Failure, WithExit};
-use super::job::fitting_radius;
 use super::render_scene::parse_axis;
+use crate::job::inputs::fitting_radius;
 use crate::physics::fast::falling_cube;
 use crate::physics::solver::{Workspace, step};
 use crate::physics::{Particles, PlasticState};
 use crate::render::camera_path::{Orbit, OrbitBasis};
-use crate::render::rasterize::rasterize_with_stats;
-use crate::render::{RenderOptions, SceneSplats};
+use crate::render::{CpuRenderer, RenderOptions, Renderer, SceneSplats};
 use crate::scene::{load, procedural, repair};
 
 pub fn bench_render(args: &BenchRenderArgs) -> Result<(), Failure> {
@@ -56,12 +55,13 @@ pub fn bench_render(args: &BenchRenderArgs) -> Result<(), Failure> {
         basis: OrbitBasis::Axis,
     };
     let options = RenderOptions::default();
-    let _ = rasterize_with_stats(&input, &orbit.camera_at(0), &options);
+    let mut renderer = CpuRenderer;
+    renderer.render(&input, &orbit.camera_at(0), &options)?;
     let mut times = Vec::new();
     let mut pairs = 0;
     for k in 0..args.repeats {
         let start = Instant::now();
-        let (_, stats) = rasterize_with_stats(&input, &orbit.camera_at(k), &options);
+        let (_, stats) = renderer.render(&input, &orbit.camera_at(k), &options)?;
         times.push(start.elapsed().as_secs_f64());
         pairs = pairs.max(stats.tile_gaussian_pairs);
     }
@@ -70,7 +70,7 @@ pub fn bench_render(args: &BenchRenderArgs) -> Result<(), Failure> {
     println!("scene      {source}");
     println!("gaussians  {} (SH degree {})", scene.len(), scene.sh_degree);
     println!("image      {}x{}", args.width, args.height);
-    println!("threads    {}", rayon::current_num_threads());
+    println!("backend    {} ({})", renderer.info().backend, renderer.info().device);
     println!("load       {load_secs:.3} s");
     println!(
         "frame      median {median:.3} s  min {:.3} s  max {:.3} s  ({} frames)",

@@ -6,7 +6,7 @@ use clap::Args;
 
 use super::exit::{Exit, Failure, WithExit};
 use crate::atomic_file;
-use crate::render::Image;
+use crate::render::{CpuRenderer, Image};
 use crate::scene::{load, repair};
 use crate::train::dataset::{Background, load_split};
 use crate::train::metrics::{Evaluation, evaluate_each};
@@ -53,7 +53,7 @@ pub fn eval(args: &EvalArgs) -> Result<(), Failure> {
     }
     let start = std::time::Instant::now();
     let mut write_error = None;
-    let evaluation = evaluate_each(&scene, &dataset, |view, rendered, score| {
+    let evaluation = evaluate_each(&mut CpuRenderer, &scene, &dataset, |view, rendered, score| {
         if !args.json {
             println!("{}  PSNR {}  SSIM {:.4}", score.name, format_psnr(score.psnr), score.ssim);
         }
@@ -66,7 +66,7 @@ pub fn eval(args: &EvalArgs) -> Result<(), Failure> {
                 write_error = Some(anyhow::anyhow!("cannot write `{}`: {e}", path.display()));
             }
         }
-    });
+    })?;
     if let Some(e) = write_error {
         return Err(Failure::transient(e));
     }

@@ -9,9 +9,9 @@ use anyhow::anyhow;
 use clap::{Args, Subcommand};
 
 use super::exit::{Exit, Failure, WithExit};
-use super::job;
-use super::output::write_file;
 use crate::farm::export::{self, ExportFile, OpenJdOptions, Plan, SlurmOptions};
+use crate::job;
+use crate::job::output::write_file;
 
 #[derive(Debug, Subcommand)]
 pub enum ExportCommand {

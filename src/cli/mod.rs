@@ -3,21 +3,16 @@
 
 pub mod args;
 pub mod bench;
-pub mod encode;
 pub mod eval;
 pub mod exit;
 pub mod export;
 pub mod farm;
 pub mod import;
-pub mod job;
 pub mod logging;
-pub mod output;
 pub mod progress;
-pub mod render;
 pub mod render_scene;
 pub mod run;
 pub mod signals;
-pub mod simulate;
 pub mod train;
 pub mod validate;
 
@@ -99,7 +94,13 @@ fn report(f: Failure) -> ExitCode {
 
 /// Prints an error on stderr, one `error:` line per problem of a spec.
 pub fn print_error(error: &anyhow::Error) {
-    match error.downcast_ref::<crate::spec::SpecErrors>() {
+    let spec_errors = error.downcast_ref::<crate::spec::SpecErrors>().or_else(|| {
+        match error.downcast_ref::<crate::job::JobError>() {
+            Some(crate::job::JobError::Spec(errors)) => Some(errors),
+            _ => None,
+        }
+    });
+    match spec_errors {
         Some(errors) => errors.0.iter().for_each(|e| eprintln!("error: {e}")),
         None => eprintln!("error: {}", error_text(error)),
     }

@@ -109,3 +109,41 @@ impl Drop for Progress {
         }
     }
 }
+
+/// The job layer's progress sink: one [`Progress`] per stage, in the chosen mode.
+pub struct Reporter {
+    mode: ProgressMode,
+    stage: Option<Progress>,
+}
+
+impl Reporter {
+    pub fn new(mode: ProgressMode) -> Self {
+        Self { mode, stage: None }
+    }
+}
+
+impl crate::job::Progress for Reporter {
+    fn begin(&mut self, stage: &'static str, total: u64, done: u64) {
+        // The previous stage's bar goes first, so two never share the screen.
+        self.stage = None;
+        let mut p = Progress::new(self.mode, stage, total);
+        p.set(done);
+        self.stage = Some(p);
+    }
+
+    fn set(&mut self, done: u64) {
+        if let Some(p) = &mut self.stage {
+            p.set(done);
+        }
+    }
+
+    fn message(&mut self, text: String) {
+        if let Some(p) = &mut self.stage {
+            p.set_message(text);
+        }
+    }
+
+    fn end(&mut self) {
+        self.stage = None;
+    }
+}

@@ -4,10 +4,10 @@ use glam::Vec3;
 
 use super::args::RenderSceneArgs;
 use super::exit::{Exit, Failure, WithExit};
-use super::job::fitting_radius;
 use crate::atomic_file;
+use crate::job::inputs::fitting_radius;
 use crate::render::camera_path::{CameraPath, Orbit, OrbitBasis};
-use crate::render::{RenderOptions, SceneSplats, rasterize};
+use crate::render::{CpuRenderer, RenderOptions, Renderer, SceneSplats};
 use crate::scene::{load, procedural, repair};
 
 pub fn render_scene(args: &RenderSceneArgs) -> Result<(), Failure> {
@@ -61,7 +61,7 @@ pub fn render_scene(args: &RenderSceneArgs) -> Result<(), Failure> {
     let options =
         RenderOptions { background: Vec3::from(args.background), ..RenderOptions::default() };
     let start = std::time::Instant::now();
-    let image = rasterize(&input, &camera, &options);
+    let (image, _) = CpuRenderer.render(&input, &camera, &options)?;
     tracing::info!(
         "rendered {} Gaussians at {}×{} in {:.3} s",
         scene.len(),

@@ -28,4 +28,9 @@ impl StopRequest {
     pub fn requested(&self) -> bool {
         self.0.load(Ordering::Relaxed)
     }
+
+    /// The flag the job layer polls at frame ends.
+    pub fn flag(&self) -> &AtomicBool {
+        &self.0
+    }
 }

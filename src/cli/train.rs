@@ -13,7 +13,7 @@ use super::args::{GlobalArgs, ProgressMode};
 use super::exit::{Exit, Failure, WithExit};
 use super::logging;
 use crate::atomic_file;
-use crate::render::Camera;
+use crate::render::{Camera, CpuRenderer};
 use crate::scene::{load, repair};
 use crate::train::dataset::{self, Background, load_split};
 use crate::train::metrics;
@@ -155,7 +155,7 @@ pub fn train(args: &TrainArgs, global: &GlobalArgs) -> Result<(), Failure> {
     );
     println!("Gaussians {}  p99 max S / min S {:.3}", scene.len(), p99);
     if let Some(eval_set) = eval_set {
-        let e = metrics::evaluate(&scene, &eval_set);
+        let e = metrics::evaluate(&mut CpuRenderer, &scene, &eval_set)?;
         println!(
             "{}: mean PSNR {:.2} SSIM {:.4} over {} views",
             e.split,

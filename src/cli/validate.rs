@@ -2,39 +2,32 @@
 
 use std::io::Write;
 
+use std::path::Path;
+
 use super::args::ValidateArgs;
 use super::exit::{Exit, Failure};
-use super::job;
-use crate::{physics, spec};
+use crate::job::setup::{self, SimulationSetup};
+use crate::job::{JobError, JobInputs};
+use crate::spec;
 
 /// Validates each spec and its input files; prints `ok` lines on stdout, problems on stderr. The exit
 /// code is that of the first failure.
 pub fn validate(args: &ValidateArgs) -> Result<(), Failure> {
     let mut first_failure: Option<Failure> = None;
     for path in &args.jobs {
-        let result = job::load_spec(path).and_then(|spec| job::prepare(path, spec));
-        // A physics job is also set up (preparation, filling, CFL check) without running it.
-        let result = result.and_then(|job| {
-            let sim = match job.spec.material {
-                Some(_) => {
-                    Some(physics::setup::build(&job.spec, &job.scene).map_err(Failure::spec)?)
-                }
-                None => None,
-            };
-            Ok((job, sim))
-        });
-        match result {
-            Ok((job, sim)) => {
+        match check(path) {
+            Ok((inputs, setup)) => {
                 let mut out = std::io::stdout().lock();
                 let _ = writeln!(
                     out,
                     "ok {}: {} Gaussians, {} frames, spec hash {}",
                     path.display(),
-                    job.scene.len(),
-                    job.spec.output.frames,
-                    &job.spec_hash[..16]
+                    inputs.scene.len(),
+                    inputs.spec.output.frames,
+                    &inputs.spec_hash[..16]
                 );
-                if let Some(sim) = sim {
+                if let Some(setup) = setup {
+                    let sim = &setup.simulation;
                     let _ = writeln!(
                         out,
                         "   simulates {} particles on a {}³ grid, {} substeps of {:.3e} s per frame",
@@ -44,15 +37,16 @@ pub fn validate(args: &ValidateArgs) -> Result<(), Failure> {
                         sim.clock.substep_dt
                     );
                 }
-                if !job.repair.is_clean() {
-                    let _ = writeln!(out, "   note: {}", job.repair);
+                if !inputs.repair.is_clean() {
+                    let _ = writeln!(out, "   note: {}", inputs.repair);
                 }
                 if args.resolved {
-                    let text = toml::to_string(&job.spec).unwrap_or_default();
-                    let _ = writeln!(out, "# spec hash {}\n{text}", job.spec_hash);
+                    let text = toml::to_string(&inputs.spec).unwrap_or_default();
+                    let _ = writeln!(out, "# spec hash {}\n{text}", inputs.spec_hash);
                 }
             }
-            Err(f) => {
+            Err(e) => {
+                let f = Failure::from(e);
                 super::print_error(&f.error);
                 first_failure.get_or_insert(f);
             }
@@ -62,6 +56,18 @@ pub fn validate(args: &ValidateArgs) -> Result<(), Failure> {
         Some(f) => Err(Failure::new(f.exit, anyhow::anyhow!("validation failed")).quiet()),
         None => Ok(()),
     }
+}
+
+/// Loads a spec and its inputs; a physics job is also set up (preparation, filling, CFL check)
+/// without running it, and the camera path is made.
+fn check(path: &Path) -> Result<(JobInputs, Option<SimulationSetup>), JobError> {
+    let inputs = JobInputs::load(path)?;
+    let setup = match &inputs.physics {
+        Some(physics) => Some(setup::build(&inputs.spec.scene, physics, &inputs.scene)?),
+        None => None,
+    };
+    inputs.camera_path(setup.as_ref().map(|s| &s.map.transform))?;
+    Ok((inputs, setup))
 }
 
 /// Prints the JSON Schema of the job spec.

@@ -10,37 +10,15 @@ use serde::{Deserialize, Serialize};
 /// Version of the `job.json` and `lease.json` layouts.
 pub const RECORD_FORMAT: u32 = 1;
 
-/// A stage of a job, run as `physsplat <stage> SPEC --out OUT`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Stage {
-    Simulate,
-    Render,
-    Encode,
-}
+pub use crate::job::Stage;
 
 impl Stage {
-    /// The subcommand that runs the stage.
-    pub fn command(self) -> &'static str {
-        match self {
-            Stage::Simulate => "simulate",
-            Stage::Render => "render",
-            Stage::Encode => "encode",
-        }
-    }
-
     /// Which kind of worker slot the stage occupies.
     pub fn slot(self) -> Slot {
         match self {
             Stage::Simulate => Slot::Sim,
             Stage::Render | Stage::Encode => Slot::Render,
         }
-    }
-}
-
-impl fmt::Display for Stage {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.command())
     }
 }
 

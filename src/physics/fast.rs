@@ -1555,50 +1555,47 @@ mod tests {
 
     /// The resume cube as a simulation of frames of 23 substeps, so that frame ends fall at
     /// every stage between lazy sorts.
-    fn cube_simulation() -> crate::physics::setup::Simulation {
+    fn cube_simulation() -> crate::physics::Simulation {
         use crate::physics::clock::{CflBound, Clock};
         let (state, params) = resume_cube();
         let dt = params.dt;
         let n = state.particles.len();
-        crate::physics::setup::Simulation {
+        crate::physics::Simulation {
             state,
             clock: Clock { substep_dt: dt, substeps_per_frame: 23, frame_dt: 23.0 * dt as f64 },
             cfl: CflBound { dx: params.grid.dx, wave_speed: 11.6, max_speed: 3.0, cfl: 0.4 },
             params,
-            kinematics: crate::spec::physics::Kinematics::TotalF,
-            transform: crate::scene::prepare::SimTransform::IDENTITY,
+            kinematics: crate::physics::Kinematics::TotalF,
             rest_covariances: vec![Default::default(); n],
-            source_gaussian: (0..n).collect(),
-            gaussian_particles: n,
-            render_filled: false,
-            static_gaussians: vec![],
-            dropped: 0,
         }
     }
 
     #[test]
     fn resuming_at_any_frame_of_advance_frame_is_bit_identical() {
+        use crate::physics::{CpuSimulation, SimulationBackend};
         const FRAMES: u32 = 13;
-        let mut sim = cube_simulation();
-        let mut work = Workspace::new(&sim.params);
+        let mut sim = CpuSimulation::new(cube_simulation());
         // After frame k, what a checkpoint of frame k holds.
         let mut saved = Vec::new();
         for frame in 1..=FRAMES {
-            sim.advance_frame(frame, &mut work, None).unwrap();
-            saved.push(sim.state.clone());
+            sim.advance_frame(frame).unwrap();
+            saved.push(sim.checkpoint_state().unwrap().0);
         }
-        assert_eq!(sim.state.substep, 13 * 23);
+        assert_eq!(sim.substep(), 13 * 23);
         for (k, state) in saved.into_iter().enumerate().take(FRAMES as usize - 1) {
             let done = k as u32 + 1;
-            let mut resumed = cube_simulation();
-            resumed.state = state;
+            let mut resumed = CpuSimulation::new(cube_simulation());
+            resumed.load_state(state, None).unwrap();
             pool(1 + k % 2).install(|| {
-                let mut fresh = Workspace::new(&resumed.params);
                 for frame in done + 1..=FRAMES {
-                    resumed.advance_frame(frame, &mut fresh, None).unwrap();
+                    resumed.advance_frame(frame).unwrap();
                 }
             });
-            assert_same_bits(&sim.state, &resumed.state, &format!("resumed after frame {done}"));
+            assert_same_bits(
+                &sim.simulation().state,
+                &resumed.simulation().state,
+                &format!("resumed after frame {done}"),
+            );
         }
     }
 

@@ -1,23 +1,29 @@
 //! The Material Point Method over Gaussians (paper Sec. 3.2–3.6): particles, grid, materials,
 //! boundary conditions and the explicit MLS-MPM substep.
 //!
-//! Pure: no files, no processes, no global state. Everything a substep needs is passed to it:
-//! `solver::step(&mut SimState, &SimParams, &mut Workspace)`.
+//! Pure: no files, no processes, no global state, and no knowledge of job specs or rendering.
+//! Everything a substep needs is passed to it: `fast::step(&mut SimState, &SimParams, &mut
+//! Workspace)`. A whole simulation runs a frame at a time behind the [`SimulationBackend`] trait,
+//! whose CPU implementation is [`CpuSimulation`].
 
+pub mod backend;
 pub mod boundary;
 pub mod clock;
+pub mod cpu;
 pub mod fast;
 pub mod grid;
 pub mod kinematics;
 pub mod material;
-pub mod setup;
 pub mod simulation;
 pub mod solver;
 
 use glam::{Mat3, Vec3};
 
+pub use backend::{BackendError, BackendInfo, DeformedGaussians, FrameError, SimulationBackend};
+pub use cpu::CpuSimulation;
 pub use grid::{Grid, GridSpec};
 pub use material::{Material, Model, PlasticState};
+pub use simulation::{FrameStats, IncrementalState, Kinematics, Simulation, Unstable};
 pub use solver::{SimParams, SimState, StepStats, Workspace};
 
 /// Particle state as a structure of arrays; index p is the same particle in every array.

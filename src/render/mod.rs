@@ -6,10 +6,14 @@
 pub mod camera;
 pub mod camera_files;
 pub mod camera_path;
+pub mod frame_splats;
 pub mod image;
 pub mod rasterize;
+pub mod renderer;
 pub mod sh;
 
 pub use camera::Camera;
+pub use frame_splats::FrameSplats;
 pub use image::Image;
 pub use rasterize::{RenderOptions, SceneSplats, SplatInput, rasterize};
+pub use renderer::{CpuRenderer, Renderer};

@@ -2,12 +2,18 @@
 
 use sha2::{Digest, Sha256};
 
-use super::JobSpec;
+use super::{Backend, JobSpec};
 
 /// SHA-256 (hex) of the resolved spec's canonical JSON: field order is the struct's, defaults are
-/// filled in, so comments, formatting, key order and spelled-out defaults do not change it.
+/// filled in, so comments, formatting, key order and spelled-out defaults do not change it. The
+/// backends are left out (set to the default before hashing): where a job runs is not what it is.
 pub fn content_hash(spec: &JobSpec) -> String {
-    let canonical = serde_json::to_vec(spec).unwrap_or_default();
+    let mut spec = spec.clone();
+    spec.render.backend = Backend::default();
+    if let Some(sim) = spec.simulation.as_mut() {
+        sim.backend = Backend::default();
+    }
+    let canonical = serde_json::to_vec(&spec).unwrap_or_default();
     hex(&Sha256::digest(&canonical))
 }
 

@@ -11,6 +11,7 @@ pub mod hash;
 pub mod load;
 pub mod physics;
 pub mod resolve;
+pub mod resolved;
 pub mod validate;
 
 use std::path::PathBuf;
@@ -306,10 +307,30 @@ pub struct NerfstudioSpec {
     pub path: PathBuf,
 }
 
+/// Where a stage computes. Not part of the spec hash: a job's identity is its physics and
+/// images, not the device that made them (`--backend` overrides the spec's choice).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Backend {
+    /// The CPU solver and rasteriser (multi-threaded, deterministic for any thread count).
+    #[default]
+    Cpu,
+}
+
+impl Backend {
+    pub fn name(self) -> &'static str {
+        match self {
+            Backend::Cpu => "cpu",
+        }
+    }
+}
+
 /// `[render]`: how Gaussians are splatted.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct RenderSection {
+    /// Where frames are rendered: `cpu` (default).
+    pub backend: Backend,
     /// Background colour, linear RGB in [0, 1].
     pub background: [f32; 3],
     /// Highest SH degree evaluated (default: the scene's).
@@ -321,7 +342,12 @@ pub struct RenderSection {
 
 impl Default for RenderSection {
     fn default() -> Self {
-        Self { background: [0.0, 0.0, 0.0], sh_degree: None, near_plane: 0.2 }
+        Self {
+            backend: Backend::Cpu,
+            background: [0.0, 0.0, 0.0],
+            sh_degree: None,
+            near_plane: 0.2,
+        }
     }
 }
 

@@ -276,6 +276,8 @@ pub enum Kinematics {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct SimulationSection {
+    /// Where the simulation runs: `cpu` (default).
+    pub backend: super::Backend,
     /// Grid nodes per axis (PhysGaussian's `n_grid`).
     #[serde(alias = "n_grid")]
     pub grid_resolution: u32,
@@ -311,6 +313,7 @@ pub struct SimulationSection {
 impl Default for SimulationSection {
     fn default() -> Self {
         Self {
+            backend: super::Backend::Cpu,
             grid_resolution: 64,
             domain_size: 2.0,
             substep_dt: TimeStep::Auto,

@@ -2,8 +2,12 @@
 //! frame time from the frame rate), so the resolved spec states every value the job uses.
 
 use super::JobSpec;
-use super::physics::{BoundaryKind, MaterialModel, MaterialSpec, SpaceFrame, SurfaceKind};
-use crate::physics::material::Model;
+use super::physics::{
+    BoundaryKind, BoundarySpec, MaterialModel, MaterialSpec, SpaceFrame, SurfaceKind,
+};
+use super::resolved::{self, Physics, Region, RegionShape};
+use crate::physics::boundary::Surface;
+use crate::physics::material::{Material, Model};
 
 /// Young's modulus of a material that sets none (a soft jelly), Pa.
 pub const DEFAULT_YOUNGS_MODULUS: f32 = 1e5;
@@ -116,6 +120,159 @@ pub fn resolve(spec: &mut JobSpec) {
         if accepts("velocity") && b.kind != BoundaryKind::Translate {
             b.velocity.get_or_insert([0.0; 3]);
         }
+    }
+}
+
+/// The physics of a spec that [`resolve`] has filled in, as types without optional values;
+/// `None` when the spec has no `[material]` (nothing to simulate).
+pub fn physics(spec: &JobSpec) -> Option<Physics> {
+    let material = spec.material.as_ref()?;
+    let sim = spec.simulation.clone().unwrap_or_default();
+    let mut materials = vec![material_of(material)];
+    materials.extend(material.region.iter().map(material_of));
+    let regions = material
+        .region
+        .iter()
+        .map(|r| Region {
+            frame: r.frame.unwrap_or_default(),
+            center: r.center.unwrap_or_default(),
+            shape: match (r.half_size, r.radius) {
+                (Some(half_size), _) => RegionShape::Box { half_size },
+                (None, radius) => RegionShape::Sphere { radius: radius.unwrap_or(0.0) },
+            },
+        })
+        .collect();
+    let simulation = resolved::Simulation {
+        backend: sim.backend,
+        grid_resolution: sim.grid_resolution,
+        domain_size: sim.domain_size,
+        substep_dt: sim.substep_dt,
+        frame_dt: sim.frame_dt.unwrap_or(1.0 / spec.output.fps),
+        gravity: sim.gravity,
+        grid_velocity_damping: sim.grid_velocity_damping,
+        rpic_damping: sim.rpic_damping,
+        kinematics: sim.kinematics,
+        cfl: sim.cfl,
+        walls: sim.walls,
+        checkpoint_every: sim.checkpoint_every,
+        keep_checkpoints: sim.keep_checkpoints,
+    };
+    Some(Physics {
+        materials,
+        regions,
+        simulation,
+        boundaries: spec.boundary.iter().map(boundary_of).collect(),
+        fill: spec.scene.fill.clone(),
+    })
+}
+
+/// The physics material of a resolved `[material]` section or region.
+fn material_of(m: &MaterialSpec) -> Material {
+    let value = |v: Option<f32>, d: f32| v.unwrap_or(d);
+    let model = match model_defaults(m.model.unwrap_or(MaterialModel::Elastic)) {
+        Model::VonMises { yield_stress, hardening } => Model::VonMises {
+            yield_stress: value(m.yield_stress, yield_stress),
+            hardening: value(m.hardening, hardening),
+        },
+        Model::DruckerPrager { friction_angle_deg, cohesion } => Model::DruckerPrager {
+            friction_angle_deg: value(m.friction_angle_deg, friction_angle_deg),
+            cohesion: value(m.cohesion, cohesion),
+        },
+        Model::HerschelBulkley { yield_stress, viscosity, flow_index } => Model::HerschelBulkley {
+            yield_stress: value(m.yield_stress, yield_stress),
+            viscosity: value(m.viscosity, viscosity),
+            flow_index: value(m.flow_index, flow_index),
+        },
+        Model::Snow { critical_compression, critical_stretch, hardening } => Model::Snow {
+            critical_compression: value(m.critical_compression, critical_compression),
+            critical_stretch: value(m.critical_stretch, critical_stretch),
+            hardening: value(m.hardening, hardening),
+        },
+        Model::Plasticine { yield_stress, softening } => Model::Plasticine {
+            yield_stress: value(m.yield_stress, yield_stress),
+            softening: value(m.softening, softening),
+        },
+        Model::Fluid { bulk_modulus, gamma } => Model::Fluid {
+            bulk_modulus: value(m.bulk_modulus, bulk_modulus),
+            gamma: value(m.gamma, gamma),
+        },
+        elastic => elastic,
+    };
+    Material::new(
+        model,
+        value(m.youngs_modulus, DEFAULT_YOUNGS_MODULUS),
+        value(m.poisson_ratio, DEFAULT_POISSON_RATIO),
+        value(m.density, DEFAULT_DENSITY),
+    )
+}
+
+/// A `[[boundary]]` entry as its kind's values. `validate` has checked that every key the kind
+/// requires is present, and [`resolve`] filled the optional ones, so the fallbacks below only
+/// name the values of an absent key.
+fn boundary_of(b: &BoundarySpec) -> resolved::Boundary {
+    use resolved::BoundaryKind as K;
+    let v3 = |v: Option<[f32; 3]>| v.unwrap_or_default();
+    let num = |v: Option<f32>| v.unwrap_or(0.0);
+    let up = |v: Option<[f32; 3]>| v.unwrap_or([0.0, 0.0, 1.0]);
+    let surface = match b.surface.unwrap_or_default() {
+        SurfaceKind::Sticky => Surface::Sticky,
+        SurfaceKind::Slip => Surface::Slip,
+        SurfaceKind::Separate => Surface::Separate,
+        SurfaceKind::Friction => Surface::Friction(num(b.friction)),
+    };
+    let kind = match b.kind {
+        BoundaryKind::Walls => {
+            K::Walls { thickness: b.thickness.unwrap_or(DEFAULT_WALL_THICKNESS), surface }
+        }
+        BoundaryKind::Surface => K::Surface {
+            center: v3(b.center),
+            normal: up(b.normal),
+            surface,
+            velocity: v3(b.velocity),
+        },
+        BoundaryKind::Sphere => K::Sphere {
+            center: v3(b.center),
+            radius: num(b.radius),
+            surface,
+            velocity: v3(b.velocity),
+        },
+        BoundaryKind::Cuboid => K::Cuboid {
+            center: v3(b.center),
+            half_size: v3(b.half_size),
+            velocity: v3(b.velocity),
+            reset: b.reset == Some(true),
+        },
+        BoundaryKind::Impulse => K::Impulse {
+            center: v3(b.center),
+            half_size: v3(b.half_size),
+            force: v3(b.force),
+            substeps: b.substeps.unwrap_or(1),
+        },
+        BoundaryKind::Translate => K::Translate {
+            center: v3(b.center),
+            half_size: v3(b.half_size),
+            velocity: v3(b.velocity),
+        },
+        BoundaryKind::Rotate => K::Rotate {
+            center: v3(b.center),
+            normal: up(b.normal),
+            radius: num(b.radius),
+            half_height: num(b.half_height),
+            angular_speed: num(b.angular_speed),
+            translation_speed: num(b.translation_speed),
+        },
+        BoundaryKind::Release => K::Release {
+            normal: up(b.normal),
+            start_position: num(b.start_position),
+            end_position: num(b.end_position),
+            layers: b.layers.unwrap_or(1),
+        },
+    };
+    resolved::Boundary {
+        frame: b.frame,
+        start_time: b.start_time,
+        end_time: b.end_time.unwrap_or(f32::INFINITY),
+        kind,
     }
 }
 

@@ -19,7 +19,8 @@ use glam::Vec3;
 use rayon::prelude::*;
 
 use super::dataset::{Background, Dataset, View};
-use crate::render::{Camera, RenderOptions, SceneSplats, rasterize};
+use crate::render::renderer::BackendError;
+use crate::render::{Camera, RenderOptions, Renderer, SceneSplats};
 use crate::scene::GaussianScene;
 
 /// Side of the SSIM window (3DGS `window_size`).
@@ -279,35 +280,55 @@ pub struct Evaluation {
     pub mean_ssim: f32,
 }
 
-/// Renders `scene` from `camera` on `background` with the reference rasteriser: `width · height ·
-/// 3` values clamped to [0, 1], as 3DGS clamps a render before scoring it.
-pub fn render_rgb(scene: &GaussianScene, camera: &Camera, background: Background) -> Vec<f32> {
-    render_prepared(&SceneSplats::new(scene), camera, background)
+/// Renders `scene` from `camera` on `background` with `renderer`: `width · height · 3` values
+/// clamped to [0, 1], as 3DGS clamps a render before scoring it.
+pub fn render_rgb(
+    renderer: &mut dyn Renderer,
+    scene: &GaussianScene,
+    camera: &Camera,
+    background: Background,
+) -> Result<Vec<f32>, BackendError> {
+    render_prepared(renderer, &SceneSplats::new(scene), camera, background)
 }
 
-fn render_prepared(splats: &SceneSplats, camera: &Camera, background: Background) -> Vec<f32> {
+fn render_prepared(
+    renderer: &mut dyn Renderer,
+    splats: &SceneSplats,
+    camera: &Camera,
+    background: Background,
+) -> Result<Vec<f32>, BackendError> {
     let options =
         RenderOptions { background: Vec3::from(background.rgb()), ..RenderOptions::default() };
-    let image = rasterize(&splats.input(), camera, &options);
-    image.rgba.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).map(|v| v.clamp(0.0, 1.0)).collect()
+    let (image, _) = renderer.render(&splats.input(), camera, &options)?;
+    Ok(image
+        .rgba
+        .chunks_exact(4)
+        .flat_map(|p| [p[0], p[1], p[2]])
+        .map(|v| v.clamp(0.0, 1.0))
+        .collect())
 }
 
 /// Renders every view of `dataset` on its background and scores it against the ground truth.
-pub fn evaluate(scene: &GaussianScene, dataset: &Dataset) -> Evaluation {
-    evaluate_each(scene, dataset, |_, _, _| {})
+pub fn evaluate(
+    renderer: &mut dyn Renderer,
+    scene: &GaussianScene,
+    dataset: &Dataset,
+) -> Result<Evaluation, BackendError> {
+    evaluate_each(renderer, scene, dataset, |_, _, _| {})
 }
 
 /// [`evaluate`], calling `visit(view, rendered_rgb, score)` after each view (to report progress or
 /// keep the renders).
 pub fn evaluate_each(
+    renderer: &mut dyn Renderer,
     scene: &GaussianScene,
     dataset: &Dataset,
     mut visit: impl FnMut(&View, &[f32], &ImageScore),
-) -> Evaluation {
+) -> Result<Evaluation, BackendError> {
     let splats = SceneSplats::new(scene);
     let mut images = Vec::with_capacity(dataset.views.len());
     for view in &dataset.views {
-        let rendered = render_prepared(&splats, &view.camera, dataset.background);
+        let rendered = render_prepared(renderer, &splats, &view.camera, dataset.background)?;
         let (w, h) = (view.camera.width, view.camera.height);
         let score = ImageScore {
             name: view.name.clone(),
@@ -324,13 +345,13 @@ pub fn evaluate_each(
         (images.iter().map(|s| f(s) as f64).sum::<f64>() / images.len() as f64) as f32
     };
     let (mean_psnr, mean_ssim) = (mean(|s| s.psnr), mean(|s| s.ssim));
-    Evaluation {
+    Ok(Evaluation {
         split: dataset.split.clone(),
         background: dataset.background,
         images,
         mean_psnr,
         mean_ssim,
-    }
+    })
 }
 
 #[cfg(test)]

@@ -1,48 +1,43 @@
-//! From a validated, resolved job spec and a loaded scene to a ready simulation: preparation (rotate,
-//! select, normalise), internal filling, particles with their volumes and materials, boundary
-//! conditions in simulation space, and a clock that respects the CFL bound.
+//! From a validated, resolved job spec and a loaded scene to a ready simulation: preparation
+//! (rotate, select, normalise), internal filling, particles with their volumes and materials,
+//! boundary conditions in simulation space, a clock that respects the CFL bound, and the map
+//! from particles back to the scene's Gaussians that the render stage reads.
 //!
-//! Pure: the caller has read every file.
+//! Pure: the caller has read every file. This is where spec vocabulary becomes physics types;
+//! physics itself knows nothing of specs.
 
 use glam::{Mat3, Vec3};
 
-use super::boundary::{self, GridBoundary, ParticleBoundary, Surface};
-use super::clock::{self, CflBound, Clock, ClockError};
-use super::grid::GridSpec;
-use super::material::{Material, Model};
-use super::solver::{SimParams, SimState};
-use super::{Particles, PlasticState};
-use crate::scene::fill::{self, AxisDirection, FillError, FillOptions, Filled, GridResolution};
+use crate::checkpoint::GaussianMap;
+use crate::exit::{Exit, ExitClass};
+use crate::physics::boundary::{self, GridBoundary, ParticleBoundary};
+use crate::physics::clock::{self, CflBound, ClockError};
+use crate::physics::grid::GridSpec;
+use crate::physics::material::Material;
+use crate::physics::{Kinematics, Particles, PlasticState, SimParams, SimState, Simulation};
+use crate::scene::fill::{self, AxisDirection, FillError, FillOptions, GridResolution};
 use crate::scene::prepare::{self, Preparation, PrepareError, Prepared, SimTransform, Target};
-use crate::scene::{Aabb, Covariance, GaussianScene};
-use crate::spec::JobSpec;
-use crate::spec::physics::{
-    Axis, BoundaryKind, BoundarySpec, Kinematics, MaterialModel, MaterialSpec, SimulationSection,
-    SpaceFrame, SurfaceKind, TimeStep,
-};
-use crate::spec::resolve::model_defaults;
+use crate::scene::{Aabb, GaussianScene};
+use crate::spec::physics::{Axis, SpaceFrame, TimeStep};
+use crate::spec::resolved::{BoundaryKind, Physics, RegionShape};
+use crate::spec::{FillSection, SceneSection, physics as spec_physics};
 
-/// A simulation ready to run, with what the renderer needs to map particles back to Gaussians.
+/// A simulation ready to run, and how its particles map back to the scene's Gaussians.
 #[derive(Debug, Clone)]
-pub struct Simulation {
-    pub state: SimState,
-    pub params: SimParams,
-    pub clock: Clock,
-    pub cfl: CflBound,
-    pub kinematics: Kinematics,
-    pub transform: SimTransform,
-    /// Rest covariances A⁰ in simulation space, indexed by particle id.
-    pub rest_covariances: Vec<Covariance>,
-    /// For particle id i: the scene Gaussian whose colour and opacity it renders with.
-    pub source_gaussian: Vec<usize>,
+pub struct SimulationSetup {
+    pub simulation: Simulation,
+    /// What the render stage needs instead of setting the simulation up again.
+    pub map: GaussianMap,
     /// Particle ids below this are the scene's simulated Gaussians; the rest were filled in.
     pub gaussian_particles: usize,
-    /// Whether filled particles are rendered.
-    pub render_filled: bool,
-    /// Scene Gaussians rendered as they are.
-    pub static_gaussians: Vec<usize>,
-    /// Gaussians dropped by the opacity threshold.
-    pub dropped: usize,
+}
+
+impl SimulationSetup {
+    /// Particles the job renders (ids `0..rendered`): the Gaussians, and the filled ones when
+    /// they are visible.
+    pub fn rendered(&self) -> usize {
+        self.map.sources.len()
+    }
 }
 
 /// Why a simulation cannot be set up. All are problems of the spec against this scene (exit 2).
@@ -60,6 +55,12 @@ pub enum SetupError {
     EmptyRegion { index: usize },
 }
 
+impl ExitClass for SetupError {
+    fn exit(&self) -> Exit {
+        Exit::InvalidSpec
+    }
+}
+
 /// Substeps of PhysGaussian's cuboid `reset`.
 pub const RESET_SUBSTEPS: u32 = 15;
 
@@ -75,33 +76,31 @@ pub fn up_axis_rotations(up: Axis) -> Vec<(usize, f32)> {
     }
 }
 
-/// The preparation the spec asks for.
-pub fn preparation(spec: &JobSpec) -> Preparation {
-    let s = &spec.scene;
-    let sim = spec.simulation.clone().unwrap_or_default();
+/// The preparation `[scene]` asks for, in a domain of `domain_size`.
+pub fn preparation(s: &SceneSection, domain_size: f32) -> Preparation {
     let mut rotations = up_axis_rotations(s.up_axis);
     rotations.extend(s.rotations.iter().map(|r| (r.axis as usize, r.degrees)));
-    let domain = Vec3::splat(sim.domain_size);
+    let domain = Vec3::splat(domain_size);
     let target = match s.scale {
         Some(scale) => Target::Scale { scale, center: 0.5 * domain },
         None => {
             Target::NormaliseTo { domain_min: Vec3::ZERO, domain_max: domain, margin: s.margin }
         }
     };
-    let sim_region = s
-        .sim_region
-        .map(|b| Aabb { min: Vec3::new(b[0], b[2], b[4]), max: Vec3::new(b[1], b[3], b[5]) });
+    let sim_region = s.sim_region.map(aabb);
     Preparation { opacity_threshold: s.opacity_threshold, rotations, sim_region, target }
 }
 
-fn fill_options(spec: &JobSpec) -> FillOptions {
-    let f = &spec.scene.fill;
+/// `[xmin, xmax, ymin, ymax, zmin, zmax]` as a box.
+fn aabb(b: [f32; 6]) -> Aabb {
+    Aabb { min: Vec3::new(b[0], b[2], b[4]), max: Vec3::new(b[1], b[3], b[5]) }
+}
+
+fn fill_options(f: &FillSection) -> FillOptions {
     let dir = |i: i32| AxisDirection::from_official(i as i64);
     FillOptions {
         grid_resolution: GridResolution::CellsPerAxis(f.grid_resolution),
-        boundary: f
-            .boundary
-            .map(|b| Aabb { min: Vec3::new(b[0], b[2], b[4]), max: Vec3::new(b[1], b[3], b[5]) }),
+        boundary: f.boundary.map(aabb),
         density_threshold: f.density_threshold,
         search_threshold: f.search_threshold,
         exclude_direction: dir(f.search_exclude_direction),
@@ -113,46 +112,11 @@ fn fill_options(spec: &JobSpec) -> FillOptions {
     }
 }
 
-/// The physics material of a resolved `[material]` section or region.
-pub fn material_of(m: &MaterialSpec) -> Material {
-    let model_name = m.model.unwrap_or(MaterialModel::Elastic);
-    let value = |v: Option<f32>, d: f32| v.unwrap_or(d);
-    let model = match model_defaults(model_name) {
-        Model::VonMises { yield_stress, hardening } => Model::VonMises {
-            yield_stress: value(m.yield_stress, yield_stress),
-            hardening: value(m.hardening, hardening),
-        },
-        Model::DruckerPrager { friction_angle_deg, cohesion } => Model::DruckerPrager {
-            friction_angle_deg: value(m.friction_angle_deg, friction_angle_deg),
-            cohesion: value(m.cohesion, cohesion),
-        },
-        Model::HerschelBulkley { yield_stress, viscosity, flow_index } => Model::HerschelBulkley {
-            yield_stress: value(m.yield_stress, yield_stress),
-            viscosity: value(m.viscosity, viscosity),
-            flow_index: value(m.flow_index, flow_index),
-        },
-        Model::Snow { critical_compression, critical_stretch, hardening } => Model::Snow {
-            critical_compression: value(m.critical_compression, critical_compression),
-            critical_stretch: value(m.critical_stretch, critical_stretch),
-            hardening: value(m.hardening, hardening),
-        },
-        Model::Plasticine { yield_stress, softening } => Model::Plasticine {
-            yield_stress: value(m.yield_stress, yield_stress),
-            softening: value(m.softening, softening),
-        },
-        Model::Fluid { bulk_modulus, gamma } => Model::Fluid {
-            bulk_modulus: value(m.bulk_modulus, bulk_modulus),
-            gamma: value(m.gamma, gamma),
-        },
-        elastic => elastic,
-    };
-    use crate::spec::resolve::{DEFAULT_DENSITY, DEFAULT_POISSON_RATIO, DEFAULT_YOUNGS_MODULUS};
-    Material::new(
-        model,
-        value(m.youngs_modulus, DEFAULT_YOUNGS_MODULUS),
-        value(m.poisson_ratio, DEFAULT_POISSON_RATIO),
-        value(m.density, DEFAULT_DENSITY),
-    )
+fn kinematics(k: spec_physics::Kinematics) -> Kinematics {
+    match k {
+        spec_physics::Kinematics::TotalF => Kinematics::TotalF,
+        spec_physics::Kinematics::Incremental => Kinematics::Incremental,
+    }
 }
 
 /// Reads positions, lengths and directions of the spec in simulation space.
@@ -226,48 +190,47 @@ impl Frames<'_> {
     }
 }
 
-/// Sets up the simulation of `scene` as `spec` describes. `spec.material` must be present.
-pub fn build(spec: &JobSpec, scene: &GaussianScene) -> Result<Simulation, SetupError> {
-    let sim = spec.simulation.clone().unwrap_or_default();
-    let material_spec = spec.material.clone().unwrap_or_default();
-    let prepared: Prepared = prepare::prepare(scene, &preparation(spec))?;
+/// Sets up the simulation of `scene` as the resolved physics `p` and `[scene]` describe.
+pub fn build(
+    scene_section: &SceneSection,
+    p: &Physics,
+    scene: &GaussianScene,
+) -> Result<SimulationSetup, SetupError> {
+    let sim = &p.simulation;
+    let prepared: Prepared = prepare::prepare(scene, &preparation(scene_section, sim.domain_size))?;
     let mut positions = prepared.positions.clone();
     let mut rest_covariances = prepared.covariances.clone();
     let mut source_gaussian = prepared.simulated.clone();
     let gaussian_particles = positions.len();
-    let filled: Option<Filled> = if spec.scene.fill.enabled {
+    if p.fill.enabled {
         let opacities: Vec<f32> = prepared.simulated.iter().map(|&i| scene.opacity(i)).collect();
         let filled = fill::fill(
             &prepared.positions,
             &prepared.covariances,
             &opacities,
-            &fill_options(spec),
+            &fill_options(&p.fill),
         )?;
         positions.extend_from_slice(&filled.positions);
         rest_covariances.extend(std::iter::repeat_n(filled.covariance(), filled.positions.len()));
         source_gaussian.extend(filled.nearest.iter().map(|&k| prepared.simulated[k]));
-        Some(filled)
-    } else {
-        None
-    };
+    }
     let grid = GridSpec::cube(sim.grid_resolution as usize, sim.domain_size);
     let bounds = bounds_of(&positions);
     let frames = Frames { transform: &prepared.transform, bounds };
 
     // Materials: 0 is the section's, region k is k + 1; later regions win.
-    let mut materials = vec![material_of(&material_spec)];
-    materials.extend(material_spec.region.iter().map(material_of));
+    let materials = p.materials.clone();
     let mut material_ids = vec![0u32; positions.len()];
-    for (k, region) in material_spec.region.iter().enumerate() {
-        let frame = region.frame.unwrap_or_default();
-        let center = frames.point(frame, region.center.unwrap_or_default());
-        let inside: Box<dyn Fn(Vec3) -> bool> = match (region.half_size, region.radius) {
-            (Some(h), _) => {
-                let h = frames.extents(frame, h);
+    for (k, region) in p.regions.iter().enumerate() {
+        let frame = region.frame;
+        let center = frames.point(frame, region.center);
+        let inside: Box<dyn Fn(Vec3) -> bool> = match region.shape {
+            RegionShape::Box { half_size } => {
+                let h = frames.extents(frame, half_size);
                 Box::new(move |x: Vec3| ((x - center).abs() - h).max_element() <= 0.0)
             }
-            (None, r) => {
-                let r = frames.length(frame, r.unwrap_or(0.0));
+            RegionShape::Sphere { radius } => {
+                let r = frames.length(frame, radius);
                 Box::new(move |x: Vec3| (x - center).length_squared() <= r * r)
             }
         };
@@ -283,7 +246,7 @@ pub fn build(spec: &JobSpec, scene: &GaussianScene) -> Result<Simulation, SetupE
         }
     }
 
-    let volumes = particle_volumes(&grid, &positions, filled.as_ref(), gaussian_particles);
+    let volumes = particle_volumes(&grid, &positions);
     let mut particles = Particles::default();
     let (lo, hi) = grid.safe_bounds(0.0);
     for (i, &x) in positions.iter().enumerate() {
@@ -294,12 +257,12 @@ pub fn build(spec: &JobSpec, scene: &GaussianScene) -> Result<Simulation, SetupE
         *p = PlasticState::initial(&materials[id as usize]);
     }
 
-    let (grid_boundaries, particle_boundaries) = boundaries(spec, &sim, &frames)?;
+    let (grid_boundaries, particle_boundaries) = boundaries(p, &frames)?;
     let wave_speed = materials.iter().map(Material::wave_speed).fold(0.0f32, f32::max);
     let min_mass = particles.mass.iter().copied().fold(f32::INFINITY, f32::min);
     let prescribed = boundary::max_boundary_speed(&grid_boundaries, &particle_boundaries);
     let cfl = CflBound { dx: grid.dx, wave_speed, max_speed: prescribed, cfl: sim.cfl };
-    let frame_dt = sim.frame_dt.unwrap_or(1.0 / spec.output.fps);
+    let frame_dt = sim.frame_dt;
     let requested = match sim.substep_dt {
         TimeStep::Seconds(dt) => Some(dt),
         TimeStep::Auto => None,
@@ -313,16 +276,16 @@ pub fn build(spec: &JobSpec, scene: &GaussianScene) -> Result<Simulation, SetupE
     }
 
     let mut grid_boundaries = grid_boundaries;
-    for b in
-        spec.boundary.iter().filter(|b| b.kind == BoundaryKind::Cuboid && b.reset == Some(true))
-    {
-        // PhysGaussian's reset: the whole grid at rest for 15 substeps after the cuboid stops.
-        let end = b.end_time.unwrap_or(f32::INFINITY);
-        let everywhere = Vec3::splat(sim.domain_size);
-        grid_boundaries.push(
-            GridBoundary::cuboid(0.5 * everywhere, everywhere, Vec3::ZERO)
-                .during(end, end + RESET_SUBSTEPS as f32 * clock.substep_dt),
-        );
+    for b in &p.boundaries {
+        if let BoundaryKind::Cuboid { reset: true, .. } = b.kind {
+            // PhysGaussian's reset: the whole grid at rest for 15 substeps after the cuboid stops.
+            let end = b.end_time;
+            let everywhere = Vec3::splat(sim.domain_size);
+            grid_boundaries.push(
+                GridBoundary::cuboid(0.5 * everywhere, everywhere, Vec3::ZERO)
+                    .during(end, end + RESET_SUBSTEPS as f32 * clock.substep_dt),
+            );
+        }
     }
     let params = SimParams {
         grid,
@@ -334,20 +297,24 @@ pub fn build(spec: &JobSpec, scene: &GaussianScene) -> Result<Simulation, SetupE
         grid_boundaries,
         particle_boundaries,
     };
-    Ok(Simulation {
+    let rendered = if p.fill.visible { source_gaussian.len() } else { gaussian_particles };
+    let map = GaussianMap {
+        scene_gaussians: scene.len() as u64,
+        particles: source_gaussian.len() as u64,
+        dropped: prepared.dropped as u64,
+        static_gaussians: prepared.static_.iter().map(|&g| g as u32).collect(),
+        sources: source_gaussian[..rendered].iter().map(|&g| g as u32).collect(),
+        transform: prepared.transform,
+    };
+    let simulation = Simulation {
         state: SimState { particles, time: 0.0, substep: 0 },
         params,
         clock,
         cfl,
-        kinematics: sim.kinematics,
-        transform: prepared.transform,
+        kinematics: kinematics(sim.kinematics),
         rest_covariances,
-        source_gaussian,
-        gaussian_particles,
-        render_filled: spec.scene.fill.visible,
-        static_gaussians: prepared.static_,
-        dropped: prepared.dropped,
-    })
+    };
+    Ok(SimulationSetup { simulation, map, gaussian_particles })
 }
 
 fn bounds_of(points: &[Vec3]) -> Aabb {
@@ -357,12 +324,7 @@ fn bounds_of(points: &[Vec3]) -> Aabb {
 }
 
 /// V⁰ = cell volume / particles in the cell (paper Sec. 3.3); filled particles share cells too.
-fn particle_volumes(
-    grid: &GridSpec,
-    positions: &[Vec3],
-    _filled: Option<&Filled>,
-    _n: usize,
-) -> Vec<f32> {
+fn particle_volumes(grid: &GridSpec, positions: &[Vec3]) -> Vec<f32> {
     use std::collections::HashMap;
     let cell = |x: Vec3| ((x - grid.origin) / grid.dx).floor().as_ivec3();
     let mut counts: HashMap<glam::IVec3, u32> = HashMap::new();
@@ -373,98 +335,107 @@ fn particle_volumes(
     positions.iter().map(|&x| cell_volume / counts[&cell(x)] as f32).collect()
 }
 
-fn surface_of(b: &BoundarySpec) -> Surface {
-    match b.surface.unwrap_or_default() {
-        SurfaceKind::Sticky => Surface::Sticky,
-        SurfaceKind::Slip => Surface::Slip,
-        SurfaceKind::Separate => Surface::Separate,
-        SurfaceKind::Friction => Surface::Friction(b.friction.unwrap_or(0.0)),
-    }
-}
-
 fn boundaries(
-    spec: &JobSpec,
-    sim: &SimulationSection,
+    p: &Physics,
     frames: &Frames,
 ) -> Result<(Vec<GridBoundary>, Vec<ParticleBoundary>), SetupError> {
     let mut grid = Vec::new();
     let mut particles = Vec::new();
-    let has_walls = spec.boundary.iter().any(|b| b.kind == BoundaryKind::Walls);
-    if sim.walls > 0 && !has_walls {
+    let has_walls = p.boundaries.iter().any(|b| matches!(b.kind, BoundaryKind::Walls { .. }));
+    if p.simulation.walls > 0 && !has_walls {
         // The official `bounding_box` removes only outward velocity.
         grid.push(GridBoundary::Walls {
-            thickness: sim.walls as usize,
-            surface: Surface::Separate,
+            thickness: p.simulation.walls as usize,
+            surface: boundary::Surface::Separate,
         });
     }
-    for (index, b) in spec.boundary.iter().enumerate() {
+    for (index, b) in p.boundaries.iter().enumerate() {
         let f = b.frame;
-        let start = b.start_time;
-        let end = b.end_time.unwrap_or(f32::INFINITY);
-        let p = |v: Option<[f32; 3]>| frames.point(f, v.unwrap_or_default());
-        let vel = |v: Option<[f32; 3]>| frames.velocity(f, v.unwrap_or_default());
-        let dir = |v: Option<[f32; 3]>| frames.direction(f, v.unwrap_or([0.0, 0.0, 1.0]));
-        let ext = |v: Option<[f32; 3]>| frames.extents(f, v.unwrap_or_default());
-        let len = |v: Option<f32>| frames.length(f, v.unwrap_or_default());
-        match b.kind {
-            BoundaryKind::Walls => grid.push(GridBoundary::Walls {
-                thickness: b.thickness.unwrap_or(3) as usize,
-                surface: surface_of(b),
-            }),
-            BoundaryKind::Surface => grid.push(
-                GridBoundary::half_space(p(b.center), dir(b.normal), surface_of(b))
-                    .moving(vel(b.velocity))
-                    .during(start, end),
-            ),
-            BoundaryKind::Sphere => grid.push(
-                GridBoundary::sphere(p(b.center), len(b.radius), surface_of(b))
-                    .moving(vel(b.velocity))
-                    .during(start, end),
-            ),
-            BoundaryKind::Cuboid => grid.push(
-                GridBoundary::cuboid(p(b.center), ext(b.half_size), vel(b.velocity))
-                    .during(start, end),
-            ),
-            BoundaryKind::Impulse => {
-                let force = Vec3::from(b.force.unwrap_or_default());
+        let (start, end) = (b.start_time, b.end_time);
+        let at = |v: [f32; 3]| frames.point(f, v);
+        let vel = |v: [f32; 3]| frames.velocity(f, v);
+        let dir = |v: [f32; 3]| frames.direction(f, v);
+        let ext = |v: [f32; 3]| frames.extents(f, v);
+        let len = |l: f32| frames.length(f, l);
+        let is_particle = match b.kind {
+            BoundaryKind::Walls { thickness, surface } => {
+                grid.push(GridBoundary::Walls { thickness: thickness as usize, surface });
+                false
+            }
+            BoundaryKind::Surface { center, normal, surface, velocity } => {
+                grid.push(
+                    GridBoundary::half_space(at(center), dir(normal), surface)
+                        .moving(vel(velocity))
+                        .during(start, end),
+                );
+                false
+            }
+            BoundaryKind::Sphere { center, radius, surface, velocity } => {
+                grid.push(
+                    GridBoundary::sphere(at(center), len(radius), surface)
+                        .moving(vel(velocity))
+                        .during(start, end),
+                );
+                false
+            }
+            BoundaryKind::Cuboid { center, half_size, velocity, .. } => {
+                grid.push(
+                    GridBoundary::cuboid(at(center), ext(half_size), vel(velocity))
+                        .during(start, end),
+                );
+                false
+            }
+            BoundaryKind::Impulse { center, half_size, force, substeps } => {
+                let force = Vec3::from(force);
                 let force = if f == SpaceFrame::World {
                     frames.transform.direction_to_sim(force)
                 } else {
                     force
                 };
                 particles.push(ParticleBoundary::impulse(
-                    p(b.center),
-                    ext(b.half_size),
+                    at(center),
+                    ext(half_size),
                     force,
                     start,
-                    b.substeps.unwrap_or(1),
-                ))
+                    substeps,
+                ));
+                true
             }
-            BoundaryKind::Translate => particles.push(
-                ParticleBoundary::translation(p(b.center), ext(b.half_size), vel(b.velocity))
+            BoundaryKind::Translate { center, half_size, velocity } => {
+                particles.push(
+                    ParticleBoundary::translation(at(center), ext(half_size), vel(velocity))
+                        .during(start, end),
+                );
+                true
+            }
+            BoundaryKind::Rotate {
+                center,
+                normal,
+                radius,
+                half_height,
+                angular_speed,
+                translation_speed,
+            } => {
+                particles.push(
+                    ParticleBoundary::rotation(
+                        at(center),
+                        dir(normal),
+                        len(radius),
+                        len(half_height),
+                        angular_speed,
+                        len(translation_speed),
+                    )
                     .during(start, end),
-            ),
-            BoundaryKind::Rotate => particles.push(
-                ParticleBoundary::rotation(
-                    p(b.center),
-                    dir(b.normal),
-                    len(b.radius),
-                    len(b.half_height),
-                    b.angular_speed.unwrap_or(0.0),
-                    frames.length(f, b.translation_speed.unwrap_or(0.0)),
-                )
-                .during(start, end),
-            ),
-            BoundaryKind::Release => {
-                let normal = dir(b.normal);
-                let along = |d: Option<f32>| {
-                    frames.along(f, b.normal.unwrap_or([0.0, 0.0, 1.0]), d.unwrap_or(0.0))
-                };
+                );
+                true
+            }
+            BoundaryKind::Release { normal, start_position, end_position, layers } => {
+                let along = |d: f32| frames.along(f, normal, d);
                 let release = ParticleBoundary::sequential_release(
-                    normal,
-                    along(b.start_position),
-                    along(b.end_position),
-                    b.layers.unwrap_or(1),
+                    dir(normal),
+                    along(start_position),
+                    along(end_position),
+                    layers,
                     start,
                     end,
                 );
@@ -472,14 +443,13 @@ fn boundaries(
                     grid.push(pin);
                 }
                 particles.push(release);
+                true
             }
-        }
-        let checked = match b.kind {
-            BoundaryKind::Impulse
-            | BoundaryKind::Translate
-            | BoundaryKind::Rotate
-            | BoundaryKind::Release => particles.last().map(ParticleBoundary::validate),
-            _ => grid.last().map(GridBoundary::validate),
+        };
+        let checked = if is_particle {
+            particles.last().map(ParticleBoundary::validate)
+        } else {
+            grid.last().map(GridBoundary::validate)
         };
         if let Some(Err(problem)) = checked {
             return Err(SetupError::Boundary { index, problem });

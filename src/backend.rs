@@ -1,0 +1,36 @@
+//! What the simulation and rendering seams share: the record of which backend and device ran,
+//! and the error of a device that failed. The traits themselves are
+//! [`crate::physics::SimulationBackend`] and [`crate::render::Renderer`].
+
+use crate::exit::{Exit, ExitClass};
+
+/// Which backend ran, on which device: what manifests and checkpoints record.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct BackendInfo {
+    /// `cpu` (or, later, `gpu`).
+    pub backend: &'static str,
+    /// The device in words: the thread count for the CPU, the adapter for a GPU.
+    pub device: String,
+}
+
+impl BackendInfo {
+    /// The CPU backend on the current thread pool.
+    pub fn cpu() -> Self {
+        Self { backend: "cpu", device: format!("{} threads", rayon::current_num_threads()) }
+    }
+}
+
+/// A backend's device failed (lost, out of memory, over a limit): retry elsewhere (exit 76).
+#[derive(Debug, thiserror::Error)]
+#[error("the {backend} backend failed: {source}")]
+pub struct BackendError {
+    pub backend: &'static str,
+    #[source]
+    pub source: Box<dyn std::error::Error + Send + Sync>,
+}
+
+impl ExitClass for BackendError {
+    fn exit(&self) -> Exit {
+        Exit::Gpu
+    }
+}

@@ -1,0 +1,125 @@
+//! The job layer's errors. Each says what went wrong with which file or key and how to fix it,
+//! and knows its exit class, so the command line maps it to an exit code without choosing.
+
+use std::io;
+use std::path::PathBuf;
+
+use crate::checkpoint::CheckpointError;
+use crate::exit::{Exit, ExitClass};
+use crate::physics::FrameError;
+use crate::render::frame_splats::SlotCountMismatch;
+use crate::scene::load::SceneError;
+use crate::scene::repair::InvalidGaussian;
+use crate::spec::SpecErrors;
+use crate::video::VideoError;
+
+use super::setup::SetupError;
+
+/// A boxed source error (camera files and paths).
+pub type Source = Box<dyn std::error::Error + Send + Sync>;
+
+#[derive(Debug, thiserror::Error)]
+pub enum JobError {
+    /// The spec does not parse or validate (its errors are printed one per line).
+    #[error("{0}")]
+    Spec(#[from] SpecErrors),
+    #[error("cannot read the {what} file `{}`: {source}", path.display())]
+    ReadInput {
+        what: &'static str,
+        path: PathBuf,
+        #[source]
+        source: io::Error,
+    },
+    #[error("the {what} file `{}` is not UTF-8 text", path.display())]
+    NotUtf8 { what: &'static str, path: PathBuf },
+    #[error(transparent)]
+    Scene(#[from] SceneError),
+    #[error(
+        "scene {scene}: {problem}; set `scene.invalid_gaussians = \"drop\"` to drop such Gaussians"
+    )]
+    InvalidGaussian { scene: String, problem: InvalidGaussian },
+    #[error("scene {scene} has no usable Gaussians")]
+    EmptyScene { scene: String },
+    #[error("camera file `{}`: {source}", path.display())]
+    CameraFile { path: PathBuf, source: Source },
+    #[error("camera.keyframes: {source}")]
+    Keyframes { source: Source },
+    #[error("camera.orbit.center_frame = \"sim\": {source}")]
+    SimOrbit { source: crate::scene::prepare::PrepareError },
+    /// The spec cannot be set up against this scene.
+    #[error(transparent)]
+    Setup(#[from] SetupError),
+    #[error(transparent)]
+    Frame(#[from] FrameError),
+    #[error(transparent)]
+    Backend(#[from] crate::backend::BackendError),
+    #[error("cannot {action} `{}`: {source}", path.display())]
+    Io {
+        action: &'static str,
+        path: PathBuf,
+        #[source]
+        source: io::Error,
+    },
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    #[error(
+        "interrupted by a signal; checkpoint written at frame {frame}, resume with the same command"
+    )]
+    Interrupted { frame: u32 },
+    #[error("frame {frame} is not available from the simulate stage: {source}")]
+    FrameUnavailable { frame: u32, source: CheckpointError },
+    #[error("frame {frame} in `{}`: {source}", dir.display())]
+    FrameMismatch { frame: u32, dir: PathBuf, source: SlotCountMismatch },
+    #[error(
+        "`{}` was written for a scene of {recorded} Gaussians, this job's scene has {loaded}; \
+         the simulation was made from other inputs: run the simulate stage again",
+        path.display()
+    )]
+    MapMismatch { path: PathBuf, recorded: u64, loaded: usize },
+    #[error(
+        "`{}` holds no simulation of these inputs (the spec or scene changed since, or it never \
+         ran); run the simulate stage first",
+        dir.display()
+    )]
+    NotSimulated { dir: PathBuf },
+    #[error("--frames {first}-{last}: the job has frames 0..={}", frames - 1)]
+    FrameRange { first: u32, last: u32, frames: u32 },
+    #[error("frame {missing} of {frames} is not rendered in `{}`; run the render stage first", dir.display())]
+    FramesMissing { missing: u32, frames: u32, dir: PathBuf },
+    #[error(transparent)]
+    Video(#[from] VideoError),
+}
+
+impl JobError {
+    pub(crate) fn io(action: &'static str, path: impl Into<PathBuf>, source: io::Error) -> Self {
+        Self::Io { action, path: path.into(), source }
+    }
+}
+
+impl ExitClass for JobError {
+    fn exit(&self) -> Exit {
+        use JobError::*;
+        match self {
+            Spec(_) | Keyframes { .. } | SimOrbit { .. } | Setup(_) | FrameRange { .. } => {
+                Exit::InvalidSpec
+            }
+            ReadInput { .. }
+            | NotUtf8 { .. }
+            | Scene(_)
+            | InvalidGaussian { .. }
+            | EmptyScene { .. }
+            | CameraFile { .. } => Exit::BadInput,
+            Frame(e) => e.exit(),
+            Backend(e) => e.exit(),
+            Interrupted { .. } => Exit::Interrupted,
+            Io { .. }
+            | Checkpoint(_)
+            | FrameUnavailable { .. }
+            | FrameMismatch { .. }
+            | MapMismatch { .. }
+            | NotSimulated { .. }
+            | FramesMissing { .. }
+            | Video(_) => Exit::Transient,
+        }
+    }
+}

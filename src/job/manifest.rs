@@ -1,0 +1,182 @@
+//! `manifest.json`: what the job is, which backends ran it, and how far each stage got.
+
+use std::collections::BTreeMap;
+use std::fmt;
+use std::fs;
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+
+use super::error::JobError;
+use super::inputs::JobInputs;
+use super::output::{OutputLayout, write_file};
+use crate::backend::BackendInfo;
+
+/// A stage of a job, run as `physsplat <stage> SPEC --out OUT` (the scheduler's unit of work).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Stage {
+    Simulate,
+    Render,
+    Encode,
+}
+
+impl Stage {
+    /// The subcommand that runs the stage.
+    pub fn command(self) -> &'static str {
+        match self {
+            Stage::Simulate => "simulate",
+            Stage::Render => "render",
+            Stage::Encode => "encode",
+        }
+    }
+}
+
+impl fmt::Display for Stage {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.command())
+    }
+}
+
+/// Where a stage got to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum StageStatus {
+    Running,
+    Done,
+    /// Stopped by a signal after a checkpoint (simulate).
+    Interrupted,
+    /// Some frames rendered, not all (a farm's frame range).
+    Partial,
+}
+
+/// One stage's record: its status and what it measured.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StageRecord {
+    pub status: StageStatus,
+    /// Wall-clock seconds of the stage's last run.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seconds: Option<f64>,
+    /// The backend and device that ran it (`cpu`, `2 threads`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub backend: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub device: Option<String>,
+    /// Simulate: substeps of this run, and particle clamps into the grid's safe region.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub substeps: Option<u64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clamped: Option<usize>,
+    /// Simulate, interrupted: the frame of the checkpoint it wrote.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub checkpoint_frame: Option<u32>,
+    /// Render: frames rendered by this run.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rendered: Option<u32>,
+    /// Encode: the video's path.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub video: Option<String>,
+}
+
+impl StageRecord {
+    pub fn new(status: StageStatus) -> Self {
+        Self {
+            status,
+            seconds: None,
+            backend: None,
+            device: None,
+            substeps: None,
+            clamped: None,
+            checkpoint_frame: None,
+            rendered: None,
+            video: None,
+        }
+    }
+
+    /// Records the backend that ran the stage.
+    pub fn on(mut self, info: &BackendInfo) -> Self {
+        self.backend = Some(info.backend.to_string());
+        self.device = Some(info.device.clone());
+        self
+    }
+
+    pub fn seconds(mut self, seconds: f64) -> Self {
+        self.seconds = Some(seconds);
+        self
+    }
+}
+
+/// The content of `manifest.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    pub physsplat_version: String,
+    pub job: String,
+    pub spec_hash: String,
+    pub inputs_hash: String,
+    pub scene: String,
+    pub gaussians: usize,
+    pub gaussians_dropped: usize,
+    pub frames: u32,
+    pub width: u32,
+    pub height: u32,
+    pub fps: f64,
+    pub simulated: bool,
+    #[serde(default)]
+    pub stages: BTreeMap<Stage, StageRecord>,
+}
+
+/// The manifest of an open job and where it is written.
+#[derive(Debug, Clone)]
+pub struct ManifestFile {
+    path: PathBuf,
+    pub manifest: Manifest,
+}
+
+impl ManifestFile {
+    /// The manifest of `inputs`, keeping the stage records of a run with the same inputs
+    /// unless `fresh`.
+    pub fn open(layout: &OutputLayout, inputs: &JobInputs, fresh: bool) -> Self {
+        let stages = fs::read(&layout.manifest)
+            .ok()
+            .filter(|_| !fresh)
+            .and_then(|b| serde_json::from_slice::<Manifest>(&b).ok())
+            .filter(|m| m.inputs_hash == inputs.inputs_hash)
+            .map(|m| m.stages)
+            .unwrap_or_default();
+        let (width, height) = inputs.image_size();
+        let spec = &inputs.spec;
+        let manifest = Manifest {
+            physsplat_version: env!("CARGO_PKG_VERSION").to_string(),
+            job: spec.job.name.clone(),
+            spec_hash: inputs.spec_hash.clone(),
+            inputs_hash: inputs.inputs_hash.clone(),
+            scene: inputs.scene_source.clone(),
+            gaussians: inputs.scene.len(),
+            gaussians_dropped: inputs.repair.dropped(),
+            frames: spec.output.frames,
+            width,
+            height,
+            fps: spec.output.fps,
+            simulated: inputs.simulated(),
+            stages,
+        };
+        Self { path: layout.manifest.clone(), manifest }
+    }
+
+    /// The recorded status of a stage, if any.
+    pub fn status(&self, stage: Stage) -> Option<StageStatus> {
+        self.manifest.stages.get(&stage).map(|r| r.status)
+    }
+
+    /// Records a stage and writes the manifest.
+    pub fn set(&mut self, stage: Stage, record: StageRecord) -> Result<(), JobError> {
+        self.manifest.stages.insert(stage, record);
+        self.save()
+    }
+
+    pub fn save(&self) -> Result<(), JobError> {
+        let bytes = serde_json::to_vec_pretty(&self.manifest)
+            .map_err(|e| JobError::io("encode", &self.path, e.into()))?;
+        write_file(&self.path, &bytes)
+    }
+}

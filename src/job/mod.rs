@@ -1,0 +1,275 @@
+//! A job as library code, between the command line and the core: its inputs (spec, scene,
+//! camera path, hashes), the simulation set up from the spec, the simulate / render / encode
+//! stages, the typed manifest, and the choice of backends.
+//!
+//! The stages take a progress sink and the chosen backends and return typed results; errors
+//! carry their exit class. The command line only parses flags, draws progress and maps errors
+//! to exit codes; the farm runs the same stages as child processes (`physsplat <stage>`).
+//!
+//! With `cli`, `farm`, `video` and `checkpoint`, one of the modules that touch the output folder.
+
+pub mod backend;
+pub mod encode;
+pub mod error;
+pub mod inputs;
+pub mod manifest;
+pub mod output;
+pub mod progress;
+pub mod render;
+pub mod setup;
+pub mod simulate;
+
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+use std::time::Instant;
+
+pub use backend::Backends;
+pub use error::JobError;
+pub use inputs::{JobInputs, load_spec};
+pub use manifest::{Manifest, ManifestFile, Stage, StageRecord, StageStatus};
+pub use output::OutputLayout;
+pub use progress::{NoProgress, Progress};
+pub use render::RenderOutcome;
+pub use simulate::SimulateOutcome;
+
+use crate::spec::{Backend, JobSpec};
+
+/// A job with its inputs loaded and its output folder and manifest ready.
+pub struct Job {
+    pub inputs: JobInputs,
+    pub layout: OutputLayout,
+    pub manifest: ManifestFile,
+    pub backends: Backends,
+}
+
+/// What a stage run skipped or did, for the caller to report.
+#[derive(Debug, Clone, PartialEq)]
+pub enum StageRun<T> {
+    /// The stage had already been done from the same inputs.
+    AlreadyDone,
+    /// The job has nothing for this stage (no `[material]` to simulate, no video to encode).
+    NotNeeded,
+    Ran(T),
+}
+
+impl Job {
+    /// Loads the inputs of `spec` (read from `spec_path`), writes `job.resolved.toml` and opens
+    /// the manifest in `layout`, which the caller has created. `fresh` forgets earlier stage
+    /// records; `backend` overrides the spec's backends.
+    pub fn open(
+        spec_path: &Path,
+        spec: JobSpec,
+        layout: OutputLayout,
+        fresh: bool,
+        backend: Option<Backend>,
+    ) -> Result<Self, JobError> {
+        let backends = Backends::of(&spec, backend);
+        let inputs = JobInputs::from_spec(spec_path, spec)?;
+        if !inputs.repair.is_clean() {
+            tracing::warn!("scene {}: {}", inputs.scene_source, inputs.repair);
+        }
+        tracing::info!(
+            "scene {}: {} Gaussians, SH degree {}",
+            inputs.scene_source,
+            inputs.scene.len(),
+            inputs.scene.sh_degree
+        );
+        let resolved = toml::to_string(&inputs.spec)
+            .map_err(|e| JobError::io("encode", &layout.resolved_spec, std::io::Error::other(e)))?;
+        output::write_file(&layout.resolved_spec, resolved.as_bytes())?;
+        let manifest = ManifestFile::open(&layout, &inputs, fresh);
+        manifest.save()?;
+        Ok(Self { inputs, layout, manifest, backends })
+    }
+
+    /// Whether every stage the job has is done from the same inputs and its result is on disk.
+    pub fn is_done(&self) -> bool {
+        self.manifest.status(Stage::Encode) == Some(StageStatus::Done) && self.result().exists()
+    }
+
+    /// What the job produces: the video, or the frames folder when it encodes none.
+    pub fn result(&self) -> &Path {
+        if self.inputs.spec.output.video { &self.layout.video } else { &self.layout.frames_dir }
+    }
+
+    /// The simulate stage, recorded in the manifest. An interruption is the error
+    /// [`JobError::Interrupted`] (exit 75), after the manifest records it.
+    pub fn simulate(
+        &mut self,
+        fresh: bool,
+        stop: &AtomicBool,
+        progress: &mut dyn Progress,
+    ) -> Result<StageRun<SimulateOutcome>, JobError> {
+        let Some(physics) = self.inputs.physics.clone() else {
+            return Ok(StageRun::NotNeeded);
+        };
+        if !fresh && self.manifest.status(Stage::Simulate) == Some(StageStatus::Done) {
+            tracing::info!("the simulation is already done from the same inputs");
+            return Ok(StageRun::AlreadyDone);
+        }
+        let start = Instant::now();
+        self.manifest.set(Stage::Simulate, StageRecord::new(StageStatus::Running))?;
+        let outcome = simulate::simulate_stage(
+            &self.inputs,
+            &physics,
+            &self.layout,
+            self.backends.simulation,
+            fresh,
+            stop,
+            progress,
+        )?;
+        let secs = start.elapsed().as_secs_f64();
+        match &outcome {
+            SimulateOutcome::Done { substeps, clamped, info } => {
+                let mut record = StageRecord::new(StageStatus::Done).on(info).seconds(secs);
+                record.substeps = Some(*substeps);
+                record.clamped = Some(*clamped);
+                self.manifest.set(Stage::Simulate, record)?;
+                Ok(StageRun::Ran(outcome))
+            }
+            SimulateOutcome::Interrupted { frame, info } => {
+                let mut record = StageRecord::new(StageStatus::Interrupted).on(info);
+                record.checkpoint_frame = Some(*frame);
+                self.manifest.set(Stage::Simulate, record)?;
+                Err(JobError::Interrupted { frame: *frame })
+            }
+        }
+    }
+
+    /// The render stage for `range` (default all frames), recorded in the manifest.
+    pub fn render(
+        &mut self,
+        range: Option<(u32, u32)>,
+        fresh: bool,
+        progress: &mut dyn Progress,
+    ) -> Result<RenderOutcome, JobError> {
+        let start = Instant::now();
+        let mut renderer = backend::renderer(self.backends.render);
+        let outcome = render::render_stage(
+            &self.inputs,
+            &self.layout,
+            renderer.as_mut(),
+            range,
+            fresh,
+            progress,
+        )?;
+        let status = if outcome.complete { StageStatus::Done } else { StageStatus::Partial };
+        let mut record =
+            StageRecord::new(status).on(&outcome.info).seconds(start.elapsed().as_secs_f64());
+        record.rendered = Some(outcome.rendered);
+        self.manifest.set(Stage::Render, record)?;
+        Ok(outcome)
+    }
+
+    /// The encode stage, recorded in the manifest.
+    pub fn encode(&mut self, progress: &mut dyn Progress) -> Result<(), JobError> {
+        let start = Instant::now();
+        encode::encode_stage(&self.inputs, &self.layout, progress)?;
+        let mut record = StageRecord::new(StageStatus::Done).seconds(start.elapsed().as_secs_f64());
+        record.video = Some(self.layout.video.display().to_string());
+        self.manifest.set(Stage::Encode, record)
+    }
+
+    /// simulate → render → encode in this process, each skipped when already done; the frames
+    /// are removed after encoding unless the spec keeps them.
+    pub fn run(
+        &mut self,
+        fresh: bool,
+        stop: &AtomicBool,
+        progress: &mut dyn Progress,
+    ) -> Result<(), JobError> {
+        self.simulate(fresh, stop, progress)?;
+        self.render(None, fresh, progress)?;
+        if self.inputs.spec.output.video {
+            self.encode(progress)?;
+            if !self.inputs.spec.output.keep_frames {
+                std::fs::remove_dir_all(&self.layout.frames_dir)
+                    .map_err(|e| JobError::io("remove", &self.layout.frames_dir, e))?;
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::atomic::AtomicBool;
+
+    use super::*;
+
+    const SPEC: &str = "[job]\nname = \"filled\"\n[scene]\nbuiltin = \"ball\"\ncount = 400\n\
+        sh_degree = 1\n[scene.fill]\nenabled = true\ngrid_resolution = 24\nvisible = true\n\
+        [camera]\nwidth = 40\nheight = 30\n[material]\nmodel = \"elastic\"\n\
+        [simulation]\ngrid_resolution = 16\n[output]\nframes = 3\nvideo = false\nkeep_frames = true\n";
+
+    fn frames(dir: &Path) -> Vec<Vec<u8>> {
+        (0..3).map(|f| std::fs::read(dir.join(crate::video::frame_file_name(f))).unwrap()).collect()
+    }
+
+    #[test]
+    fn the_render_stage_never_sets_the_simulation_up_again() {
+        let tmp = tempfile::tempdir().unwrap();
+        let path = tmp.path().join("job.toml");
+        std::fs::write(&path, SPEC).unwrap();
+        let spec = load_spec(&path).unwrap();
+        let layout = OutputLayout::for_spec(&path, &spec, Some(&tmp.path().join("out")));
+        layout.create().unwrap();
+        let mut job = Job::open(&path, spec, layout.clone(), false, None).unwrap();
+        let stop = AtomicBool::new(false);
+        let Ok(StageRun::Ran(SimulateOutcome::Done { info, .. })) =
+            job.simulate(false, &stop, &mut NoProgress)
+        else {
+            panic!("the simulation did not run");
+        };
+        assert_eq!(job.manifest.manifest.stages[&Stage::Simulate].backend.as_deref(), Some("cpu"));
+        assert_eq!(info.backend, "cpu");
+        job.render(None, false, &mut NoProgress).unwrap();
+        let want = frames(&layout.frames_dir);
+
+        // The same inputs with a preparation and a fill that cannot run: a render stage that
+        // prepared, filled or set the simulation up would fail on them.
+        let mut broken = JobInputs::load(&path).unwrap();
+        broken.spec.scene.opacity_threshold = 1.0;
+        let physics = broken.physics.as_mut().unwrap();
+        physics.fill.grid_resolution = 1_000_000;
+        let physics = broken.physics.clone().unwrap();
+        assert!(setup::build(&broken.spec.scene, &physics, &broken.scene).is_err());
+        let mut fill_only = JobInputs::load(&path).unwrap();
+        fill_only.physics.as_mut().unwrap().fill.grid_resolution = 1_000_000;
+        let physics = fill_only.physics.clone().unwrap();
+        assert!(matches!(
+            setup::build(&fill_only.spec.scene, &physics, &fill_only.scene),
+            Err(setup::SetupError::Fill(_))
+        ));
+
+        let elsewhere = OutputLayout { frames_dir: tmp.path().join("elsewhere"), ..layout.clone() };
+        let outcome = render::render_stage(
+            &broken,
+            &elsewhere,
+            &mut crate::render::CpuRenderer,
+            None,
+            false,
+            &mut NoProgress,
+        )
+        .unwrap();
+        assert_eq!((outcome.rendered, outcome.complete), (3, true));
+        assert_eq!(frames(&elsewhere.frames_dir), want);
+    }
+
+    #[test]
+    fn rendering_a_simulation_of_other_inputs_is_refused() {
+        let tmp = tempfile::tempdir().unwrap();
+        let path = tmp.path().join("job.toml");
+        std::fs::write(&path, SPEC).unwrap();
+        let spec = load_spec(&path).unwrap();
+        let layout = OutputLayout::for_spec(&path, &spec, Some(&tmp.path().join("out")));
+        layout.create().unwrap();
+        let mut job = Job::open(&path, spec, layout, false, None).unwrap();
+        let e = job.render(None, false, &mut NoProgress).unwrap_err();
+        assert!(matches!(e, JobError::NotSimulated { .. }), "{e}");
+        job.simulate(false, &AtomicBool::new(false), &mut NoProgress).unwrap();
+        job.inputs.inputs_hash = "another".into();
+        let e = job.render(None, false, &mut NoProgress).unwrap_err();
+        assert!(e.to_string().contains("run the simulate stage first"), "{e}");
+    }
+}

@@ -1,0 +1,103 @@
+//! The job's output folder `OUT/<job>/`: `job.resolved.toml` (the spec with every default),
+//! `manifest.json` (hashes, counts, each stage's status), `sim/` (MCAP segments, checkpoints and
+//! the Gaussian map), `frames/NNNNN.png`, `video.mp4` and `logs/run.jsonl`. Every file appears
+//! by atomic rename.
+
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use super::error::JobError;
+use crate::atomic_file;
+use crate::spec::JobSpec;
+
+/// The job's output paths.
+#[derive(Debug, Clone)]
+pub struct OutputLayout {
+    pub job_dir: PathBuf,
+    pub sim_dir: PathBuf,
+    pub frames_dir: PathBuf,
+    pub logs_dir: PathBuf,
+    pub video: PathBuf,
+    pub manifest: PathBuf,
+    pub resolved_spec: PathBuf,
+}
+
+impl OutputLayout {
+    pub fn new(out_root: &Path, job_name: &str) -> Self {
+        let job_dir = out_root.join(job_name);
+        Self {
+            sim_dir: job_dir.join("sim"),
+            frames_dir: job_dir.join("frames"),
+            logs_dir: job_dir.join("logs"),
+            video: job_dir.join("video.mp4"),
+            manifest: job_dir.join("manifest.json"),
+            resolved_spec: job_dir.join("job.resolved.toml"),
+            job_dir,
+        }
+    }
+
+    /// The layout of the job `spec` read from `spec_path`: under `out` when given, else under
+    /// the spec's `job.output_dir` (relative to the spec's folder). `.` and `..` components are
+    /// resolved lexically, so printed paths read as a user expects (`out/x`, not `jobs/../out/x`).
+    pub fn for_spec(spec_path: &Path, spec: &JobSpec, out: Option<&Path>) -> Self {
+        let base = spec_path.parent().map(Path::to_path_buf).unwrap_or_default();
+        let root = match out {
+            Some(out) => out.to_path_buf(),
+            None => base.join(&spec.job.output_dir),
+        };
+        Self::new(&normalize(&root), &spec.job.name)
+    }
+
+    /// Creates the folders and removes partial files a crash left.
+    pub fn create(&self) -> Result<(), JobError> {
+        for d in [&self.job_dir, &self.sim_dir, &self.frames_dir, &self.logs_dir] {
+            fs::create_dir_all(d).map_err(|e| JobError::io("create the folder", d, e))?;
+        }
+        for d in [&self.job_dir, &self.frames_dir] {
+            atomic_file::remove_partials(d)
+                .map_err(|e| JobError::io("clean partial files in", d, e))?;
+        }
+        Ok(())
+    }
+}
+
+/// Removes `.` components and folds `name/..` pairs, without touching the file system (a `..`
+/// that would climb above the start of a relative path is kept).
+fn normalize(path: &Path) -> PathBuf {
+    use std::path::Component;
+    let mut out = PathBuf::new();
+    for c in path.components() {
+        match c {
+            Component::CurDir => {}
+            Component::ParentDir => match out.components().next_back() {
+                Some(Component::Normal(_)) => {
+                    out.pop();
+                }
+                Some(Component::RootDir | Component::Prefix(_)) => {}
+                _ => out.push(".."),
+            },
+            other => out.push(other),
+        }
+    }
+    if out.as_os_str().is_empty() { PathBuf::from(".") } else { out }
+}
+
+/// Writes `bytes` to `path` atomically.
+pub fn write_file(path: &Path, bytes: &[u8]) -> Result<(), JobError> {
+    atomic_file::write(path, bytes).map_err(|e| JobError::io("write", path, e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::normalize;
+    use std::path::Path;
+
+    #[test]
+    fn paths_are_normalised_lexically() {
+        assert_eq!(normalize(Path::new("jobs/../out")), Path::new("out"));
+        assert_eq!(normalize(Path::new("./a/./b/../c")), Path::new("a/c"));
+        assert_eq!(normalize(Path::new("../x/../../y")), Path::new("../../y"));
+        assert_eq!(normalize(Path::new("/a/../../b")), Path::new("/b"));
+        assert_eq!(normalize(Path::new("a/..")), Path::new("."));
+    }
+}

@@ -1,0 +1,227 @@
+//! The simulate stage: MPM frames into `sim/` (the Gaussian map, MCAP segments of frames, and
+//! full checkpoints every `simulation.checkpoint_every` frames), resuming from the newest
+//! checkpoint that verifies.
+//!
+//! A stop request (SIGTERM, SIGINT, SIGUSR1 on the command line) is honoured at the end of the
+//! frame in progress: the segment so far and a checkpoint of that frame are written, and the
+//! stage reports `Interrupted`. Checkpoints are only taken at frame ends, where the solver state
+//! is canonical, so a resumed run is bit-identical to one never interrupted.
+
+use std::collections::BTreeMap;
+use std::fs;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use glam::Quat;
+use rayon::prelude::*;
+use serde_json::json;
+
+use super::backend;
+use super::error::JobError;
+use super::inputs::JobInputs;
+use super::output::{OutputLayout, write_file};
+use super::progress::Progress;
+use super::setup::{self, SimulationSetup};
+use crate::backend::BackendInfo;
+use crate::checkpoint::{self, FrameState, GaussianMap, RunInfo, SegmentWriter, SolverCheckpoint};
+use crate::physics::DeformedGaussians;
+use crate::spec::Backend;
+use crate::spec::resolved::Physics;
+
+/// How the stage ended.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SimulateOutcome {
+    Done {
+        /// Substeps this run took (0 when the simulation had already reached the end).
+        substeps: u64,
+        clamped: usize,
+        info: BackendInfo,
+    },
+    /// Stopped by a request after writing a checkpoint of `frame`.
+    Interrupted { frame: u32, info: BackendInfo },
+}
+
+/// Makes `sim/` hold only files of these inputs (none when `fresh`).
+fn prepare_sim_dir(inputs: &JobInputs, layout: &OutputLayout, fresh: bool) -> Result<(), JobError> {
+    let stamp = layout.sim_dir.join("INPUTS");
+    let previous = fs::read_to_string(&stamp).unwrap_or_default();
+    if fresh || previous.trim() != inputs.inputs_hash {
+        fs::remove_dir_all(&layout.sim_dir).ok();
+        fs::create_dir_all(&layout.sim_dir)
+            .map_err(|e| JobError::io("create the folder", &layout.sim_dir, e))?;
+        write_file(&stamp, inputs.inputs_hash.as_bytes())?;
+    }
+    checkpoint::clean(&layout.sim_dir)?;
+    Ok(())
+}
+
+/// Runs the simulate stage of `inputs` (which must have physics) on `choice`.
+pub fn simulate_stage(
+    inputs: &JobInputs,
+    physics: &Physics,
+    layout: &OutputLayout,
+    choice: Backend,
+    fresh: bool,
+    stop: &AtomicBool,
+    progress: &mut dyn Progress,
+) -> Result<SimulateOutcome, JobError> {
+    let frames = inputs.spec.output.frames;
+    let every = physics.simulation.checkpoint_every.max(1);
+    let keep = physics.simulation.keep_checkpoints as usize;
+    prepare_sim_dir(inputs, layout, fresh)?;
+    let dir = &layout.sim_dir;
+
+    let setup = setup::build(&inputs.spec.scene, physics, &inputs.scene)?;
+    log_simulation(&setup);
+    let rendered = setup.rendered();
+    let map = setup.map;
+    let mut sim = backend::simulation_backend(choice, setup.simulation);
+    let info = sim.info();
+    let mut next_frame = 0;
+    match checkpoint::latest_valid_checkpoint(dir).map(|r| r.checkpoint.map(|(_, c)| c)) {
+        Ok(Some(c)) if c.frame + 1 < frames => {
+            tracing::info!(
+                "resuming from the checkpoint of frame {} (substep {})",
+                c.frame,
+                c.state.substep
+            );
+            next_frame = c.frame + 1;
+            sim.load_state(c.state, c.incremental)?;
+        }
+        Ok(Some(c)) => {
+            tracing::info!("the simulation already reached frame {}", c.frame);
+            return Ok(SimulateOutcome::Done { substeps: 0, clamped: 0, info });
+        }
+        Ok(None) => {}
+        Err(e) => tracing::warn!("no usable checkpoint ({e}); simulating from the start"),
+    }
+    // Nothing recorded past the resume point may survive to be mistaken for this run's output.
+    if next_frame == 0 {
+        prepare_sim_dir(inputs, layout, true)?;
+    } else {
+        checkpoint::remove_after(dir, next_frame - 1)?;
+    }
+
+    let run = RunInfo {
+        spec_toml: toml::to_string(&inputs.spec).unwrap_or_default(),
+        metadata: BTreeMap::from([
+            ("spec_hash".to_string(), inputs.spec_hash.clone()),
+            ("inputs_hash".to_string(), inputs.inputs_hash.clone()),
+            ("physsplat_version".to_string(), env!("CARGO_PKG_VERSION").to_string()),
+            ("backend".to_string(), info.backend.to_string()),
+            ("device".to_string(), info.device.clone()),
+        ]),
+    };
+    checkpoint::write_gaussian_map(dir, &map, &run)?;
+    let colours = point_colours(inputs, &map);
+    let mut deformed = DeformedGaussians::default();
+    progress.begin("simulate", frames as u64, next_frame as u64);
+    let started = Instant::now();
+    let (mut clamped, mut substeps) = (0usize, 0u64);
+    let mut frame = next_frame;
+    while frame < frames {
+        let mut segment = SegmentWriter::create(dir, frame, &run)?;
+        let last = (frame / every * every + every - 1).min(frames - 1);
+        let mut interrupted = false;
+        while frame <= last {
+            let mut stats = json!({});
+            if frame > 0 {
+                let s = sim.advance_frame(frame)?;
+                clamped += s.clamped;
+                substeps += s.substeps as u64;
+                stats = json!({ "substeps": s.substeps, "max_speed": s.max_speed, "clamped": s.clamped });
+            }
+            sim.deformed_gaussians(rendered, &mut deformed)?;
+            let state = frame_state(&deformed, &map, frame, sim.time());
+            segment.write_frame(&state, &colours, &stats)?;
+            let secs = started.elapsed().as_secs_f64();
+            if substeps > 0 && secs > 0.0 {
+                progress.message(format!("{:.0} substeps/s", substeps as f64 / secs));
+            }
+            progress.set(frame as u64 + 1);
+            frame += 1;
+            if stop.load(Ordering::Relaxed) && frame <= last {
+                interrupted = true;
+                break;
+            }
+        }
+        segment.finish()?;
+        let done = frame - 1;
+        let (state, incremental) = sim.checkpoint_state()?;
+        let ckpt = SolverCheckpoint { frame: done, state, incremental };
+        checkpoint::write_checkpoint(dir, &ckpt, &run)?;
+        drop(ckpt);
+        checkpoint::prune_states(dir, keep)?;
+        if interrupted || (stop.load(Ordering::Relaxed) && frame < frames) {
+            progress.end();
+            return Ok(SimulateOutcome::Interrupted { frame: done, info });
+        }
+    }
+    progress.end();
+    let secs = started.elapsed().as_secs_f64();
+    let rate = substeps as f64 * sim.particle_count() as f64 / secs.max(1e-9);
+    tracing::info!("simulated {substeps} substeps in {secs:.2} s ({rate:.3e} particle-substeps/s)");
+    if clamped > 0 {
+        tracing::warn!(
+            "{clamped} particle positions were clamped back into the grid's safe region"
+        );
+    } else {
+        tracing::info!("no particle left the grid's safe region");
+    }
+    Ok(SimulateOutcome::Done { substeps, clamped, info })
+}
+
+/// A frame's render state in the world frame, from the deformed Gaussians in simulation space.
+fn frame_state(d: &DeformedGaussians, map: &GaussianMap, frame: u32, time: f64) -> FrameState {
+    let t = &map.transform;
+    let positions = d.positions.par_iter().map(|&x| t.point_to_world(x)).collect();
+    let covariances = d.covariances.par_iter().map(|a| t.covariance_to_world(a)).collect();
+    let rotations = d
+        .rotations
+        .par_iter()
+        .map(|r| Quat::from_mat3(&t.rotation_to_world(r)).normalize())
+        .collect();
+    FrameState { frame, time, positions, covariances, rotations }
+}
+
+/// RGBA of each moving slot from its Gaussian's SH DC term and opacity, for point-cloud previews.
+fn point_colours(inputs: &JobInputs, map: &GaussianMap) -> Vec<[u8; 4]> {
+    let scene = &inputs.scene;
+    map.sources
+        .iter()
+        .map(|&g| {
+            let dc = scene.sh_of(g as usize);
+            checkpoint::point_colour(
+                glam::Vec3::new(dc[0], dc[1], dc[2]),
+                scene.opacity(g as usize),
+            )
+        })
+        .collect()
+}
+
+fn log_simulation(setup: &SimulationSetup) {
+    let sim = &setup.simulation;
+    let c = &sim.clock;
+    let particles = sim.state.particles.len();
+    tracing::info!(
+        "simulating {} particles ({} Gaussians, {} filled; {} static Gaussians, {} dropped by opacity) \
+         on a {}³ grid (dx {:.4})",
+        particles,
+        setup.gaussian_particles,
+        particles - setup.gaussian_particles,
+        setup.map.static_gaussians.len(),
+        setup.map.dropped,
+        sim.params.grid.n[0],
+        sim.params.grid.dx
+    );
+    tracing::info!(
+        "substep dt {:.3e} s, {} substeps per frame of {:.4} s (CFL bound {:.3e} s: wave speed {:.2} m/s, \
+         prescribed speed {:.2} m/s)",
+        c.substep_dt,
+        c.substeps_per_frame,
+        c.frame_dt,
+        sim.cfl.max_dt(),
+        sim.cfl.wave_speed,
+        sim.cfl.max_speed
+    );
+}

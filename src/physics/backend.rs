@@ -1,0 +1,98 @@
+//! The simulation backend seam: one trait that runs a simulation a frame at a time, whatever
+//! device it runs on. The CPU solver ([`super::cpu::CpuSimulation`]) is its first implementation;
+//! the job layer picks one, and nothing below the job knows which one runs.
+//!
+//! A backend is made from a [`super::Simulation`] (state at rest and parameters), may load a
+//! checkpoint's state instead, advances whole output frames (the safety checks are reported once
+//! per frame), reads its state back in canonical order for checkpoints, and hands out the frame's
+//! deformed Gaussians in simulation space.
+
+use glam::{Mat3, Vec3};
+
+use super::simulation::{FrameStats, IncrementalState, Unstable};
+use super::solver::SimState;
+pub use crate::backend::{BackendError, BackendInfo};
+use crate::exit::{Exit, ExitClass};
+use crate::math::Covariance;
+
+/// Why a frame did not complete.
+#[derive(Debug, thiserror::Error)]
+pub enum FrameError {
+    #[error(transparent)]
+    Unstable(#[from] Unstable),
+    #[error(transparent)]
+    Backend(#[from] BackendError),
+}
+
+impl ExitClass for FrameError {
+    fn exit(&self) -> Exit {
+        match self {
+            FrameError::Unstable(e) => e.exit(),
+            FrameError::Backend(e) => e.exit(),
+        }
+    }
+}
+
+/// The Gaussians of particle ids `0..count` after a frame, in simulation space, indexed by id:
+/// centres, covariances (F·A⁰·Fᵀ, or the incremental ones) and SH rotations R (Eq. 9).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct DeformedGaussians {
+    pub positions: Vec<Vec3>,
+    pub covariances: Vec<Covariance>,
+    pub rotations: Vec<Mat3>,
+}
+
+impl DeformedGaussians {
+    pub fn len(&self) -> usize {
+        self.positions.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.positions.is_empty()
+    }
+
+    /// Sizes every array for `count` Gaussians (contents unspecified until written).
+    pub fn resize(&mut self, count: usize) {
+        self.positions.resize(count, Vec3::ZERO);
+        self.covariances.resize(count, Covariance::default());
+        self.rotations.resize(count, Mat3::IDENTITY);
+    }
+}
+
+/// A simulation that runs a frame at a time on some device.
+pub trait SimulationBackend {
+    /// The backend and device that run this simulation.
+    fn info(&self) -> BackendInfo;
+
+    /// Continues from a checkpoint's state (solver state and, in the incremental mode, the
+    /// kinematic state) instead of the rest state.
+    fn load_state(
+        &mut self,
+        state: SimState,
+        incremental: Option<IncrementalState>,
+    ) -> Result<(), BackendError>;
+
+    /// Runs the substeps of output frame `frame` (frame k ends at k · frame_dt). A frame that
+    /// succeeds leaves the state canonical, so every frame end is a checkpoint boundary.
+    fn advance_frame(&mut self, frame: u32) -> Result<FrameStats, FrameError>;
+
+    /// The state in canonical order, for a checkpoint: a run resumed from it with
+    /// [`Self::load_state`] continues bit for bit as the run that never stopped.
+    fn checkpoint_state(&self) -> Result<(SimState, Option<IncrementalState>), BackendError>;
+
+    /// Writes the deformed Gaussians of particle ids `0..count` into `out`, resized to `count`.
+    fn deformed_gaussians(
+        &self,
+        count: usize,
+        out: &mut DeformedGaussians,
+    ) -> Result<(), BackendError>;
+
+    /// Simulated time, seconds.
+    fn time(&self) -> f64;
+
+    /// Substeps taken since the start of the simulation.
+    fn substep(&self) -> u64;
+
+    /// Number of particles (Gaussians and filled ones).
+    fn particle_count(&self) -> usize;
+}
