@@ -28,22 +28,27 @@ pub use physics::{BoundarySpec, FillSection, MaterialSpec, RotationSpec, Simulat
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct JobSpec {
+    /// The job's name and output folder (required).
     pub job: JobSection,
+    /// The scene file or built-in scene, and how it is prepared for simulation.
     #[serde(default)]
     pub scene: SceneSection,
+    /// Image size, field of view and the camera path (default: an orbit around the scene).
     #[serde(default)]
     pub camera: CameraSection,
+    /// How Gaussians are splatted: background, SH degree, near plane, backend.
     #[serde(default)]
     pub render: RenderSection,
+    /// Frame count, frame rate, video encoding.
     #[serde(default)]
     pub output: OutputSection,
-    /// The simulated material; without it the scene is rendered as it is.
+    /// The simulated material; without it the scene is rendered as it is (default: none).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub material: Option<MaterialSpec>,
-    /// The solver's grid and clock (defaults apply when `[material]` is given).
+    /// The solver's grid, clock and backend (its defaults apply when `[material]` is given).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub simulation: Option<SimulationSection>,
-    /// Boundary conditions, applied in order.
+    /// Boundary conditions, applied in order (default: only the `simulation.walls`).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub boundary: Vec<BoundarySpec>,
 }
@@ -52,9 +57,11 @@ pub struct JobSpec {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct JobSection {
-    /// Name of the job; its outputs go to `<output_dir>/<name>/`. Letters, digits, `-`, `_`, `.`.
+    /// Name of the job; its outputs go to `<output_dir>/<name>/`. Letters, digits, `-`, `_`, `.`
+    /// (required).
     pub name: String,
-    /// Folder that receives `<name>/`, relative to the spec file (`--out` overrides it).
+    /// Folder that receives `<name>/`, relative to the spec file (default `out`; `--out`
+    /// overrides it).
     #[serde(default = "default_output_dir")]
     pub output_dir: PathBuf,
 }
@@ -78,37 +85,45 @@ pub enum InvalidGaussians {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct SceneSection {
-    /// A 3DGS `.ply` or antimatter15 `.splat` file, relative to the spec file.
+    /// A 3DGS `.ply` or antimatter15 `.splat` file, relative to the spec file (default: none,
+    /// the built-in scene).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub path: Option<PathBuf>,
-    /// A built-in procedural scene, used when `path` is not given.
+    /// A built-in procedural scene, used when `path` is not given: `ball`, `cube`, `torus` or
+    /// `lattice` (default `ball`).
     pub builtin: Builtin,
-    /// Number of Gaussians of the built-in scene.
+    /// Number of Gaussians of the built-in scene, 1..=50000000 (default 20000).
     pub count: usize,
-    /// SH degree of the built-in scene (0..=3).
+    /// SH degree of the built-in scene, 0..=3 (default 1).
     pub sh_degree: u32,
-    /// Seed of the built-in scene.
+    /// Seed of the built-in scene (default 0).
     pub seed: u64,
-    /// What to do with Gaussians that have NaN/Inf values or a zero quaternion.
+    /// What to do with Gaussians that have NaN/Inf values or a zero quaternion: `drop`
+    /// (default, with a count) or `error`.
     pub invalid_gaussians: InvalidGaussians,
-    /// Simulation only: Gaussians less opaque than this are dropped before simulating.
+    /// Simulation only: Gaussians no more opaque than this are dropped before simulating (and
+    /// not rendered), in [0, 0.999] (default 0.02).
     pub opacity_threshold: f32,
-    /// The scene's up axis; the simulation turns it to +z (gravity's default is −z).
+    /// The scene's up axis, `x`, `y`, `z`, `-x`, `-y` or `-z` (default `z`); the simulation turns
+    /// it to +z (gravity's default is −z).
     pub up_axis: physics::Axis,
-    /// Further rotations applied in order after `up_axis` (PhysGaussian's `rotation_degree`/`rotation_axis`).
+    /// Further rotations applied in order after `up_axis` (PhysGaussian's
+    /// `rotation_degree`/`rotation_axis`; default none).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub rotations: Vec<RotationSpec>,
     /// The simulated region [xmin, xmax, ymin, ymax, zmin, zmax] in rotated world space (after
-    /// `up_axis` and `rotations`); Gaussians outside stay static and are still rendered.
+    /// `up_axis` and `rotations`), world units; Gaussians outside stay static and are still
+    /// rendered (default: everything is simulated).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub sim_region: Option<[f32; 6]>,
     /// PhysGaussian's normalisation: the selection's largest extent becomes `scale` and it is centred
-    /// in the domain. Without it the selection is fitted into the domain leaving `margin` on each side.
+    /// in the domain; > 0, simulation metres (default: none). Without it the selection is
+    /// fitted into the domain leaving `margin` on each side.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub scale: Option<f32>,
-    /// Fraction of the domain left free on each side when fitting (0 ≤ margin < 0.5).
+    /// Fraction of the domain left free on each side when fitting, 0 ≤ margin < 0.5 (default 0.2).
     pub margin: f32,
-    /// Internal filling of solid objects (paper Sec. 3.7).
+    /// Internal filling of solid objects (paper Sec. 3.7; default off).
     pub fill: FillSection,
 }
 
@@ -139,22 +154,28 @@ impl Default for SceneSection {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct CameraSection {
-    /// Image width in pixels (default 640, or the camera file's width).
+    /// Image width in pixels, 1..=16384 (default 640, or the camera file's width).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub width: Option<u32>,
-    /// Image height in pixels (default 480, or the camera file's height).
+    /// Image height in pixels, 1..=16384 (default 480, or the camera file's height).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub height: Option<u32>,
-    /// Vertical field of view in degrees, for orbits and keyframes without their own.
+    /// Vertical field of view, degrees, 1..=170 (default 45), for orbits and keyframes without
+    /// their own.
     pub fov_y_deg: f32,
+    /// A camera circling a centre (the default path, with the `[camera.orbit]` defaults).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub orbit: Option<OrbitSpec>,
+    /// Camera poses at times, interpolated smoothly (default: none).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub keyframes: Option<Vec<KeyframeSpec>>,
+    /// A fixed camera from a 3DGS `cameras.json` (default: none).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub cameras_json: Option<CamerasJsonSpec>,
+    /// A fixed camera from a NeRF `transforms.json` frame (default: none).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub transforms_json: Option<TransformsJsonSpec>,
+    /// A nerfstudio `camera_path.json`, resampled to the job's frames (default: none).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub nerfstudio: Option<NerfstudioSpec>,
 }
@@ -198,32 +219,36 @@ pub enum Frame {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct OrbitSpec {
-    /// Point the camera looks at, read according to `center_frame`.
+    /// Point the camera looks at, read according to `center_frame` (default [0.5, 0.5, 0.5]: the
+    /// middle of the scene's bounds).
     pub center: [f32; 3],
-    /// `bounds` (fractions of the scene's bounding box) or `world`.
+    /// How `center` is read: `bounds` (fractions of the scene's bounding box, default), `world`,
+    /// or `sim` (simulation space).
     pub center_frame: Frame,
-    /// World up direction, also the orbit's axis.
+    /// World up direction, also the orbit's axis; non-zero (default [0, 0, 1]).
     pub up: [f32; 3],
-    /// Distance from the centre (default: the scene's bounds fill about 80% of the view).
+    /// Distance from the centre, world units, > 0 (default: the scene's bounds fill about 80% of
+    /// the view).
     #[serde(alias = "init_radius", skip_serializing_if = "Option::is_none")]
     pub radius: Option<f32>,
-    /// Azimuth of frame 0 in degrees.
+    /// Azimuth of frame 0, degrees (default 0).
     #[serde(alias = "init_azimuthm", alias = "init_azimuth")]
     pub azimuth_deg: f32,
-    /// Elevation of frame 0 in degrees, in (−90, 90).
+    /// Elevation of frame 0, degrees, in (−90, 90) (default 20).
     #[serde(alias = "init_elevation")]
     pub elevation_deg: f32,
-    /// Azimuth change per frame in degrees (default: one full turn over the video).
+    /// Azimuth change per frame, degrees (default: one full turn over the video).
     #[serde(alias = "delta_a", skip_serializing_if = "Option::is_none")]
     pub delta_azimuth_deg: Option<f32>,
-    /// Elevation change per frame in degrees.
+    /// Elevation change per frame, degrees (default 0); the elevation must stay in (−90, 90).
     #[serde(alias = "delta_e")]
     pub delta_elevation_deg: f32,
-    /// Radius change per frame.
+    /// Radius change per frame, world units (default 0); the radius must stay positive.
     #[serde(alias = "delta_r")]
     pub delta_radius: f32,
     /// How azimuth 0 and its direction are fixed: `axis` (above) or `physgaussian` (the official
-    /// code's frame: with up = +z, azimuth 0 looks from (1, 1, 0)/√2 and azimuth turns clockwise).
+    /// code's frame: with up = +z, azimuth 0 looks from (1, 1, 0)/√2 and azimuth turns
+    /// clockwise). Default `axis`.
     pub convention: OrbitConvention,
 }
 
@@ -259,16 +284,16 @@ impl Default for OrbitSpec {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct KeyframeSpec {
-    /// Time in seconds of video (frame k is at k / fps). Strictly increasing.
+    /// Time in seconds of video (frame k is at k / fps), ≥ 0, strictly increasing (required).
     pub time: f32,
-    /// Camera centre, world coordinates.
+    /// Camera centre, world coordinates (required).
     pub position: [f32; 3],
-    /// Point looked at, world coordinates.
+    /// Point looked at, world coordinates, not the camera centre (required).
     pub look_at: [f32; 3],
-    /// Up direction in the image.
+    /// Up direction in the image, not along the view direction (default [0, 0, 1]).
     #[serde(default = "default_up")]
     pub up: [f32; 3],
-    /// Vertical field of view in degrees (default: `camera.fov_y_deg`).
+    /// Vertical field of view, degrees, 1..=170 (default: `camera.fov_y_deg`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub fov_y_deg: Option<f32>,
 }
@@ -281,9 +306,9 @@ fn default_up() -> [f32; 3] {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct CamerasJsonSpec {
-    /// Path to `cameras.json`, relative to the spec file.
+    /// Path to `cameras.json`, relative to the spec file (required).
     pub path: PathBuf,
-    /// Index into the file's array of cameras.
+    /// Index into the file's array of cameras (default 0).
     #[serde(default)]
     pub index: usize,
 }
@@ -292,9 +317,9 @@ pub struct CamerasJsonSpec {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct TransformsJsonSpec {
-    /// Path to `transforms_*.json`, relative to the spec file.
+    /// Path to `transforms_*.json`, relative to the spec file (required).
     pub path: PathBuf,
-    /// Index into the file's `frames`.
+    /// Index into the file's `frames` (default 0).
     #[serde(default)]
     pub frame: usize,
 }
@@ -303,7 +328,7 @@ pub struct TransformsJsonSpec {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct NerfstudioSpec {
-    /// Path to `camera_path.json`, relative to the spec file.
+    /// Path to `camera_path.json`, relative to the spec file (required).
     pub path: PathBuf,
 }
 
@@ -331,12 +356,13 @@ impl Backend {
 pub struct RenderSection {
     /// Where frames are rendered: `cpu` (default).
     pub backend: Backend,
-    /// Background colour, linear RGB in [0, 1].
+    /// Background colour, RGB, each in [0, 1] (default black).
     pub background: [f32; 3],
-    /// Highest SH degree evaluated (default: the scene's).
+    /// Highest SH degree evaluated, 0..=3 (default: the scene's).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub sh_degree: Option<u32>,
-    /// Gaussians nearer than this view-space depth are culled (3DGS: 0.2).
+    /// Gaussians nearer than this view-space depth are culled, world units, > 0 (default 0.2,
+    /// as 3DGS).
     pub near_plane: f32,
 }
 
@@ -355,15 +381,17 @@ impl Default for RenderSection {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct OutputSection {
-    /// Number of frames to render.
+    /// Number of frames to render, 1..=1000000 (default 60).
     pub frames: u32,
-    /// Frames per second of the video.
+    /// Frames per second of the video, in (0, 1000] (default 30); also the simulated time per
+    /// frame unless `simulation.frame_dt` is set.
     pub fps: f64,
-    /// Encode `video.mp4` (H.264, yuv420p).
+    /// Encode `video.mp4` (H.264, yuv420p; default true).
     pub video: bool,
-    /// Keep the PNG frames in `frames/` after encoding.
+    /// Keep the PNG frames in `frames/` after encoding (default false).
     pub keep_frames: bool,
-    /// x264 constant rate factor: 0 is lossless, 51 the worst; 18 is visually lossless.
+    /// x264 constant rate factor, 0..=51: 0 is lossless, 51 the worst (default 18, visually
+    /// lossless).
     pub crf: u32,
 }
 
@@ -446,6 +474,38 @@ mod tests {
         assert_eq!(schema["required"], serde_json::json!(["job"]));
         let text = schema.to_string();
         assert!(text.contains("\"frames\"") && text.contains("\"fov_y_deg\""), "{text}");
+    }
+
+    /// Every key a user can write has a description, and one that is neither required nor given
+    /// a default in the schema says its default in words.
+    #[test]
+    fn every_schema_key_is_described_with_its_default() {
+        let schema = json_schema();
+        let mut sections = vec![("JobSpec".to_string(), &schema)];
+        if let Some(defs) = schema["$defs"].as_object() {
+            sections.extend(defs.iter().map(|(k, v)| (k.clone(), v)));
+        }
+        let mut problems = Vec::new();
+        for (section, def) in sections {
+            let Some(props) = def["properties"].as_object() else { continue };
+            let required: Vec<&str> = def["required"]
+                .as_array()
+                .map(|r| r.iter().filter_map(|v| v.as_str()).collect())
+                .unwrap_or_default();
+            for (key, p) in props {
+                let text = p["description"].as_str().unwrap_or("");
+                if text.trim().is_empty() {
+                    problems.push(format!("{section}.{key}: no description"));
+                } else if !required.contains(&key.as_str())
+                    && p.get("default").is_none()
+                    && !text.contains("default")
+                    && !text.contains("required")
+                {
+                    problems.push(format!("{section}.{key}: no default stated"));
+                }
+            }
+        }
+        assert!(problems.is_empty(), "{}", problems.join("\n"));
     }
 
     #[test]

@@ -84,64 +84,70 @@ impl MaterialModel {
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct MaterialSpec {
-    /// The constitutive model (required in `[material]`; a region defaults to the section's).
+    /// The constitutive model: `elastic`, `neo_hookean`, `metal`, `sand`, `foam`, `paste`,
+    /// `snow`, `plasticine` or `fluid` (required in `[material]`; a region defaults to the
+    /// section's).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub model: Option<MaterialModel>,
-    /// Young's modulus E in Pa (> 0).
+    /// Young's modulus E, Pa, > 0 (default 1e5; a region: the section's).
     #[serde(alias = "E", skip_serializing_if = "Option::is_none")]
     pub youngs_modulus: Option<f32>,
-    /// Poisson's ratio ν, 0 ≤ ν < 0.5.
+    /// Poisson's ratio ν, dimensionless, 0 ≤ ν < 0.5 (default 0.3; a region: the section's).
     #[serde(alias = "nu", skip_serializing_if = "Option::is_none")]
     pub poisson_ratio: Option<f32>,
-    /// Density ρ in kg/m³ (> 0).
+    /// Density ρ, kg/m³, > 0 (default 1000; a region: the section's).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub density: Option<f32>,
-    /// Initial yield stress τ_Y in Pa (metal, foam, paste, plasticine).
+    /// Initial yield stress τ_Y, Pa, ≥ 0 (metal, foam, paste, plasticine; default: the model's,
+    /// or the section's for a region of the same model).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub yield_stress: Option<f32>,
-    /// Linear hardening ξ (metal); snow's hardening exponent.
+    /// Linear hardening ξ, dimensionless (metal), or snow's hardening exponent (default: the
+    /// model's).
     #[serde(alias = "xi", skip_serializing_if = "Option::is_none")]
     pub hardening: Option<f32>,
-    /// Drucker–Prager friction angle in degrees (sand).
+    /// Drucker–Prager friction angle, degrees, in [0, 90) (sand; default: the model's).
     #[serde(alias = "friction_angle", skip_serializing_if = "Option::is_none")]
     pub friction_angle_deg: Option<f32>,
-    /// Cohesion (sand); 0 is dry sand.
+    /// Cohesion, dimensionless, ≥ 0 (sand; 0 is dry sand; default: the model's).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub cohesion: Option<f32>,
-    /// Plastic viscosity η in Pa·s (foam, paste).
+    /// Plastic viscosity η, Pa·s, ≥ 0 (foam, paste; default: the model's).
     #[serde(alias = "plastic_viscosity", skip_serializing_if = "Option::is_none")]
     pub viscosity: Option<f32>,
-    /// Herschel–Bulkley flow index: 1 is Bingham, < 1 shear-thinning, > 1 shear-thickening.
+    /// Herschel–Bulkley flow index n > 0: 1 is Bingham, < 1 shear-thinning, > 1
+    /// shear-thickening (foam, paste; default: the model's).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub flow_index: Option<f32>,
-    /// Yield-stress loss per unit plastic strain (plasticine).
+    /// Yield-stress loss per unit plastic strain, ≥ 0 (plasticine; default: the model's).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub softening: Option<f32>,
-    /// Snow's critical compression θ_c.
+    /// Snow's critical compression θ_c, in (0, 1) (default: the model's).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub critical_compression: Option<f32>,
-    /// Snow's critical stretch θ_s.
+    /// Snow's critical stretch θ_s, in (0, 1) (default: the model's).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub critical_stretch: Option<f32>,
-    /// Fluid bulk modulus K in Pa.
+    /// Fluid bulk modulus K, Pa, > 0 (default: the model's).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub bulk_modulus: Option<f32>,
-    /// Fluid pressure exponent γ.
+    /// Fluid pressure exponent γ ≥ 1 (Tait's equation; default: the model's).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub gamma: Option<f32>,
-    /// Region only: its centre.
+    /// Region only: its centre, in `frame` coordinates (required).
     #[serde(alias = "point", skip_serializing_if = "Option::is_none")]
     pub center: Option<[f32; 3]>,
-    /// Region only: half extents of a box.
+    /// Region only: half extents of a box, each > 0 (no default: a region needs this or `radius`).
     #[serde(alias = "size", skip_serializing_if = "Option::is_none")]
     pub half_size: Option<[f32; 3]>,
-    /// Region only: radius of a sphere.
+    /// Region only: radius of a sphere, > 0 (no default: a region needs this or `half_size`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub radius: Option<f32>,
     /// Region only: coordinates of `center`, `half_size`, `radius` (default `sim`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub frame: Option<SpaceFrame>,
-    /// Section only: regions with their own material.
+    /// Section only: regions with their own material; later regions win where they overlap
+    /// (default none).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub region: Vec<MaterialSpec>,
 }
@@ -278,35 +284,39 @@ pub enum Kinematics {
 pub struct SimulationSection {
     /// Where the simulation runs: `cpu` (default).
     pub backend: super::Backend,
-    /// Grid nodes per axis (PhysGaussian's `n_grid`).
+    /// Grid nodes per axis (PhysGaussian's `n_grid`), 8..=1024 (default 64).
     #[serde(alias = "n_grid")]
     pub grid_resolution: u32,
-    /// The domain is `[0, domain_size]³` (PhysGaussian's `grid_lim`).
+    /// The domain is `[0, domain_size]³`, m, > 0 (PhysGaussian's `grid_lim`; default 2).
     #[serde(alias = "grid_lim")]
     pub domain_size: f32,
-    /// Substep length in seconds, or "auto" from the CFL bound.
+    /// Substep length, s, > 0 and within the CFL bound, or "auto" (default): the largest step
+    /// the CFL bound allows that divides the frame time.
     pub substep_dt: TimeStep,
-    /// Simulated time per output frame (default: 1 / output.fps, real time).
+    /// Simulated time per output frame, s, > 0 (default: 1 / output.fps, real time).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub frame_dt: Option<f64>,
-    /// Gravity in simulation space, m/s².
+    /// Gravity in simulation space, m/s², finite (default [0, 0, −9.8]).
     #[serde(alias = "g")]
     pub gravity: [f32; 3],
-    /// Grid velocities are multiplied by this each substep; 1 turns damping off.
+    /// Grid velocities are multiplied by this each substep, in (0, 1]; 1 (default) turns
+    /// damping off.
     pub grid_velocity_damping: f32,
-    /// RPIC damping r in [0, 1]; −1 selects PIC.
+    /// RPIC damping r in [0, 1], or −1 for PIC (default 0: APIC).
     pub rpic_damping: f32,
-    /// `total_f` (Eq. 8) or `incremental` (Eq. 10).
+    /// How covariances follow the deformation: `total_f` (Eq. 8, default) or `incremental`
+    /// (Eq. 10).
     pub kinematics: Kinematics,
-    /// CFL number c in dt ≤ c·dx / (max speed + wave speed).
+    /// CFL number c in dt ≤ c·dx / (max speed + wave speed), in (0, 1] (default 0.4).
     pub cfl: f32,
-    /// Walls this many nodes thick at every face of the domain (0: none). A `walls` boundary
-    /// gives them another surface.
+    /// Walls this many nodes thick at every face of the domain, 0..=grid_resolution / 4
+    /// (default 3; 0: none). They remove outward velocity only; a `walls` boundary replaces
+    /// them with its own thickness and surface.
     pub walls: u32,
-    /// Write a full solver checkpoint every this many frames (the simulate stage resumes from the
-    /// newest one); frames in between go to the same segment file.
+    /// Write a full solver checkpoint every this many frames, 1..=100000 (default 10); the
+    /// simulate stage resumes from the newest one, and frames in between go to one segment file.
     pub checkpoint_every: u32,
-    /// Keep only this many newest checkpoints (0: all); the newest is never deleted.
+    /// Keep only this many newest checkpoints (default 0: all); the newest is never deleted.
     pub keep_checkpoints: u32,
 }
 
@@ -407,54 +417,80 @@ pub enum SurfaceKind {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct BoundarySpec {
+    /// What the boundary is: `walls`, `surface`, `sphere`, `cuboid`, `impulse`, `translate`,
+    /// `rotate` or `release` (required; each kind's keys are listed with it).
     pub kind: BoundaryKind,
     /// Coordinates of positions and sizes: `sim` (default), `world` or `bounds`.
     #[serde(default)]
     pub frame: SpaceFrame,
-    /// Active from this simulated time (s).
+    /// Active from this simulated time, s, ≥ 0 (default 0).
     #[serde(default)]
     pub start_time: f32,
-    /// Active until this simulated time (s); default forever.
+    /// Active until this simulated time, s, after `start_time` (default: forever).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub end_time: Option<f32>,
+    /// `walls`: thickness in grid nodes at every face, 1..=64 (default 3).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub thickness: Option<u32>,
+    /// `walls`, `surface`, `sphere`: `sticky`, `slip`, `separate` or `friction` (default `slip`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub surface: Option<SurfaceKind>,
-    /// Coulomb friction coefficient μ (surface = "friction").
+    /// Coulomb friction coefficient μ ≥ 0, dimensionless; required with `surface = "friction"`
+    /// and read only then.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub friction: Option<f32>,
+    /// A point on the plane (`surface`), or the centre of the sphere, box or cylinder, in
+    /// `frame` coordinates (m in simulation space); required by every kind but `walls` and
+    /// `release`.
     #[serde(alias = "point", skip_serializing_if = "Option::is_none")]
     pub center: Option<[f32; 3]>,
+    /// `surface`: the plane's normal, pointing to the free side; `rotate`: the cylinder's axis;
+    /// `release`: the direction layers are released along. Any non-zero length (required by
+    /// those kinds).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub normal: Option<[f32; 3]>,
+    /// `cuboid`, `impulse`, `translate`: half extents of the box, each > 0, in `frame` units
+    /// (required by those kinds).
     #[serde(alias = "size", skip_serializing_if = "Option::is_none")]
     pub half_size: Option<[f32; 3]>,
+    /// `sphere`: its radius; `rotate`: the cylinder's radius; > 0, in `frame` units (required).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub radius: Option<f32>,
+    /// `rotate`: half the cylinder's height along `normal`, > 0, in `frame` units (required).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub half_height: Option<f32>,
+    /// Velocity, m/s in simulation space (`frame = "world"`: world units per second): the
+    /// collider's motion (`surface`, `sphere`, `cuboid`, default [0, 0, 0]), or the velocity
+    /// `translate` imposes on its particles (required there).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub velocity: Option<[f32; 3]>,
+    /// `impulse`: force on each particle in the box, N, as a vector (required).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub force: Option<[f32; 3]>,
-    /// Substeps an impulse lasts (PhysGaussian's `num_dt`).
+    /// `impulse`: substeps the force lasts from `start_time` (PhysGaussian's `num_dt`),
+    /// 1..=100000000 (default 1).
     #[serde(alias = "num_dt", skip_serializing_if = "Option::is_none")]
     pub substeps: Option<u32>,
-    /// Rotation speed in rad/s.
+    /// `rotate`: angular speed about `normal`, rad/s, right-handed (default 0).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub angular_speed: Option<f32>,
-    /// Speed along the rotation axis.
+    /// `rotate`: speed of the cylinder along `normal`, in `frame` units per second (default 0).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub translation_speed: Option<f32>,
+    /// `release`: coordinate along `normal` where the first layer starts, in `frame` units
+    /// (required).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub start_position: Option<f32>,
+    /// `release`: coordinate along `normal` where the last layer ends, in `frame` units
+    /// (required; ≠ `start_position`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub end_position: Option<f32>,
+    /// `release`: number of layers released one after another between `start_time` and
+    /// `end_time`, 1..=100000 (required).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub layers: Option<u32>,
-    /// Cuboid: PhysGaussian's `reset`: every grid velocity is zeroed for 15 substeps after
-    /// `end_time`, so the pushed material stops with the cuboid.
+    /// `cuboid`: PhysGaussian's `reset`: every grid velocity is zeroed for 15 substeps after
+    /// `end_time`, so the pushed material stops with the cuboid (default false).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub reset: Option<bool>,
 }
@@ -524,8 +560,9 @@ impl Axis {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RotationSpec {
-    /// 0 = x, 1 = y, 2 = z.
+    /// The axis turned about: 0 = x, 1 = y, 2 = z (required).
     pub axis: u32,
+    /// The angle, degrees, right-handed about `axis` (required).
     pub degrees: f32,
 }
 
@@ -533,27 +570,33 @@ pub struct RotationSpec {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct FillSection {
+    /// Fill the simulated object's interior with particles (default false).
     pub enabled: bool,
-    /// Cells per axis of the filling grid over the object's bounds.
+    /// Cells per axis of the filling grid over the object's bounds, 4..=1024 (default 64).
     #[serde(alias = "n_grid")]
     pub grid_resolution: u32,
     /// Opacity-field level above which a cell holding too few Gaussian centres is topped up to
-    /// `particles_per_cell` (PhysGaussian's dense-cell pass).
+    /// `particles_per_cell` (PhysGaussian's dense-cell pass); dimensionless, > 0 (default 5).
     pub density_threshold: f32,
-    /// The surface level σ_th of the ray tests (PhysGaussian's `search_threshold`).
+    /// The surface level σ_th of the ray tests (PhysGaussian's `search_threshold`);
+    /// dimensionless, > 0 (default 3).
     pub search_threshold: f32,
     /// The axis direction condition 1 ignores, usually an open side: 0 +x, 1 −x, 2 +y, 3 −y,
-    /// 4 +z, 5 −z, or −1 for none (PhysGaussian's numbering).
+    /// 4 +z, 5 −z, or −1 for none (PhysGaussian's numbering; default 5).
     pub search_exclude_direction: i32,
-    /// The axis direction of condition 2's parity ray, numbered as above (−1: none).
+    /// The axis direction of condition 2's parity ray, numbered as above (−1: none; default 4).
     pub ray_cast_direction: i32,
+    /// Most particles the fill may add, 1..=100000000 (default 2000000); more is an error.
     pub max_particles: u64,
+    /// Particles placed in each interior cell, 1..=64 (default 1).
     #[serde(alias = "max_partciels_per_cell", alias = "max_particles_per_cell")]
     pub particles_per_cell: u32,
-    /// Limit filling to this box [xmin, xmax, ymin, ymax, zmin, zmax] of simulation space.
+    /// Limit filling to this box [xmin, xmax, ymin, ymax, zmin, zmax] of simulation space, m
+    /// (default: the object's bounds).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub boundary: Option<[f32; 6]>,
-    /// Render filled particles (they take the nearest Gaussian's colour), or keep them invisible.
+    /// Render filled particles (they take the nearest Gaussian's colour), or keep them invisible
+    /// (default false).
     #[serde(alias = "visualize")]
     pub visible: bool,
 }
