@@ -193,6 +193,7 @@ impl Job {
 
 #[cfg(test)]
 mod tests {
+    use std::path::PathBuf;
     use std::sync::atomic::AtomicBool;
 
     use super::*;
@@ -202,6 +203,16 @@ mod tests {
         [camera]\nwidth = 40\nheight = 30\n[material]\nmodel = \"elastic\"\n\
         [simulation]\ngrid_resolution = 16\n[output]\nframes = 3\nvideo = false\nkeep_frames = true\n";
 
+    /// The test job in `tmp`, opened.
+    fn open_job(tmp: &Path) -> (Job, PathBuf) {
+        let path = tmp.join("job.toml");
+        std::fs::write(&path, SPEC).unwrap();
+        let spec = load_spec(&path).unwrap();
+        let layout = OutputLayout::for_spec(&path, &spec, Some(&tmp.join("out")));
+        layout.create().unwrap();
+        (Job::open(&path, spec, layout, false, None).unwrap(), path)
+    }
+
     fn frames(dir: &Path) -> Vec<Vec<u8>> {
         (0..3).map(|f| std::fs::read(dir.join(crate::video::frame_file_name(f))).unwrap()).collect()
     }
@@ -209,12 +220,8 @@ mod tests {
     #[test]
     fn the_render_stage_never_sets_the_simulation_up_again() {
         let tmp = tempfile::tempdir().unwrap();
-        let path = tmp.path().join("job.toml");
-        std::fs::write(&path, SPEC).unwrap();
-        let spec = load_spec(&path).unwrap();
-        let layout = OutputLayout::for_spec(&path, &spec, Some(&tmp.path().join("out")));
-        layout.create().unwrap();
-        let mut job = Job::open(&path, spec, layout.clone(), false, None).unwrap();
+        let (mut job, path) = open_job(tmp.path());
+        let layout = job.layout.clone();
         let stop = AtomicBool::new(false);
         let Ok(StageRun::Ran(SimulateOutcome::Done { info, .. })) =
             job.simulate(false, &stop, &mut NoProgress)
@@ -223,6 +230,11 @@ mod tests {
         };
         assert_eq!(job.manifest.manifest.stages[&Stage::Simulate].backend.as_deref(), Some("cpu"));
         assert_eq!(info.backend, "cpu");
+        // Every file of the simulation records the backend and device that wrote it.
+        let state = crate::checkpoint::state_path(&layout.sim_dir, 2);
+        let run = crate::checkpoint::read_run_info(&state).unwrap();
+        assert_eq!(run.metadata["backend"], "cpu");
+        assert!(run.metadata["device"].ends_with("threads"), "{:?}", run.metadata);
         job.render(None, false, &mut NoProgress).unwrap();
         let want = frames(&layout.frames_dir);
 
@@ -259,12 +271,7 @@ mod tests {
     #[test]
     fn rendering_a_simulation_of_other_inputs_is_refused() {
         let tmp = tempfile::tempdir().unwrap();
-        let path = tmp.path().join("job.toml");
-        std::fs::write(&path, SPEC).unwrap();
-        let spec = load_spec(&path).unwrap();
-        let layout = OutputLayout::for_spec(&path, &spec, Some(&tmp.path().join("out")));
-        layout.create().unwrap();
-        let mut job = Job::open(&path, spec, layout, false, None).unwrap();
+        let (mut job, _) = open_job(tmp.path());
         let e = job.render(None, false, &mut NoProgress).unwrap_err();
         assert!(matches!(e, JobError::NotSimulated { .. }), "{e}");
         job.simulate(false, &AtomicBool::new(false), &mut NoProgress).unwrap();

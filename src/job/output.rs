@@ -82,6 +82,24 @@ fn normalize(path: &Path) -> PathBuf {
     if out.as_os_str().is_empty() { PathBuf::from(".") } else { out }
 }
 
+/// Makes `dir` hold only files made from `inputs_hash`: when its `INPUTS` stamp names other
+/// inputs, or `fresh`, the folder is emptied and stamped anew.
+pub fn stamp_folder(dir: &Path, inputs_hash: &str, fresh: bool) -> Result<(), JobError> {
+    let stamp = dir.join("INPUTS");
+    let previous = fs::read_to_string(&stamp).unwrap_or_default();
+    if fresh || previous.trim() != inputs_hash {
+        fs::remove_dir_all(dir).ok();
+        fs::create_dir_all(dir).map_err(|e| JobError::io("create the folder", dir, e))?;
+        write_file(&stamp, inputs_hash.as_bytes())?;
+    }
+    Ok(())
+}
+
+/// Whether `dir`'s `INPUTS` stamp names `inputs_hash`.
+pub fn stamped_with(dir: &Path, inputs_hash: &str) -> bool {
+    fs::read_to_string(dir.join("INPUTS")).is_ok_and(|s| s.trim() == inputs_hash)
+}
+
 /// Writes `bytes` to `path` atomically.
 pub fn write_file(path: &Path, bytes: &[u8]) -> Result<(), JobError> {
     atomic_file::write(path, bytes).map_err(|e| JobError::io("write", path, e))

@@ -6,7 +6,6 @@
 //! rendered from; frames from the same inputs are kept, so a render can be resumed or split into
 //! ranges.
 
-use std::fs;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -14,7 +13,7 @@ use glam::{Mat3, Vec3};
 
 use super::error::JobError;
 use super::inputs::JobInputs;
-use super::output::{OutputLayout, write_file};
+use super::output::{OutputLayout, stamp_folder, stamped_with, write_file};
 use super::progress::Progress;
 use crate::backend::BackendInfo;
 use crate::checkpoint;
@@ -42,23 +41,6 @@ pub struct RenderOutcome {
     pub info: BackendInfo,
 }
 
-/// Makes `frames/` hold only frames of these inputs (unless `fresh`, then none).
-fn prepare_frames_dir(
-    inputs: &JobInputs,
-    layout: &OutputLayout,
-    fresh: bool,
-) -> Result<(), JobError> {
-    let stamp = layout.frames_dir.join("INPUTS");
-    let previous = fs::read_to_string(&stamp).unwrap_or_default();
-    if fresh || previous.trim() != inputs.inputs_hash {
-        fs::remove_dir_all(&layout.frames_dir).ok();
-        fs::create_dir_all(&layout.frames_dir)
-            .map_err(|e| JobError::io("create the folder", &layout.frames_dir, e))?;
-        write_file(&stamp, inputs.inputs_hash.as_bytes())?;
-    }
-    Ok(())
-}
-
 /// Renders the frames of `range` (inclusive; default all) that are not on disk yet.
 pub fn render_stage(
     inputs: &JobInputs,
@@ -74,7 +56,7 @@ pub fn render_stage(
     if last >= frames {
         return Err(JobError::FrameRange { first, last, frames });
     }
-    prepare_frames_dir(inputs, layout, fresh)?;
+    stamp_folder(&layout.frames_dir, &inputs.inputs_hash, fresh)?;
     let options = render_options(spec);
     let info = renderer.info();
     let todo: Vec<u32> = (first..=last)
@@ -123,8 +105,7 @@ impl<'a> FrameSource<'a> {
         }
         // The simulation must be this job's: a spec or scene changed since simulate would
         // otherwise be rendered with the old motion.
-        let stamp = fs::read_to_string(layout.sim_dir.join("INPUTS")).unwrap_or_default();
-        if stamp.trim() != inputs.inputs_hash {
+        if !stamped_with(&layout.sim_dir, &inputs.inputs_hash) {
             return Err(JobError::NotSimulated { dir: layout.sim_dir.clone() });
         }
         let map = checkpoint::read_gaussian_map(&layout.sim_dir)?;

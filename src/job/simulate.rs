@@ -8,7 +8,6 @@
 //! is canonical, so a resumed run is bit-identical to one never interrupted.
 
 use std::collections::BTreeMap;
-use std::fs;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
@@ -19,7 +18,7 @@ use serde_json::json;
 use super::backend;
 use super::error::JobError;
 use super::inputs::JobInputs;
-use super::output::{OutputLayout, write_file};
+use super::output::{OutputLayout, stamp_folder};
 use super::progress::Progress;
 use super::setup::{self, SimulationSetup};
 use crate::backend::BackendInfo;
@@ -41,16 +40,9 @@ pub enum SimulateOutcome {
     Interrupted { frame: u32, info: BackendInfo },
 }
 
-/// Makes `sim/` hold only files of these inputs (none when `fresh`).
+/// Makes `sim/` hold only files of these inputs (none when `fresh`), without partial files.
 fn prepare_sim_dir(inputs: &JobInputs, layout: &OutputLayout, fresh: bool) -> Result<(), JobError> {
-    let stamp = layout.sim_dir.join("INPUTS");
-    let previous = fs::read_to_string(&stamp).unwrap_or_default();
-    if fresh || previous.trim() != inputs.inputs_hash {
-        fs::remove_dir_all(&layout.sim_dir).ok();
-        fs::create_dir_all(&layout.sim_dir)
-            .map_err(|e| JobError::io("create the folder", &layout.sim_dir, e))?;
-        write_file(&stamp, inputs.inputs_hash.as_bytes())?;
-    }
+    stamp_folder(&layout.sim_dir, &inputs.inputs_hash, fresh)?;
     checkpoint::clean(&layout.sim_dir)?;
     Ok(())
 }
