@@ -12,4 +12,6 @@ pub mod sh;
 
 pub use camera::Camera;
 pub use image::Image;
-pub use rasterize::{RenderOptions, SceneSplats, SplatInput, rasterize};
+pub use rasterize::{
+    RenderOptions, RenderStats, SceneSplats, SplatInput, SplatInputError, rasterize,
+};

@@ -3,11 +3,10 @@
 //! the 3DGS CUDA code (`renderCUDA`, `preprocessCUDA`, `computeCov2DCUDA`, `computeCov3D` and
 //! `computeColorFromSH` backward).
 //!
-//! Forward, as the reference rasteriser: per Gaussian the covariance R S Sᵀ Rᵀ, EWA projection
-//! with the clamped Jacobian and 0.3 dilation, conic, 3σ radius and tile rectangle, colour from SH;
-//! tiles of 16×16 with lists sorted by (depth, index); front-to-back blending with the 3DGS
-//! limits. It keeps the sorted tile lists, and per pixel the final transmittance and the number
-//! of list entries up to the last one blended.
+//! Forward: the reference rasteriser's own stages (`project`, `bin`, `blend_tile` in
+//! [`crate::render::rasterize`]) on the covariances R S Sᵀ Rᵀ of the parameters, with a tile sink
+//! that keeps, besides the sorted tile lists, the final transmittance of every pixel and the number
+//! of list entries up to the last one it blended.
 //!
 //! Backward: each tile walks its list back to front (every pixel sees its Gaussians in reverse
 //! blending order, recovering T by division as 3DGS does) and writes the gradients of the 2D
@@ -24,15 +23,16 @@ use glam::{Mat3, Vec3};
 use rayon::prelude::*;
 
 use super::params::GaussianParams;
-// The 3DGS limits, the tile grid and the culling boxes are the reference rasteriser's own, so the
+// Projection, binning, blending and the 3DGS limits are the reference rasteriser's own, so the
 // two cannot drift apart.
 pub use crate::render::rasterize::TILE_SIZE;
 use crate::render::rasterize::{
-    ALPHA_MAX, ALPHA_MIN, Bins, DILATION, T_MIN, TILE_PIXELS, TileGrid, ViewProjection, bin_rects,
-    depth_key, reach, tile_lists,
+    Alpha, Bins, Gaussian3d, HardLimits, Limits, NoLimits, Projector, Splat, TILE_PIXELS, TileGrid,
+    TileSink, alpha, bin, blend_tiles, entry_key, reach_box, splat_index, untile,
 };
 use crate::render::{Camera, sh};
 use crate::scene::{Covariance, sigmoid};
+
 /// Floats per tile-list entry in the backward pass: mean x, y; conic a, b, c; opacity; rgb.
 const PAIR_GRADS: usize = 9;
 
@@ -66,24 +66,6 @@ impl Default for RasterOptions {
     }
 }
 
-/// A projected Gaussian, everything the blending loops read.
-#[derive(Debug, Clone, Copy)]
-struct Splat {
-    /// Projected centre minus half a pixel (3DGS `ndc2Pix`).
-    x: f32,
-    y: f32,
-    conic_a: f32,
-    conic_b: f32,
-    conic_c: f32,
-    opacity: f32,
-    rgb: [f32; 3],
-    /// exp is evaluated only where power ≥ this (α < 1/255 below it).
-    power_min: f32,
-    /// Half extents of the box outside which α < 1/255 (infinite: whole tile).
-    reach_x: f32,
-    reach_y: f32,
-}
-
 /// The result of a forward pass and what its backward pass needs.
 pub struct Forward {
     pub width: u32,
@@ -99,9 +81,8 @@ pub struct Forward {
     ids: Vec<u32>,
     depths: Vec<f32>,
     rects: Vec<[u32; 4]>,
-    /// `keys[offsets[t]..offsets[t + 1]]`: tile t's splats as (depth key << 32 | splat), sorted.
-    offsets: Vec<usize>,
-    keys: Vec<u64>,
+    /// The sorted tile lists the forward pass blended.
+    bins: Bins,
     /// Per pixel, tile-major (`tile · 256 + local`): transmittance after blending.
     final_t: Vec<f32>,
     /// Per pixel, tile-major: list entries up to and including the last one blended.
@@ -124,241 +105,86 @@ pub struct Backward {
     pub view_space_grad_norm: Vec<f32>,
 }
 
-/// Per-camera constants of the projection (as in the reference rasteriser).
-struct Projector {
-    view: ViewProjection,
-    near_plane: f32,
+/// What the forward pass keeps of one tile for the backward pass, besides its colours.
+struct TrainingTile<'a> {
+    /// The tile's `TILE_PIXELS · 3` colours, composited on the background.
+    rgb: &'a mut [f32],
+    final_t: &'a mut [f32],
+    n_contrib: &'a mut [u32],
+    background: [f32; 3],
+}
+
+impl TileSink for TrainingTile<'_> {
+    #[inline(always)]
+    fn blended(&mut self, pixel: usize, entry: usize) {
+        self.n_contrib[pixel] = entry as u32 + 1;
+    }
+
+    fn finish(self, color: &[[f32; 3]; TILE_PIXELS], trans: &[f32; TILE_PIXELS]) {
+        for (i, px) in self.rgb.chunks_exact_mut(3).enumerate() {
+            for c in 0..3 {
+                px[c] = color[i][c] + trans[i] * self.background[c];
+            }
+        }
+        self.final_t.copy_from_slice(trans);
+    }
+}
+
+/// The projector of a training view: the parameters' SH degree caps the one the options ask for.
+fn projector(
+    camera: &Camera,
+    options: &RasterOptions,
     sh_degree: u32,
-    grid: TileGrid,
-    smooth: bool,
-}
-
-/// A splat with its depth, tile rectangle and screen radius.
-type ProjectedGaussian = (Splat, f32, [u32; 4], f32);
-
-/// Intermediate values of one Gaussian's projection, shared by forward and backward.
-struct Projection {
-    t: Vec3,
-    /// Clamped t.x/t.z, t.y/t.z times t.z (gsplat `persp_proj`), and whether each was clamped.
-    tx: f32,
-    ty: f32,
-    clamped_x: bool,
-    clamped_y: bool,
-    m0: Vec3,
-    m1: Vec3,
-    /// R·diag(s) and the world covariance.
-    rs: Mat3,
-    sigma: Mat3,
-    cov_xx: f32,
-    cov_xy: f32,
-    cov_yy: f32,
-}
-
-impl Projector {
-    fn new(camera: &Camera, options: &RasterOptions, sh_degree: u32, grid: &TileGrid) -> Self {
-        Self {
-            view: ViewProjection::new(camera),
-            near_plane: options.near_plane,
-            sh_degree: options.sh_degree.min(sh_degree).min(3),
-            grid: *grid,
-            smooth: options.cutoffs == Cutoffs::Smooth,
-        }
-    }
-
-    /// EWA projection of Gaussian `i` (the arithmetic of the reference rasteriser).
-    fn projection(&self, p: Vec3, scale: Vec3, rotation: Mat3) -> Projection {
-        let t = self.view.rotation * p + self.view.translation;
-        let rx = t.x / t.z;
-        let ry = t.y / t.z;
-        let txtz = rx.max(-self.view.lim_x_neg).min(self.view.lim_x_pos);
-        let tytz = ry.max(-self.view.lim_y_neg).min(self.view.lim_y_pos);
-        let (tx, ty) = (txtz * t.z, tytz * t.z);
-        let tz2 = t.z * t.z;
-        let j0 = Vec3::new(self.view.fx / t.z, 0.0, -(self.view.fx * tx) / tz2);
-        let j1 = Vec3::new(0.0, self.view.fy / t.z, -(self.view.fy * ty) / tz2);
-        let wt = self.view.rotation.transpose();
-        let (m0, m1) = (wt * j0, wt * j1);
-        let rs = rotation * Mat3::from_diagonal(scale);
-        // The reference goes through the six stored numbers; so do we, for the same rounding.
-        let sigma = Covariance::from_mat3(&(rs * rs.transpose())).to_mat3();
-        let (s0, s1) = (sigma * m0, sigma * m1);
-        Projection {
-            t,
-            tx,
-            ty,
-            clamped_x: txtz != rx,
-            clamped_y: tytz != ry,
-            m0,
-            m1,
-            rs,
-            sigma,
-            cov_xx: m0.dot(s0) + DILATION,
-            cov_xy: m0.dot(s1),
-            cov_yy: m1.dot(s1) + DILATION,
-        }
-    }
-
-    /// 3DGS `preprocessCUDA` for one Gaussian: the splat, its depth, rectangle and radius.
-    fn project(&self, params: &GaussianParams, i: usize) -> Option<ProjectedGaussian> {
-        let p = params.positions[i];
-        let opacity = sigmoid(params.opacity_logits[i]);
-        let scale = params.scale(i);
-        let t = self.view.rotation * p + self.view.translation;
-        if !(t.is_finite() && opacity.is_finite() && scale.is_finite()) {
-            return None;
-        }
-        let can_show = self.smooth || opacity >= ALPHA_MIN;
-        if !(t.z > self.near_plane && can_show) {
-            return None;
-        }
-        let pr = self.projection(p, scale, params.rotation(i));
-        let det = pr.cov_xx * pr.cov_yy - pr.cov_xy * pr.cov_xy;
-        if det.is_nan() || det <= 0.0 {
-            return None;
-        }
-        let det_inv = 1.0 / det;
-        let (conic_a, conic_b, conic_c) =
-            (pr.cov_yy * det_inv, -pr.cov_xy * det_inv, pr.cov_xx * det_inv);
-        let mid = 0.5 * (pr.cov_xx + pr.cov_yy);
-        let lambda1 = mid + (mid * mid - det).max(0.1).sqrt();
-        let lambda2 = mid - (mid * mid - det).max(0.1).sqrt();
-        let radius = (3.0 * lambda1.max(lambda2).sqrt()).ceil();
-        if !(radius.is_finite()
-            && conic_a.is_finite()
-            && conic_b.is_finite()
-            && conic_c.is_finite())
-        {
-            return None;
-        }
-        let x = self.view.fx * t.x / t.z + self.view.cx - 0.5;
-        let y = self.view.fy * t.y / t.z + self.view.cy - 0.5;
-        let rect = if self.smooth {
-            [0, 0, self.grid.nx, self.grid.ny]
-        } else {
-            self.grid.rect(x, y, radius)
-        };
-        if rect[0] == rect[2] || rect[1] == rect[3] {
-            return None;
-        }
-        let dir = (p - self.view.position).normalize();
-        let raw = sh::eval_sh(self.sh_degree, params.sh_of(i), dir);
-        if !raw.is_finite() {
-            return None;
-        }
-        let rgb = (raw + 0.5).max(Vec3::ZERO);
-        let (power_min, (reach_x, reach_y)) = if self.smooth {
-            (f32::NEG_INFINITY, (f32::INFINITY, f32::INFINITY))
-        } else {
-            ((ALPHA_MIN / opacity).ln() - 0.01, reach(conic_a, conic_b, conic_c, opacity))
-        };
-        let splat = Splat {
-            x,
-            y,
-            conic_a,
-            conic_b,
-            conic_c,
-            opacity,
-            rgb: rgb.to_array(),
-            power_min,
-            reach_x,
-            reach_y,
-        };
-        Some((splat, t.z, rect, radius))
-    }
-}
-
-/// Pixels of tile (x0, y0)–(x1, y1) inside a splat's reach box, as local offsets.
-fn reach_box(g: &Splat, x0: u32, y0: u32, x1: u32, y1: u32) -> (u32, u32, u32, u32) {
-    let bx0 = (g.x - g.reach_x).floor().max(x0 as f32) as u32 - x0;
-    let bx1 = ((g.x + g.reach_x).ceil() + 1.0).min(x1 as f32).max(x0 as f32) as u32 - x0;
-    let by0 = (g.y - g.reach_y).floor().max(y0 as f32) as u32 - y0;
-    let by1 = ((g.y + g.reach_y).ceil() + 1.0).min(y1 as f32).max(y0 as f32) as u32 - y0;
-    (bx0, bx1, by0, by1)
-}
-
-/// The blending α of a splat at offset (dx, dy), or None where the forward pass skips it.
-/// Returns (α, G = exp(power), whether the 0.99 clamp is active).
-#[inline(always)]
-fn blend_alpha(g: &Splat, dx: f32, dy: f32, smooth: bool) -> Option<(f32, f32, bool)> {
-    let power = -0.5 * (g.conic_a * dx * dx + g.conic_c * dy * dy) - g.conic_b * dx * dy;
-    if smooth {
-        if power.is_nan() {
-            return None;
-        }
-        let gauss = power.exp();
-        return Some((g.opacity * gauss, gauss, false));
-    }
-    if !(power <= 0.0 && power >= g.power_min) {
-        return None;
-    }
-    let gauss = power.exp();
-    let raw = g.opacity * gauss;
-    let alpha = raw.min(ALPHA_MAX);
-    if alpha < ALPHA_MIN {
-        return None;
-    }
-    Some((alpha, gauss, raw > ALPHA_MAX))
+    grid: &TileGrid,
+) -> Projector {
+    Projector::new(camera, options.near_plane, options.sh_degree.min(sh_degree), grid)
 }
 
 /// Renders the Gaussians seen by `camera` and keeps what [`backward`] needs.
 pub fn forward(params: &GaussianParams, camera: &Camera, options: &RasterOptions) -> Forward {
-    let grid = TileGrid::new(camera.width, camera.height);
-    let proj = Projector::new(camera, options, params.sh_degree, &grid);
-    let n = params.len().min(u32::MAX as usize);
-    let results: Vec<Option<ProjectedGaussian>> =
-        (0..n).into_par_iter().with_min_len(1024).map(|i| proj.project(params, i)).collect();
-    let mut radii = vec![0.0f32; params.len()];
-    let mut splats = Vec::new();
-    let mut ids = Vec::new();
-    let mut depths = Vec::new();
-    let mut rects = Vec::new();
-    for (i, r) in results.into_iter().enumerate() {
-        if let Some((s, d, rect, radius)) = r {
-            splats.push(s);
-            ids.push(i as u32);
-            depths.push(d);
-            rects.push(rect);
-            radii[i] = radius;
-        }
+    match options.cutoffs {
+        Cutoffs::Hard => forward_with::<HardLimits>(params, camera, options),
+        Cutoffs::Smooth => forward_with::<NoLimits>(params, camera, options),
     }
+}
 
-    // Binning as the reference rasteriser does; each tile's list is sorted by (depth, index).
-    let Bins { offsets, mut keys } = bin_rects(&rects, &depths, &grid);
-    let nx = grid.nx as usize;
+/// The reference rasteriser's three stages on the parameters, with the training sink.
+fn forward_with<L: Limits>(
+    params: &GaussianParams,
+    camera: &Camera,
+    options: &RasterOptions,
+) -> Forward {
+    let grid = TileGrid::new(camera.width, camera.height);
+    let proj = projector(camera, options, params.sh_degree, &grid);
+    let mut radii = vec![0.0f32; params.len()];
+    let mut ids = Vec::new();
+    let gaussian = |i: usize| Gaussian3d {
+        position: params.positions[i],
+        // Σ = R S Sᵀ Rᵀ through the six stored numbers, as the reference's input is.
+        covariance: Covariance::from_scale_rotation(params.scale(i), params.rotation(i)),
+        opacity: sigmoid(params.opacity_logits[i]),
+        sh: params.sh_of(i),
+        view_rotation: None,
+    };
+    let projected = proj.project_all::<L>(params.len(), gaussian, |i, p| {
+        ids.push(i as u32);
+        radii[i] = p.radius;
+    });
+    let bins = bin(&projected.rects, &projected.depths, &grid);
 
     let mut tile_rgb = vec![0.0f32; grid.len() * TILE_PIXELS * 3];
     let mut final_t = vec![1.0f32; grid.len() * TILE_PIXELS];
     let mut n_contrib = vec![0u32; grid.len() * TILE_PIXELS];
-    let smooth = options.cutoffs == Cutoffs::Smooth;
-    let bg = options.background.to_array();
-    {
-        let lists = tile_lists(&mut keys, &offsets);
-        lists
-            .into_par_iter()
-            .zip(tile_rgb.par_chunks_mut(TILE_PIXELS * 3))
-            .zip(final_t.par_chunks_mut(TILE_PIXELS))
-            .zip(n_contrib.par_chunks_mut(TILE_PIXELS))
-            .enumerate()
-            .for_each(|(t, (((list, rgb), trans), contrib))| {
-                list.sort_unstable();
-                let tx = (t % nx) as u32;
-                let ty = (t / nx) as u32;
-                forward_tile(&splats, list, &grid, tx, ty, smooth, bg, rgb, trans, contrib);
-            });
-    }
+    let background = options.background.to_array();
+    let sinks = tile_rgb
+        .par_chunks_mut(TILE_PIXELS * 3)
+        .zip(final_t.par_chunks_mut(TILE_PIXELS))
+        .zip(n_contrib.par_chunks_mut(TILE_PIXELS))
+        .map(|((rgb, final_t), n_contrib)| TrainingTile { rgb, final_t, n_contrib, background });
+    blend_tiles::<L, _>(&projected.splats, &bins, &grid, sinks);
+    let mut rgb = vec![0.0f32; camera.width as usize * camera.height as usize * 3];
+    untile::<3>(&tile_rgb, &grid, &mut rgb);
 
-    let (w, h) = (camera.width as usize, camera.height as usize);
-    let mut rgb = vec![0.0f32; w * h * 3];
-    if w > 0 {
-        rgb.par_chunks_mut(w * 3).enumerate().for_each(|(y, row)| {
-            let (ty, ly) = (y / TILE_SIZE as usize, y % TILE_SIZE as usize);
-            for (x, px) in row.chunks_exact_mut(3).enumerate() {
-                let (tx, lx) = (x / TILE_SIZE as usize, x % TILE_SIZE as usize);
-                let o = ((ty * nx + tx) * TILE_PIXELS + ly * TILE_SIZE as usize + lx) * 3;
-                px.copy_from_slice(&tile_rgb[o..o + 3]);
-            }
-        });
-    }
     Forward {
         width: camera.width,
         height: camera.height,
@@ -366,74 +192,13 @@ pub fn forward(params: &GaussianParams, camera: &Camera, options: &RasterOptions
         radii,
         camera: *camera,
         options: *options,
-        splats,
+        splats: projected.splats,
         ids,
-        depths,
-        rects,
-        offsets,
-        keys,
+        depths: projected.depths,
+        rects: projected.rects,
+        bins,
         final_t,
         n_contrib,
-    }
-}
-
-/// Front-to-back blending of one tile, Gaussian-major as the reference rasteriser.
-#[allow(clippy::too_many_arguments)]
-fn forward_tile(
-    splats: &[Splat],
-    list: &[u64],
-    grid: &TileGrid,
-    tx: u32,
-    ty: u32,
-    smooth: bool,
-    bg: [f32; 3],
-    out_rgb: &mut [f32],
-    trans: &mut [f32],
-    contrib: &mut [u32],
-) {
-    let x0 = tx * TILE_SIZE;
-    let y0 = ty * TILE_SIZE;
-    let x1 = (x0 + TILE_SIZE).min(grid.width);
-    let y1 = (y0 + TILE_SIZE).min(grid.height);
-    let side = TILE_SIZE as usize;
-    let mut color = [[0.0f32; 3]; TILE_PIXELS];
-    let mut done = [false; TILE_PIXELS];
-    let mut active = ((x1 - x0) * (y1 - y0)) as usize;
-    for (j, &key) in list.iter().enumerate() {
-        if active == 0 {
-            break;
-        }
-        let g = &splats[(key & 0xffff_ffff) as usize];
-        let (bx0, bx1, by0, by1) = reach_box(g, x0, y0, x1, y1);
-        for ly in by0..by1 {
-            let dy = g.y - (y0 + ly) as f32;
-            let row = ly as usize * side;
-            for lx in bx0..bx1 {
-                let i = row + lx as usize;
-                if done[i] {
-                    continue;
-                }
-                let dx = g.x - (x0 + lx) as f32;
-                let Some((alpha, _, _)) = blend_alpha(g, dx, dy, smooth) else { continue };
-                let t = trans[i];
-                let test_t = t * (1.0 - alpha);
-                if !smooth && test_t < T_MIN {
-                    done[i] = true;
-                    active -= 1;
-                    continue;
-                }
-                for (c, &rgb) in color[i].iter_mut().zip(&g.rgb) {
-                    *c += rgb * alpha * t;
-                }
-                trans[i] = test_t;
-                contrib[i] = j as u32 + 1;
-            }
-        }
-    }
-    for (i, px) in out_rgb.chunks_exact_mut(3).enumerate() {
-        for c in 0..3 {
-            px[c] = color[i][c] + trans[i] * bg[c];
-        }
     }
 }
 
@@ -444,47 +209,50 @@ fn forward_tile(
 /// When `d_rgb` does not hold `width · height · 3` values.
 pub fn backward(params: &GaussianParams, fwd: &Forward, d_rgb: &[f32]) -> Backward {
     assert_eq!(d_rgb.len(), fwd.rgb.len(), "dL/d(pixel) must have the image's size");
+    match fwd.options.cutoffs {
+        Cutoffs::Hard => backward_with::<HardLimits>(params, fwd, d_rgb),
+        Cutoffs::Smooth => backward_with::<NoLimits>(params, fwd, d_rgb),
+    }
+}
+
+fn backward_with<L: Limits>(params: &GaussianParams, fwd: &Forward, d_rgb: &[f32]) -> Backward {
     let grid = TileGrid::new(fwd.width, fwd.height);
     let nx = grid.nx as usize;
-    let smooth = fwd.options.cutoffs == Cutoffs::Smooth;
     let bg = fwd.options.background.to_array();
-    let mut pair_grads = vec![0.0f32; fwd.keys.len() * PAIR_GRADS];
+    let offsets = &fwd.bins.offsets;
+    let mut pair_grads = vec![0.0f32; fwd.bins.keys.len() * PAIR_GRADS];
     // Per tile: its slice of the pair gradients.
     let mut chunks: Vec<&mut [f32]> = Vec::with_capacity(grid.len());
     {
         let mut rest = pair_grads.as_mut_slice();
-        for w in fwd.offsets.windows(2) {
+        for w in offsets.windows(2) {
             let (head, tail) = std::mem::take(&mut rest).split_at_mut((w[1] - w[0]) * PAIR_GRADS);
             chunks.push(head);
             rest = tail;
         }
     }
     chunks.into_par_iter().enumerate().for_each(|(t, out)| {
-        let list = &fwd.keys[fwd.offsets[t]..fwd.offsets[t + 1]];
-        let tx = (t % nx) as u32;
-        let ty = (t / nx) as u32;
         let px = t * TILE_PIXELS..(t + 1) * TILE_PIXELS;
         let tile = TileState { final_t: &fwd.final_t[px.clone()], n_contrib: &fwd.n_contrib[px] };
-        backward_tile(&fwd.splats, list, &grid, tx, ty, smooth, bg, &tile, d_rgb, out);
+        backward_tile::<L>(&fwd.splats, fwd.bins.list(t), &grid, t, bg, &tile, d_rgb, out);
     });
 
     // Each splat sums its entries over its rectangle's tiles in row-major order.
     let half_w = 0.5 * fwd.width as f32;
     let half_h = 0.5 * fwd.height as f32;
-    let proj = Projector::new(&fwd.camera, &fwd.options, params.sh_degree, &grid);
+    let proj = projector(&fwd.camera, &fwd.options, params.sh_degree, &grid);
     let per_splat: Vec<(GaussianGrad, f32)> = (0..fwd.splats.len())
         .into_par_iter()
         .with_min_len(256)
         .map(|s| {
             let r = fwd.rects[s];
-            let key = (depth_key(fwd.depths[s]) as u64) << 32 | s as u64;
+            let key = entry_key(fwd.depths[s], s);
             let mut g2 = [0.0f32; PAIR_GRADS];
             for ty in r[1] as usize..r[3] as usize {
                 for tx in r[0] as usize..r[2] as usize {
                     let t = ty * nx + tx;
-                    let list = &fwd.keys[fwd.offsets[t]..fwd.offsets[t + 1]];
-                    if let Ok(pos) = list.binary_search(&key) {
-                        let o = (fwd.offsets[t] + pos) * PAIR_GRADS;
+                    if let Ok(pos) = fwd.bins.list(t).binary_search(&key) {
+                        let o = (offsets[t] + pos) * PAIR_GRADS;
                         for (a, b) in g2.iter_mut().zip(&pair_grads[o..o + PAIR_GRADS]) {
                             *a += b;
                         }
@@ -518,24 +286,19 @@ struct TileState<'a> {
     n_contrib: &'a [u32],
 }
 
-/// 3DGS `renderCUDA` backward for one tile: every pixel walks its blended splats back to front.
+/// 3DGS `renderCUDA` backward for tile t: every pixel walks its blended splats back to front.
 #[allow(clippy::too_many_arguments)]
-fn backward_tile(
+fn backward_tile<L: Limits>(
     splats: &[Splat],
     list: &[u64],
     grid: &TileGrid,
-    tx: u32,
-    ty: u32,
-    smooth: bool,
+    t: usize,
     bg: [f32; 3],
     tile: &TileState,
     d_rgb: &[f32],
     out: &mut [f32],
 ) {
-    let x0 = tx * TILE_SIZE;
-    let y0 = ty * TILE_SIZE;
-    let x1 = (x0 + TILE_SIZE).min(grid.width);
-    let y1 = (y0 + TILE_SIZE).min(grid.height);
+    let (x0, y0, x1, y1) = grid.tile_pixels(t);
     let side = TILE_SIZE as usize;
     let width = grid.width as usize;
 
@@ -558,7 +321,7 @@ fn backward_tile(
     }
 
     for j in (0..last as usize).rev() {
-        let g = &splats[(list[j] & 0xffff_ffff) as usize];
+        let g = &splats[splat_index(list[j])];
         let (bx0, bx1, by0, by1) = reach_box(g, x0, y0, x1, y1);
         let mut acc = [0.0f32; PAIR_GRADS];
         for ly in by0..by1 {
@@ -570,7 +333,7 @@ fn backward_tile(
                     continue;
                 }
                 let dx = g.x - (x0 + lx) as f32;
-                let Some((alpha, gauss, clamped)) = blend_alpha(g, dx, dy, smooth) else {
+                let Some(Alpha { alpha, gauss, clamped }) = alpha::<L>(g, dx, dy) else {
                     continue;
                 };
                 // T before this splat.
@@ -660,8 +423,11 @@ fn gaussian_backward(
     }
     out.position += (d_dir - dir * dir.dot(d_dir)) / len;
 
-    let pr = proj.projection(p, scale, rotation);
-    let t = pr.t;
+    // The forward pass's projection, recomputed with the same arithmetic.
+    let rs = rotation * Mat3::from_diagonal(scale);
+    let sigma = Covariance::from_mat3(&(rs * rs.transpose())).to_mat3();
+    let t = proj.view.view_space(p);
+    let pr = proj.view.ewa(t, &sigma);
     let (fx, fy) = (proj.view.fx, proj.view.fy);
     let tz2 = t.z * t.z;
     let tz3 = tz2 * t.z;
@@ -683,7 +449,7 @@ fn gaussian_backward(
 
     // cov2d = [m0; m1] Σ [m0; m1]ᵀ.
     let (m0, m1) = (pr.m0, pr.m1);
-    let (s0, s1) = (pr.sigma * m0, pr.sigma * m1);
+    let (s0, s1) = (sigma * m0, sigma * m1);
     let d_m0 = 2.0 * d_cxx * s0 + d_cxy * s1;
     let d_m1 = 2.0 * d_cyy * s1 + d_cxy * s0;
     // m = Wᵀ j.
@@ -710,7 +476,7 @@ fn gaussian_backward(
     let d_sigma = outer(m0, m0) * d_cxx
         + outer(m1, m1) * d_cyy
         + (outer(m0, m1) + outer(m1, m0)) * (0.5 * d_cxy);
-    let d_m = d_sigma * pr.rs * 2.0;
+    let d_m = d_sigma * rs * 2.0;
     // Columns of M are s_j · (column j of R).
     let cols = [rotation.x_axis, rotation.y_axis, rotation.z_axis];
     let d_cols = [d_m.x_axis, d_m.y_axis, d_m.z_axis];
