@@ -99,9 +99,8 @@ pub(crate) fn blend_tile<L: Limits, S: TileSink>(
     list: &[Splat],
     grid: &TileGrid,
     t: usize,
-    sink: S,
+    mut sink: S,
 ) {
-    let mut sink = sink;
     let (x0, y0, x1, y1) = grid.tile_pixels(t);
     let side = TILE_SIZE as usize;
 

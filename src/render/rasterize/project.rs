@@ -172,10 +172,10 @@ impl ViewProjection {
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Projector {
     pub(crate) view: ViewProjection,
-    pub(crate) near_plane: f32,
+    near_plane: f32,
     /// SH degree evaluated, at most 3.
     pub(crate) sh_degree: u32,
-    pub(crate) grid: TileGrid,
+    grid: TileGrid,
 }
 
 impl Projector {
