@@ -15,5 +15,7 @@ pub mod sh;
 pub use camera::Camera;
 pub use frame_splats::FrameSplats;
 pub use image::Image;
-pub use rasterize::{RenderOptions, SceneSplats, SplatInput, rasterize};
+pub use rasterize::{
+    RenderOptions, RenderStats, SceneSplats, SplatInput, SplatInputError, rasterize,
+};
 pub use renderer::{CpuRenderer, Renderer};
