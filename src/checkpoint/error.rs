@@ -4,6 +4,9 @@ use std::fmt;
 use std::io;
 use std::path::PathBuf;
 
+use super::layout::PayloadError;
+use super::payload::StateError;
+
 /// Why a checkpoint or segment file cannot be used.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Unusable {
@@ -17,6 +20,8 @@ pub enum Unusable {
     IndexMissing,
     /// It is a readable MCAP file but not one this program wrote, or its content is inconsistent.
     Invalid(String),
+    /// A frame or state message in it cannot be decoded.
+    Payload(PayloadError),
 }
 
 impl fmt::Display for Unusable {
@@ -29,6 +34,7 @@ impl fmt::Display for Unusable {
             Unusable::BadChecksum(what) => write!(f, "its checksum does not match ({what})"),
             Unusable::IndexMissing => write!(f, "it has no summary or chunk index"),
             Unusable::Invalid(what) => write!(f, "its content is not valid ({what})"),
+            Unusable::Payload(why) => write!(f, "its content is not valid ({why})"),
         }
     }
 }
@@ -48,6 +54,8 @@ pub enum CheckpointError {
     NoSuchFrame { dir: PathBuf, frame: u32 },
     #[error("cannot write {}: {what}", path.display())]
     BadInput { path: PathBuf, what: String },
+    #[error("cannot write {}: {problem}", path.display())]
+    BadState { path: PathBuf, problem: StateError },
 }
 
 impl CheckpointError {

@@ -132,6 +132,52 @@ pub struct Array<'a> {
     pub bytes: &'a [u8],
 }
 
+/// Why a payload cannot be decoded. A payload is written whole and checksummed, so any of these
+/// means the file was damaged or written by another program; simulate the frames again to replace it.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum PayloadError {
+    #[error("the header ends early (byte {at})")]
+    HeaderEndsEarly { at: usize },
+    #[error("a name is not UTF-8")]
+    NameNotUtf8,
+    #[error("it does not start with the physsplat magic")]
+    BadMagic,
+    #[error("layout version {found} is not supported (this build reads {VERSION})")]
+    UnsupportedVersion { found: u32 },
+    #[error("it declares {declared} bytes but holds {actual}")]
+    LengthMismatch { declared: u64, actual: usize },
+    #[error("it declares {count} arrays, more than its size allows")]
+    TooManyArrays { count: usize },
+    #[error("array `{name}` has unknown element type {code}")]
+    UnknownType { name: String, code: u8 },
+    #[error("array `{name}` is impossibly large")]
+    ArrayTooLarge { name: String },
+    #[error("array `{name}` runs past the end of the payload")]
+    ArrayPastEnd { name: String },
+    #[error("array `{name}` has a bad offset {offset}")]
+    BadOffset { name: String, offset: u64 },
+    #[error("array `{name}` appears twice")]
+    DuplicateArray { name: String },
+    #[error("the array table runs past the declared header length")]
+    TablePastHeader,
+    #[error("array `{name}` is missing")]
+    MissingArray { name: String },
+    #[error(
+        "array `{name}` is {}×{found_components} but should be {}×{components}",
+        found.name(),
+        dtype.name()
+    )]
+    WrongShape { name: String, found: DType, found_components: u32, dtype: DType, components: u32 },
+    #[error("array `{name}` has {found} elements, expected {expected}")]
+    WrongCount { name: String, found: u64, expected: u64 },
+    #[error("the payload is a `{found}`, not a `{expected}`")]
+    WrongKind { found: String, expected: &'static str },
+    #[error("{rotations} rotations for {gaussians} Gaussians")]
+    RotationCount { rotations: u64, gaussians: u64 },
+    #[error("only one of the two incremental arrays is present")]
+    HalfIncremental,
+}
+
 /// Reads a little cursor over untrusted bytes; every read is bounds-checked.
 struct Cursor<'a> {
     bytes: &'a [u8],
@@ -139,69 +185,67 @@ struct Cursor<'a> {
 }
 
 impl<'a> Cursor<'a> {
-    fn take(&mut self, n: usize) -> Result<&'a [u8], String> {
+    fn take(&mut self, n: usize) -> Result<&'a [u8], PayloadError> {
         let end = self.at.checked_add(n).filter(|&e| e <= self.bytes.len());
-        let end = end.ok_or_else(|| format!("the header ends early (byte {})", self.at))?;
+        let end = end.ok_or(PayloadError::HeaderEndsEarly { at: self.at })?;
         let s = &self.bytes[self.at..end];
         self.at = end;
         Ok(s)
     }
 
-    fn u8(&mut self) -> Result<u8, String> {
+    fn u8(&mut self) -> Result<u8, PayloadError> {
         Ok(self.take(1)?[0])
     }
 
-    fn u16(&mut self) -> Result<u16, String> {
+    fn u16(&mut self) -> Result<u16, PayloadError> {
         let b = self.take(2)?;
         Ok(u16::from_le_bytes([b[0], b[1]]))
     }
 
-    fn u32(&mut self) -> Result<u32, String> {
+    fn u32(&mut self) -> Result<u32, PayloadError> {
         let b = self.take(4)?;
         Ok(u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
     }
 
-    fn u64(&mut self) -> Result<u64, String> {
+    fn u64(&mut self) -> Result<u64, PayloadError> {
         let b = self.take(8)?;
         let mut a = [0u8; 8];
         a.copy_from_slice(b);
         Ok(u64::from_le_bytes(a))
     }
 
-    fn str(&mut self) -> Result<&'a str, String> {
+    fn str(&mut self) -> Result<&'a str, PayloadError> {
         let n = self.u16()? as usize;
-        std::str::from_utf8(self.take(n)?).map_err(|_| "a name is not UTF-8".to_string())
+        std::str::from_utf8(self.take(n)?).map_err(|_| PayloadError::NameNotUtf8)
     }
 }
 
 /// Parses a payload, checking every length and offset against the bytes.
-pub fn decode(bytes: &[u8]) -> Result<Payload<'_>, String> {
+pub fn decode(bytes: &[u8]) -> Result<Payload<'_>, PayloadError> {
     let mut c = Cursor { bytes, at: 0 };
     if c.take(8)? != MAGIC {
-        return Err("it does not start with the physsplat magic".into());
+        return Err(PayloadError::BadMagic);
     }
     let version = c.u32()?;
     if version != VERSION {
-        return Err(format!(
-            "layout version {version} is not supported (this build reads {VERSION})"
-        ));
+        return Err(PayloadError::UnsupportedVersion { found: version });
     }
     let header_len = c.u32()? as usize;
     let total = c.u64()?;
     if total != bytes.len() as u64 {
-        return Err(format!("it declares {total} bytes but holds {}", bytes.len()));
+        return Err(PayloadError::LengthMismatch { declared: total, actual: bytes.len() });
     }
     let kind = c.str()?;
     let count = c.u32()? as usize;
     if count > bytes.len() / 16 {
-        return Err(format!("it declares {count} arrays, more than its size allows"));
+        return Err(PayloadError::TooManyArrays { count });
     }
     let mut arrays = Vec::with_capacity(count);
     for _ in 0..count {
         let name = c.str()?;
         let code = c.u8()?;
         let dtype = DType::from_code(code)
-            .ok_or_else(|| format!("array `{name}` has unknown element type {code}"))?;
+            .ok_or_else(|| PayloadError::UnknownType { name: name.into(), code })?;
         c.u8()?;
         let components = c.u32()?;
         let elements = c.u64()?;
@@ -209,36 +253,41 @@ pub fn decode(bytes: &[u8]) -> Result<Payload<'_>, String> {
         let len = (dtype.size() as u64)
             .checked_mul(components as u64)
             .and_then(|n| n.checked_mul(elements))
-            .ok_or_else(|| format!("array `{name}` is impossibly large"))?;
+            .ok_or_else(|| PayloadError::ArrayTooLarge { name: name.into() })?;
         let end = offset.checked_add(len).filter(|&e| e <= total);
-        let end = end.ok_or_else(|| format!("array `{name}` runs past the end of the payload"))?;
+        let end = end.ok_or_else(|| PayloadError::ArrayPastEnd { name: name.into() })?;
         if (offset as usize) < header_len || offset as usize % ALIGN != 0 {
-            return Err(format!("array `{name}` has a bad offset {offset}"));
+            return Err(PayloadError::BadOffset { name: name.into(), offset });
         }
         if arrays.iter().any(|a: &Array| a.name == name) {
-            return Err(format!("array `{name}` appears twice"));
+            return Err(PayloadError::DuplicateArray { name: name.into() });
         }
         let bytes = &bytes[offset as usize..end as usize];
         arrays.push(Array { name, dtype, components, elements, bytes });
     }
     if c.at > header_len {
-        return Err("the array table runs past the declared header length".into());
+        return Err(PayloadError::TablePastHeader);
     }
     Ok(Payload { kind, arrays })
 }
 
 impl<'a> Payload<'a> {
     /// The array `name`, which must have the given type and component count.
-    pub fn array(&self, name: &str, dtype: DType, components: u32) -> Result<Array<'a>, String> {
-        let a = self.find(name).ok_or_else(|| format!("array `{name}` is missing"))?;
+    pub fn array(
+        &self,
+        name: &str,
+        dtype: DType,
+        components: u32,
+    ) -> Result<Array<'a>, PayloadError> {
+        let a = self.find(name).ok_or_else(|| PayloadError::MissingArray { name: name.into() })?;
         if a.dtype != dtype || a.components != components {
-            return Err(format!(
-                "array `{name}` is {}×{} but should be {}×{}",
-                a.dtype.name(),
-                a.components,
-                dtype.name(),
-                components
-            ));
+            return Err(PayloadError::WrongShape {
+                name: name.into(),
+                found: a.dtype,
+                found_components: a.components,
+                dtype,
+                components,
+            });
         }
         Ok(a)
     }
@@ -254,24 +303,28 @@ impl<'a> Payload<'a> {
         dtype: DType,
         components: u32,
         elements: u64,
-    ) -> Result<Array<'a>, String> {
+    ) -> Result<Array<'a>, PayloadError> {
         let a = self.array(name, dtype, components)?;
         if a.elements != elements {
-            return Err(format!("array `{name}` has {} elements, expected {elements}", a.elements));
+            return Err(PayloadError::WrongCount {
+                name: name.into(),
+                found: a.elements,
+                expected: elements,
+            });
         }
         Ok(a)
     }
 
-    pub fn scalar_u32(&self, name: &str) -> Result<u32, String> {
+    pub fn scalar_u32(&self, name: &str) -> Result<u32, PayloadError> {
         let a = self.array_n(name, DType::U32, 1, 1)?;
         Ok(u32::from_le_bytes([a.bytes[0], a.bytes[1], a.bytes[2], a.bytes[3]]))
     }
 
-    pub fn scalar_u64(&self, name: &str) -> Result<u64, String> {
+    pub fn scalar_u64(&self, name: &str) -> Result<u64, PayloadError> {
         Ok(u64_at(self.array_n(name, DType::U64, 1, 1)?.bytes, 0))
     }
 
-    pub fn scalar_f64(&self, name: &str) -> Result<f64, String> {
+    pub fn scalar_f64(&self, name: &str) -> Result<f64, PayloadError> {
         Ok(f64::from_bits(u64_at(self.array_n(name, DType::F64, 1, 1)?.bytes, 0)))
     }
 }
@@ -358,8 +411,18 @@ mod tests {
             assert_eq!(off % 8, 0, "{}", a.name);
         }
         assert_eq!(buf.len() % 8, 0);
-        assert!(p.array("x", DType::F32, 4).is_err());
-        assert!(p.array("nope", DType::F32, 3).is_err());
+        assert!(matches!(
+            p.array("x", DType::F32, 4),
+            Err(PayloadError::WrongShape { found: DType::F32, found_components: 3, .. })
+        ));
+        assert_eq!(
+            p.array("nope", DType::F32, 3).unwrap_err(),
+            PayloadError::MissingArray { name: "nope".into() }
+        );
+        assert!(matches!(
+            p.array_n("x", DType::F32, 3, 5),
+            Err(PayloadError::WrongCount { found: 2, expected: 5, .. })
+        ));
     }
 
     #[test]
@@ -368,6 +431,10 @@ mod tests {
         for cut in 0..buf.len() {
             assert!(decode(&buf[..cut]).is_err(), "cut at {cut}");
         }
+        assert_eq!(decode(&buf[..4]).unwrap_err(), PayloadError::HeaderEndsEarly { at: 0 });
+        let mut wrong_magic = buf.clone();
+        wrong_magic[0] = b'X';
+        assert_eq!(decode(&wrong_magic).unwrap_err(), PayloadError::BadMagic);
         for i in 0..buf.len() {
             for bit in [0x01u8, 0x80] {
                 let mut b = buf.clone();

@@ -32,6 +32,8 @@ use mcap::records::{MessageHeader, Metadata};
 use sha2::{Digest, Sha256};
 
 pub use error::{CheckpointError, Unusable};
+pub use layout::PayloadError;
+pub use payload::StateError;
 pub use segment::{SegmentReader, SegmentWriter};
 
 use crate::atomic_file::{self, partial_path};
@@ -173,7 +175,7 @@ fn write_checkpoint_with(
 ) -> Result<PathBuf, CheckpointError> {
     let path = state_path(dir, checkpoint.frame);
     payload::check_state(checkpoint)
-        .map_err(|what| CheckpointError::BadInput { path: path.clone(), what })?;
+        .map_err(|problem| CheckpointError::BadState { path: path.clone(), problem })?;
     let mut buf = Vec::new();
     payload::encode_state(&mut buf, checkpoint);
     let sha = hex(&Sha256::digest(&buf));
@@ -243,7 +245,7 @@ fn read_state(path: &Path) -> Result<SolverCheckpoint, Unusable> {
             "SHA-256 of the state is {got}, its metadata says {want:?}"
         )));
     }
-    payload::decode_state(&data).map_err(invalid)
+    payload::decode_state(&data).map_err(Unusable::Payload)
 }
 
 /// What a file in a run's folder is.

@@ -3,7 +3,7 @@
 
 use glam::{Mat3, Quat, Vec3};
 
-use super::layout::{self, DType, Field, Payload};
+use super::layout::{self, DType, Field, Payload, PayloadError};
 use super::{FrameState, SolverCheckpoint};
 use crate::physics::simulation::IncrementalState;
 use crate::physics::{Particles, PlasticState, SimState};
@@ -96,14 +96,14 @@ pub fn encode_frame(buf: &mut Vec<u8>, f: &FrameState) {
     layout::put_f32s(&mut buf[r[5].clone()], f.rotations.iter().map(|q| [q.w, q.x, q.y, q.z]));
 }
 
-fn kind_is(p: &Payload, kind: &str) -> Result<(), String> {
+fn kind_is(p: &Payload, kind: &'static str) -> Result<(), PayloadError> {
     if p.kind != kind {
-        return Err(format!("the payload is a `{}`, not a `{kind}`", p.kind));
+        return Err(PayloadError::WrongKind { found: p.kind.into(), expected: kind });
     }
     Ok(())
 }
 
-pub fn decode_frame(bytes: &[u8]) -> Result<FrameState, String> {
+pub fn decode_frame(bytes: &[u8]) -> Result<FrameState, PayloadError> {
     let p = layout::decode(bytes)?;
     kind_is(&p, FRAME_KIND)?;
     let n = p.scalar_u64("count")?;
@@ -111,7 +111,7 @@ pub fn decode_frame(bytes: &[u8]) -> Result<FrameState, String> {
     let covariances = p.array_n("covariances", DType::F32, 6, n)?;
     let rotations = p.array("rotations", DType::F32, 4)?;
     if rotations.elements != 0 && rotations.elements != n {
-        return Err(format!("{} rotations for {n} Gaussians", rotations.elements));
+        return Err(PayloadError::RotationCount { rotations: rotations.elements, gaussians: n });
     }
     Ok(FrameState {
         frame: p.scalar_u32("frame")?,
@@ -124,8 +124,18 @@ pub fn decode_frame(bytes: &[u8]) -> Result<FrameState, String> {
     })
 }
 
+/// Why a solver checkpoint cannot be written: its arrays disagree in length. The solver keeps them
+/// in step, so this is a bug in the program that built the checkpoint, not a problem of the job.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum StateError {
+    #[error("particle array `{name}` has {len} entries for {particles} particles")]
+    ParticleArray { name: &'static str, len: usize, particles: usize },
+    #[error("the incremental state has {covariances} covariances but {rotations} rotations")]
+    Incremental { covariances: usize, rotations: usize },
+}
+
 /// What is wrong with a checkpoint's array lengths, if anything.
-pub fn check_state(c: &SolverCheckpoint) -> Result<(), String> {
+pub fn check_state(c: &SolverCheckpoint) -> Result<(), StateError> {
     let p = &c.state.particles;
     let n = p.len();
     let lens = [
@@ -140,16 +150,15 @@ pub fn check_state(c: &SolverCheckpoint) -> Result<(), String> {
     ];
     for (name, len) in lens {
         if len != n {
-            return Err(format!("particle array `{name}` has {len} entries for {n} particles"));
+            return Err(StateError::ParticleArray { name, len, particles: n });
         }
     }
     if let Some(inc) = &c.incremental {
         if inc.covariances.len() != inc.rotations.len() {
-            return Err(format!(
-                "the incremental state has {} covariances but {} rotations",
-                inc.covariances.len(),
-                inc.rotations.len()
-            ));
+            return Err(StateError::Incremental {
+                covariances: inc.covariances.len(),
+                rotations: inc.rotations.len(),
+            });
         }
     }
     Ok(())
@@ -201,12 +210,12 @@ pub fn encode_state(buf: &mut Vec<u8>, c: &SolverCheckpoint) {
     }
 }
 
-pub fn decode_state(bytes: &[u8]) -> Result<SolverCheckpoint, String> {
+pub fn decode_state(bytes: &[u8]) -> Result<SolverCheckpoint, PayloadError> {
     let p = layout::decode(bytes)?;
     kind_is(&p, STATE_KIND)?;
     let n = p.scalar_u64("count")?;
     let f32s = |name: &str, k: u32| p.array_n(name, DType::F32, k, n).map(|a| a.bytes);
-    let scalars = |name: &str| -> Result<Vec<f32>, String> {
+    let scalars = |name: &str| -> Result<Vec<f32>, PayloadError> {
         Ok(layout::get_f32s::<1, _>(f32s(name, 1)?, |[v]| v))
     };
     let yield_stress = scalars("yield_stress")?;
@@ -237,7 +246,7 @@ pub fn decode_state(bytes: &[u8]) -> Result<SolverCheckpoint, String> {
                 rotations: layout::get_f32s::<9, _>(rots.bytes, |a| Mat3::from_cols_array(&a)),
             })
         }
-        _ => return Err("only one of the two incremental arrays is present".into()),
+        _ => return Err(PayloadError::HalfIncremental),
     };
     Ok(SolverCheckpoint {
         frame: p.scalar_u32("frame")?,

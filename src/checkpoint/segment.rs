@@ -264,7 +264,7 @@ impl SegmentReader {
     /// frame's log time are read (and CRC-checked).
     pub fn read_frame(&mut self, frame: u32) -> Result<FrameState, CheckpointError> {
         let data = self.message(frame, self.frame_channel)?;
-        let f = payload::decode_frame(&data).map_err(|e| self.unusable(Unusable::Invalid(e)))?;
+        let f = payload::decode_frame(&data).map_err(|e| self.unusable(Unusable::Payload(e)))?;
         if f.frame != frame {
             let why = format!("the message for frame {frame} holds frame {}", f.frame);
             return Err(self.unusable(Unusable::Invalid(why)));

@@ -30,11 +30,45 @@ pub enum Surface {
     Friction(f32),
 }
 
+/// Why a boundary condition cannot be applied. The names are those of the condition's fields;
+/// the spec's keys of the same names set them.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum BoundaryError {
+    #[error(
+        "the friction coefficient must be finite and ≥ 0, got {0}; give `friction` a value such \
+         as 0.3 (0 slides freely)"
+    )]
+    Friction(f32),
+    #[error("{what} must be finite, got {value}")]
+    NotFinite { what: &'static str, value: Vec3 },
+    #[error("{what} must be a unit vector (use the constructor to normalise), got {value}")]
+    NotUnit { what: &'static str, value: Vec3 },
+    #[error(
+        "the time window needs a finite start ≤ end, got [{start_time}, {end_time}); give a \
+         finite `start_time` and an `end_time` no earlier than it"
+    )]
+    Window { start_time: f32, end_time: f32 },
+    #[error("{what} must be positive and finite, got {value}")]
+    NotPositive { what: &'static str, value: Vec3 },
+    #[error(
+        "sequential release needs distinct finite start and end positions, got {start_position} \
+         and {end_position}; give `start_position` and `end_position` different values"
+    )]
+    ReleasePositions { start_position: f32, end_position: f32 },
+    #[error("sequential release needs at least one layer; set `layers` to 1 or more")]
+    NoLayers,
+    #[error(
+        "rotation speeds must be finite, got angular speed {angular_speed} and translation speed \
+         {translation_speed}"
+    )]
+    RotationSpeeds { angular_speed: f32, translation_speed: f32 },
+}
+
 impl Surface {
-    fn validate(&self) -> Result<(), String> {
+    fn validate(&self) -> Result<(), BoundaryError> {
         match *self {
             Surface::Friction(mu) if !(mu.is_finite() && mu >= 0.0) => {
-                Err(format!("friction coefficient must be finite and ≥ 0, got {mu}"))
+                Err(BoundaryError::Friction(mu))
             }
             _ => Ok(()),
         }
@@ -213,44 +247,41 @@ fn layer_held(
     layer >= released
 }
 
-fn check_finite(name: &str, v: Vec3) -> Result<(), String> {
-    if v.is_finite() { Ok(()) } else { Err(format!("{name} must be finite, got {v}")) }
+fn check_finite(what: &'static str, value: Vec3) -> Result<(), BoundaryError> {
+    if value.is_finite() { Ok(()) } else { Err(BoundaryError::NotFinite { what, value }) }
 }
 
-fn check_unit(name: &str, v: Vec3) -> Result<(), String> {
-    if v.is_finite() && (v.length() - 1.0).abs() < 1e-4 {
+fn check_unit(what: &'static str, value: Vec3) -> Result<(), BoundaryError> {
+    if value.is_finite() && (value.length() - 1.0).abs() < 1e-4 {
         Ok(())
     } else {
-        Err(format!("{name} must be a unit vector (use the constructor to normalise), got {v}"))
+        Err(BoundaryError::NotUnit { what, value })
     }
 }
 
-fn check_window(start_time: f32, end_time: f32) -> Result<(), String> {
+fn check_window(start_time: f32, end_time: f32) -> Result<(), BoundaryError> {
     // A finite start keeps start + velocity (t − start) finite; the end may be +∞.
     if start_time.is_finite() && end_time >= start_time {
         Ok(())
     } else {
-        Err(format!("time window needs a finite start ≤ end, got [{start_time}, {end_time})"))
+        Err(BoundaryError::Window { start_time, end_time })
     }
 }
 
-fn check_positive(name: &str, v: Vec3) -> Result<(), String> {
-    if v.is_finite() && v.min_element() > 0.0 {
+fn check_positive(what: &'static str, value: Vec3) -> Result<(), BoundaryError> {
+    if value.is_finite() && value.min_element() > 0.0 {
         Ok(())
     } else {
-        Err(format!("{name} must be positive and finite, got {v}"))
+        Err(BoundaryError::NotPositive { what, value })
     }
 }
 
-fn check_release(start_position: f32, end_position: f32, layers: u32) -> Result<(), String> {
+fn check_release(start_position: f32, end_position: f32, layers: u32) -> Result<(), BoundaryError> {
     if !(start_position.is_finite() && end_position.is_finite()) || start_position == end_position {
-        return Err(format!(
-            "sequential release needs distinct finite start and end positions, got \
-             {start_position} and {end_position}"
-        ));
+        return Err(BoundaryError::ReleasePositions { start_position, end_position });
     }
     if layers == 0 {
-        return Err("sequential release needs at least one layer".into());
+        return Err(BoundaryError::NoLayers);
     }
     Ok(())
 }
@@ -360,7 +391,7 @@ impl GridBoundary {
     }
 
     /// Checks what `apply_grid` relies on: unit normals, positive sizes, finite values, sane windows.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), BoundaryError> {
         match *self {
             GridBoundary::Walls { surface, .. } => surface.validate(),
             GridBoundary::HalfSpace { point, normal, surface, velocity, start_time, end_time } => {
@@ -527,7 +558,7 @@ impl ParticleBoundary {
     }
 
     /// Checks what `apply_particles` relies on: unit axes, positive sizes, finite values.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), BoundaryError> {
         match *self {
             ParticleBoundary::Impulse { center, half_size, force, start_time, .. } => {
                 check_finite("impulse center", center)?;
@@ -564,7 +595,7 @@ impl ParticleBoundary {
                     Vec3::new(radius, half_height, 1.0),
                 )?;
                 if !(angular_speed.is_finite() && translation_speed.is_finite()) {
-                    return Err("rotation speeds must be finite".into());
+                    return Err(BoundaryError::RotationSpeeds { angular_speed, translation_speed });
                 }
                 check_window(start_time, end_time)
             }
@@ -1217,9 +1248,16 @@ mod tests {
             GridBoundary::sequential_release(Vec3::Z, 0.5, 0.5, 3, 0.0, 1.0),
             GridBoundary::sequential_release(Vec3::Z, 0.2, 0.5, 0, 0.0, 1.0),
         ];
-        for b in bad_grid {
-            assert!(b.validate().is_err(), "{b:?}");
-        }
+        let grid_errors = bad_grid.map(|b| b.validate().unwrap_err());
+        assert!(matches!(grid_errors[0], BoundaryError::NotUnit { what: "half space normal", .. }));
+        assert_eq!(grid_errors[1], BoundaryError::Friction(-0.1));
+        assert!(matches!(grid_errors[2], BoundaryError::NotUnit { .. }));
+        assert!(matches!(grid_errors[3], BoundaryError::NotPositive { what: "sphere radius", .. }));
+        assert!(matches!(grid_errors[4], BoundaryError::NotPositive { .. }));
+        assert_eq!(grid_errors[5], BoundaryError::Window { start_time: 1.0, end_time: 0.5 });
+        assert!(matches!(grid_errors[6], BoundaryError::Window { .. }));
+        assert!(matches!(grid_errors[7], BoundaryError::ReleasePositions { .. }));
+        assert_eq!(grid_errors[8], BoundaryError::NoLayers);
         let bad_particles = [
             ParticleBoundary::rotation(Vec3::ZERO, Vec3::ZERO, 1.0, 1.0, 1.0, 0.0),
             ParticleBoundary::rotation(Vec3::ZERO, Vec3::Z, 0.0, 1.0, 1.0, 0.0),
@@ -1227,9 +1265,15 @@ mod tests {
             ParticleBoundary::impulse(Vec3::ZERO, Vec3::ONE, Vec3::NAN, 0.0, 1),
             ParticleBoundary::sequential_release(Vec3::X, 0.0, 1.0, 0, 0.0, 1.0),
         ];
-        for b in bad_particles {
-            assert!(b.validate().is_err(), "{b:?}");
-        }
+        let particle_errors = bad_particles.map(|b| b.validate().unwrap_err());
+        assert!(matches!(particle_errors[0], BoundaryError::NotUnit { what: "rotation axis", .. }));
+        assert!(matches!(particle_errors[1], BoundaryError::NotPositive { .. }));
+        assert!(matches!(particle_errors[2], BoundaryError::NotPositive { .. }));
+        assert!(matches!(
+            particle_errors[3],
+            BoundaryError::NotFinite { what: "impulse force", .. }
+        ));
+        assert_eq!(particle_errors[4], BoundaryError::NoLayers);
         assert!(
             ParticleBoundary::sequential_release(Vec3::X, 0.0, 1.0, 4, 0.0, 1.0).validate().is_ok()
         );

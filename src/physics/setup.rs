@@ -55,7 +55,7 @@ pub enum SetupError {
     #[error("{0}")]
     Clock(#[from] ClockError),
     #[error("`boundary[{index}]`: {problem}")]
-    Boundary { index: usize, problem: String },
+    Boundary { index: usize, problem: super::boundary::BoundaryError },
     #[error("`material.region[{index}]` contains no particle; check its position and `frame`")]
     EmptyRegion { index: usize },
 }

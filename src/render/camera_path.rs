@@ -7,6 +7,122 @@
 use glam::{DVec3, Mat3, Quat, Vec3};
 
 use super::camera::Camera;
+use crate::exit::{Exit, ExitClass};
+
+/// The part of a camera path a problem is in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PathPart {
+    Orbit,
+    /// The keyframe path as a whole.
+    Keyframes,
+    Keyframe(usize),
+    /// The one camera of a fixed path.
+    Camera,
+    /// A camera of a sampled path (a camera file's sequence).
+    PathCamera(usize),
+}
+
+impl std::fmt::Display for PathPart {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            PathPart::Orbit => f.write_str("orbit"),
+            PathPart::Keyframes => f.write_str("keyframes"),
+            PathPart::Keyframe(i) => write!(f, "keyframe {i}"),
+            PathPart::Camera => f.write_str("camera"),
+            PathPart::PathCamera(i) => write!(f, "camera path: camera {i}"),
+        }
+    }
+}
+
+/// Why a camera path is meaningless.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CameraPathError {
+    #[error("{part}: {name} must be a finite number, found {value}")]
+    NotFinite { part: PathPart, name: &'static str, value: f32 },
+    #[error("orbit: center must be finite, found {0:?}")]
+    OrbitCenter(Vec3),
+    #[error("orbit: up must be a non-zero direction, found {0:?}")]
+    OrbitUp(Vec3),
+    #[error(
+        "orbit: radius must be positive, found {0}; give a distance from the centre, or leave \
+         `radius` out to fit the scene in view"
+    )]
+    OrbitRadius(f32),
+    #[error(
+        "orbit: radius {radius} with delta_radius {delta_radius} per frame reaches {last_radius} \
+         by frame {last}; the camera would pass through the centre, so make delta_radius smaller \
+         in magnitude or the radius larger"
+    )]
+    OrbitThroughCentre { radius: f32, delta_radius: f32, last_radius: f64, last: f64 },
+    #[error("{part}: fov_y_deg must lie in (0, 180) degrees, found {fov_y_deg}")]
+    Fov { part: PathPart, fov_y_deg: f32 },
+    #[error("{part}: the image size must be positive, found {width}×{height}")]
+    ImageSize { part: PathPart, width: u32, height: u32 },
+    #[error("keyframes: at least one keyframe is needed")]
+    NoKeyframes,
+    #[error("keyframe {index}: all values must be finite numbers")]
+    KeyframeNotFinite { index: usize },
+    #[error(
+        "keyframe {index}: look_at {look_at:?} is the camera position itself; move one of them \
+         so the camera looks somewhere"
+    )]
+    LooksAtItself { index: usize, look_at: Vec3 },
+    #[error("keyframe {index}: up must be a non-zero direction")]
+    ZeroUp { index: usize },
+    #[error(
+        "keyframe {index}: up {up:?} is parallel to the view direction {view:?}; pick an up \
+         direction across the view"
+    )]
+    UpAlongView { index: usize, up: Vec3, view: Vec3 },
+    #[error(
+        "keyframe {index}: times must be strictly increasing, but {time} follows {previous}; \
+         list the keyframes in time order, each at its own time"
+    )]
+    Unsorted { index: usize, time: f32, previous: f32 },
+    #[error("camera path: at least one camera is needed")]
+    NoCameras,
+    #[error("{part}: all values must be finite numbers")]
+    CameraNotFinite { part: PathPart },
+    #[error("{part}: its rotation is not a rotation matrix")]
+    NotRotation { part: PathPart },
+    #[error("{part}: focal lengths must be positive, found {fx} and {fy}")]
+    Focal { part: PathPart, fx: f32, fy: f32 },
+}
+
+impl CameraPathError {
+    /// The part of the path the problem is in.
+    pub fn part(&self) -> PathPart {
+        use CameraPathError::*;
+        match *self {
+            NotFinite { part, .. }
+            | Fov { part, .. }
+            | ImageSize { part, .. }
+            | CameraNotFinite { part }
+            | NotRotation { part }
+            | Focal { part, .. } => part,
+            OrbitCenter(_) | OrbitUp(_) | OrbitRadius(_) | OrbitThroughCentre { .. } => {
+                PathPart::Orbit
+            }
+            NoKeyframes => PathPart::Keyframes,
+            KeyframeNotFinite { index }
+            | LooksAtItself { index, .. }
+            | ZeroUp { index }
+            | UpAlongView { index, .. }
+            | Unsorted { index, .. } => PathPart::Keyframe(index),
+            NoCameras => PathPart::PathCamera(0),
+        }
+    }
+}
+
+/// Orbits and keyframes come from the job spec; cameras come from camera files.
+impl ExitClass for CameraPathError {
+    fn exit(&self) -> Exit {
+        match self.part() {
+            PathPart::Orbit | PathPart::Keyframes | PathPart::Keyframe(_) => Exit::InvalidSpec,
+            PathPart::Camera | PathPart::PathCamera(_) => Exit::BadInput,
+        }
+    }
+}
 
 /// A camera path, evaluated per frame.
 #[derive(Debug, Clone, PartialEq)]
@@ -41,11 +157,9 @@ impl CameraPath {
     }
 
     /// Checks the path for a video of `frame_count` frames.
-    pub fn validate(&self, frame_count: u32) -> Result<(), String> {
+    pub fn validate(&self, frame_count: u32) -> Result<(), CameraPathError> {
         match self {
-            CameraPath::Fixed(camera) => {
-                validate_camera(camera).map_err(|e| format!("camera: {e}"))
-            }
+            CameraPath::Fixed(camera) => validate_camera(camera, PathPart::Camera),
             CameraPath::Orbit(orbit) => orbit.validate(frame_count),
             CameraPath::Keyframes(path) => {
                 KeyframePath::new(path.keyframes.clone(), path.width, path.height).map(|_| ())
@@ -106,7 +220,7 @@ const MIN_RADIUS: f64 = 1e-6;
 impl Orbit {
     /// Checks the orbit for a video of `frame_count` frames: finite values, a non-zero up vector, a
     /// positive radius for every frame, a field of view in (0, 180) and a non-empty image.
-    pub fn validate(&self, frame_count: u32) -> Result<(), String> {
+    pub fn validate(&self, frame_count: u32) -> Result<(), CameraPathError> {
         let scalars = [
             ("radius", self.radius),
             ("azimuth_deg", self.azimuth_deg),
@@ -118,29 +232,30 @@ impl Orbit {
         ];
         for (name, value) in scalars {
             if !value.is_finite() {
-                return Err(format!("orbit: {name} must be a finite number, found {value}"));
+                return Err(CameraPathError::NotFinite { part: PathPart::Orbit, name, value });
             }
         }
         if !self.center.is_finite() {
-            return Err(format!("orbit: center must be finite, found {:?}", self.center));
+            return Err(CameraPathError::OrbitCenter(self.center));
         }
         if !self.up.is_finite() || self.up.length() < 1e-6 {
-            return Err(format!("orbit: up must be a non-zero direction, found {:?}", self.up));
+            return Err(CameraPathError::OrbitUp(self.up));
         }
         if self.radius <= 0.0 {
-            return Err(format!("orbit: radius must be positive, found {}", self.radius));
+            return Err(CameraPathError::OrbitRadius(self.radius));
         }
         let last = f64::from(frame_count.saturating_sub(1));
         let last_radius = f64::from(self.radius) + last * f64::from(self.delta_radius);
         if last_radius <= 0.0 {
-            return Err(format!(
-                "orbit: radius {} with delta_radius {} per frame reaches {last_radius} by frame \
-                 {last}; the camera would pass through the centre",
-                self.radius, self.delta_radius
-            ));
+            return Err(CameraPathError::OrbitThroughCentre {
+                radius: self.radius,
+                delta_radius: self.delta_radius,
+                last_radius,
+                last,
+            });
         }
-        validate_fov(self.fov_y_deg).map_err(|e| format!("orbit: {e}"))?;
-        validate_size(self.width, self.height).map_err(|e| format!("orbit: {e}"))
+        validate_fov(self.fov_y_deg, PathPart::Orbit)?;
+        validate_size(self.width, self.height, PathPart::Orbit)
     }
 
     /// The camera centre and camera-to-world rotation (OpenCV axes) of frame `frame`.
@@ -252,9 +367,9 @@ impl KeyframePath {
     /// A validated path: at least one keyframe, strictly increasing times, finite values, a look-at
     /// point apart from the position, an up vector not parallel to the view direction, a field of
     /// view in (0, 180) and a non-empty image.
-    pub fn new(keyframes: Vec<Keyframe>, width: u32, height: u32) -> Result<Self, String> {
+    pub fn new(keyframes: Vec<Keyframe>, width: u32, height: u32) -> Result<Self, CameraPathError> {
         if keyframes.is_empty() {
-            return Err("keyframes: at least one keyframe is needed".into());
+            return Err(CameraPathError::NoKeyframes);
         }
         for (i, k) in keyframes.iter().enumerate() {
             let finite = k.time.is_finite()
@@ -263,37 +378,33 @@ impl KeyframePath {
                 && k.up.is_finite()
                 && k.fov_y_deg.is_finite();
             if !finite {
-                return Err(format!("keyframe {i}: all values must be finite numbers"));
+                return Err(CameraPathError::KeyframeNotFinite { index: i });
             }
             let view = k.look_at - k.position;
             let scale = k.position.abs().max_element().max(k.look_at.abs().max_element()).max(1.0);
             if view.length() <= 1e-6 * scale {
-                return Err(format!(
-                    "keyframe {i}: look_at {:?} is the camera position itself",
-                    k.look_at
-                ));
+                return Err(CameraPathError::LooksAtItself { index: i, look_at: k.look_at });
             }
             if k.up.length() < 1e-6 {
-                return Err(format!("keyframe {i}: up must be a non-zero direction"));
+                return Err(CameraPathError::ZeroUp { index: i });
             }
             if view.normalize().cross(k.up.normalize()).length() < 1e-3 {
-                return Err(format!(
-                    "keyframe {i}: up {:?} is parallel to the view direction {:?}; pick an up \
-                     direction across the view",
-                    k.up,
-                    view.normalize()
-                ));
+                return Err(CameraPathError::UpAlongView {
+                    index: i,
+                    up: k.up,
+                    view: view.normalize(),
+                });
             }
-            validate_fov(k.fov_y_deg).map_err(|e| format!("keyframe {i}: {e}"))?;
+            validate_fov(k.fov_y_deg, PathPart::Keyframe(i))?;
             if i > 0 && k.time <= keyframes[i - 1].time {
-                return Err(format!(
-                    "keyframe {i}: times must be strictly increasing, but {} follows {}",
-                    k.time,
-                    keyframes[i - 1].time
-                ));
+                return Err(CameraPathError::Unsorted {
+                    index: i,
+                    time: k.time,
+                    previous: keyframes[i - 1].time,
+                });
             }
         }
-        validate_size(width, height).map_err(|e| format!("keyframes: {e}"))?;
+        validate_size(width, height, PathPart::Keyframes)?;
         Ok(Self { keyframes, width, height })
     }
 
@@ -375,12 +486,12 @@ pub struct SampledPath {
 impl SampledPath {
     /// A validated path: at least one camera, each finite with a rotation, a positive focal length
     /// and a non-empty image.
-    pub fn new(cameras: Vec<Camera>) -> Result<Self, String> {
+    pub fn new(cameras: Vec<Camera>) -> Result<Self, CameraPathError> {
         if cameras.is_empty() {
-            return Err("camera path: at least one camera is needed".into());
+            return Err(CameraPathError::NoCameras);
         }
         for (i, camera) in cameras.iter().enumerate() {
-            validate_camera(camera).map_err(|e| format!("camera path: camera {i}: {e}"))?;
+            validate_camera(camera, PathPart::PathCamera(i))?;
         }
         Ok(Self { cameras })
     }
@@ -452,42 +563,39 @@ fn sanitize_fov(fov_y_deg: f32) -> f32 {
     if fov_y_deg.is_finite() { fov_y_deg.clamp(1e-3, 179.0) } else { 45.0 }
 }
 
-fn validate_fov(fov_y_deg: f32) -> Result<(), String> {
+fn validate_fov(fov_y_deg: f32, part: PathPart) -> Result<(), CameraPathError> {
     if fov_y_deg > 0.0 && fov_y_deg < 180.0 {
         Ok(())
     } else {
-        Err(format!("fov_y_deg must lie in (0, 180) degrees, found {fov_y_deg}"))
+        Err(CameraPathError::Fov { part, fov_y_deg })
     }
 }
 
-fn validate_size(width: u32, height: u32) -> Result<(), String> {
+fn validate_size(width: u32, height: u32, part: PathPart) -> Result<(), CameraPathError> {
     if width > 0 && height > 0 {
         Ok(())
     } else {
-        Err(format!("the image size must be positive, found {width}×{height}"))
+        Err(CameraPathError::ImageSize { part, width, height })
     }
 }
 
-fn validate_camera(camera: &Camera) -> Result<(), String> {
+fn validate_camera(camera: &Camera, part: PathPart) -> Result<(), CameraPathError> {
     let r = camera.rotation;
     let finite = r.is_finite()
         && camera.translation.is_finite()
         && [camera.fx, camera.fy, camera.cx, camera.cy].iter().all(|x| x.is_finite());
     if !finite {
-        return Err("all values must be finite numbers".into());
+        return Err(CameraPathError::CameraNotFinite { part });
     }
     if !(r * r.transpose()).abs_diff_eq(Mat3::IDENTITY, 1e-2)
         || (r.determinant() - 1.0).abs() > 1e-2
     {
-        return Err("its rotation is not a rotation matrix".into());
+        return Err(CameraPathError::NotRotation { part });
     }
     if camera.fx <= 0.0 || camera.fy <= 0.0 {
-        return Err(format!(
-            "focal lengths must be positive, found {} and {}",
-            camera.fx, camera.fy
-        ));
+        return Err(CameraPathError::Focal { part, fx: camera.fx, fy: camera.fy });
     }
-    validate_size(camera.width, camera.height)
+    validate_size(camera.width, camera.height, part)
 }
 
 #[cfg(test)]
@@ -605,10 +713,13 @@ mod tests {
         let over = Orbit { elevation_deg: 100.0, ..orbit(Vec3::Z, OrbitBasis::PhysGaussian) };
         assert!((over.camera_at(0).rotation * Vec3::Z).y < 0.0);
         assert!(o.validate(3).is_ok());
-        assert!(o.validate(5).unwrap_err().contains("through the centre"));
+        let err = o.validate(5).unwrap_err();
+        assert!(matches!(err, CameraPathError::OrbitThroughCentre { last: 4.0, .. }), "{err}");
+        assert!(err.to_string().contains("through the centre"), "{err}");
+        assert_eq!(err.exit(), Exit::InvalidSpec);
         let zero_up = Orbit { up: Vec3::ZERO, ..o };
         assert!(zero_up.camera_at(1).rotation.is_finite());
-        assert!(zero_up.validate(1).is_err());
+        assert_eq!(zero_up.validate(1), Err(CameraPathError::OrbitUp(Vec3::ZERO)));
         let degenerate = Orbit { up: Vec3::ONE, ..o };
         assert!(degenerate.camera_at(0).rotation.is_finite());
     }
@@ -688,21 +799,35 @@ mod tests {
         let mut unsorted = keyframes();
         unsorted.swap(1, 2);
         let err = KeyframePath::new(unsorted, 64, 48).unwrap_err();
-        assert!(err.contains("strictly increasing"), "{err}");
+        assert!(matches!(err, CameraPathError::Unsorted { index: 2, .. }), "{err}");
+        assert!(err.to_string().contains("strictly increasing"), "{err}");
         let mut repeated = keyframes();
         repeated[2].time = repeated[1].time;
-        assert!(KeyframePath::new(repeated, 64, 48).is_err());
-        assert!(KeyframePath::new(Vec::new(), 64, 48).is_err());
+        assert!(matches!(
+            KeyframePath::new(repeated, 64, 48),
+            Err(CameraPathError::Unsorted { index: 2, .. })
+        ));
+        assert_eq!(KeyframePath::new(Vec::new(), 64, 48), Err(CameraPathError::NoKeyframes));
         let mut looking_at_itself = keyframes();
         looking_at_itself[0].look_at = looking_at_itself[0].position;
-        assert!(KeyframePath::new(looking_at_itself, 64, 48).unwrap_err().contains("position"));
+        let err = KeyframePath::new(looking_at_itself, 64, 48).unwrap_err();
+        assert!(matches!(err, CameraPathError::LooksAtItself { index: 0, .. }), "{err}");
+        assert!(err.to_string().contains("position"), "{err}");
         let mut parallel = keyframes();
         parallel[3].up = parallel[3].look_at - parallel[3].position;
-        assert!(KeyframePath::new(parallel, 64, 48).unwrap_err().contains("parallel"));
+        let err = KeyframePath::new(parallel, 64, 48).unwrap_err();
+        assert!(matches!(err, CameraPathError::UpAlongView { index: 3, .. }), "{err}");
+        assert!(err.to_string().contains("parallel"), "{err}");
         let mut nan = keyframes();
         nan[1].position.x = f32::NAN;
-        assert!(KeyframePath::new(nan, 64, 48).is_err());
-        assert!(KeyframePath::new(keyframes(), 0, 48).is_err());
+        assert_eq!(
+            KeyframePath::new(nan, 64, 48),
+            Err(CameraPathError::KeyframeNotFinite { index: 1 })
+        );
+        let err = KeyframePath::new(keyframes(), 0, 48).unwrap_err();
+        let size = CameraPathError::ImageSize { part: PathPart::Keyframes, width: 0, height: 48 };
+        assert_eq!(err, size);
+        assert_eq!(err.exit(), Exit::InvalidSpec);
         let single = KeyframePath::new(keyframes()[..1].to_vec(), 64, 48).unwrap();
         assert_eq!(single.camera_at_time(7.0), single.camera_at_time(-1.0));
     }
@@ -807,7 +932,11 @@ mod tests {
         let mid = path.camera_at_parameter(0.5);
         let expected = Mat3::from_rotation_z((-5f32).to_radians()).transpose();
         assert!(mid.rotation.abs_diff_eq(expected, 1e-5));
-        assert!(SampledPath::new(Vec::new()).is_err());
+        assert_eq!(SampledPath::new(Vec::new()), Err(CameraPathError::NoCameras));
+        let err = SampledPath::new(vec![c(0.0), Camera { fy: -1.0, ..c(10.0) }]).unwrap_err();
+        assert_eq!(err.part(), PathPart::PathCamera(1));
+        assert!(err.to_string().starts_with("camera path: camera 1: focal"), "{err}");
+        assert_eq!(err.exit(), Exit::BadInput);
         assert!(SampledPath { cameras: Vec::new() }.camera_at(3, 10).rotation.is_finite());
     }
 
@@ -818,9 +947,14 @@ mod tests {
         assert_eq!(path.camera_at(17, 20, 30.0), cam);
         assert!(path.validate(20).is_ok());
         let bad = CameraPath::Fixed(Camera { fx: 0.0, ..cam });
-        assert!(bad.validate(20).unwrap_err().contains("focal"));
+        let err = bad.validate(20).unwrap_err();
+        assert_eq!(err, CameraPathError::Focal { part: PathPart::Camera, fx: 0.0, fy: cam.fy });
+        assert!(err.to_string().contains("focal"), "{err}");
+        assert_eq!(err.exit(), Exit::BadInput);
         let orbit =
             CameraPath::Orbit(Orbit { fov_y_deg: 180.0, ..orbit(Vec3::Z, OrbitBasis::Axis) });
-        assert!(orbit.validate(10).unwrap_err().contains("fov_y_deg"));
+        let err = orbit.validate(10).unwrap_err();
+        assert_eq!(err, CameraPathError::Fov { part: PathPart::Orbit, fov_y_deg: 180.0 });
+        assert!(err.to_string().contains("fov_y_deg"), "{err}");
     }
 }

@@ -9,9 +9,9 @@ use std::fs;
 use std::io::{self, Write};
 use std::path::{Path, PathBuf};
 
-use super::GaussianScene;
 use super::ply::{self, PlyError};
 use super::splat::{self, SplatError};
+use super::{GaussianScene, InconsistentScene};
 
 /// Extensions [`load_scene`] understands.
 pub const SUPPORTED_EXTENSIONS: [&str; 2] = ["ply", "splat"];
@@ -38,7 +38,7 @@ pub enum SceneError {
     )]
     UnsupportedExtension { path: PathBuf, extension: Option<String> },
     #[error("cannot save scene to `{}`: the scene is inconsistent ({reason})", path.display())]
-    Inconsistent { path: PathBuf, reason: String },
+    Inconsistent { path: PathBuf, reason: InconsistentScene },
     #[error("cannot write scene file `{}`: {source}", path.display())]
     Write { path: PathBuf, source: io::Error },
 }
@@ -193,7 +193,11 @@ mod tests {
         let path = dir.path().join("bad.ply");
         let mut scene = generate(Builtin::Torus, 10, 1, 1);
         scene.opacity_logits.pop();
-        assert!(matches!(save_ply(&path, &scene), Err(SceneError::Inconsistent { .. })));
+        let want = InconsistentScene::Length { array: "opacity", found: 9, expected: 10 };
+        assert!(matches!(
+            save_ply(&path, &scene),
+            Err(SceneError::Inconsistent { reason, .. }) if reason == want
+        ));
         assert!(!path.exists());
         let err =
             save_ply(&dir.path().join("no/such/dir/a.ply"), &generate(Builtin::Ball, 3, 0, 0));

@@ -24,6 +24,16 @@ pub const fn sh_coeffs_for_degree(degree: u32) -> usize {
     ((degree + 1) * (degree + 1)) as usize
 }
 
+/// Why a scene's arrays do not describe one set of Gaussians. The readers never build such a
+/// scene, so it points at a bug in the code that assembled the arrays, not at a scene file.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum InconsistentScene {
+    #[error("SH degree {degree} is above {MAX_SH_DEGREE}")]
+    ShDegree { degree: u32 },
+    #[error("{array} has {found} entries, expected {expected}")]
+    Length { array: &'static str, found: usize, expected: usize },
+}
+
 /// A 3D Gaussian Splatting scene, one entry per Gaussian in every array.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct GaussianScene {
@@ -141,14 +151,14 @@ impl GaussianScene {
     }
 
     /// Checks that every array has one entry per Gaussian; readers call it before returning.
-    pub fn check_lengths(&self) -> Result<(), String> {
+    pub fn check_lengths(&self) -> Result<(), InconsistentScene> {
         let n = self.len();
         let k = self.sh_coeffs() * 3;
-        let bad = |what: &str, got: usize, want: usize| {
-            Err(format!("{what} has {got} entries, expected {want}"))
+        let bad = |array: &'static str, found: usize, expected: usize| {
+            Err(InconsistentScene::Length { array, found, expected })
         };
         if self.sh_degree > MAX_SH_DEGREE {
-            return Err(format!("SH degree {} is above 3", self.sh_degree));
+            return Err(InconsistentScene::ShDegree { degree: self.sh_degree });
         }
         if let Some(nrm) = &self.normals
             && nrm.len() != n

@@ -7,7 +7,9 @@
 
 use glam::{Mat3, Vec3};
 
-use crate::scene::{GaussianScene, rotation_matrix, sh_coeffs_for_degree, sigmoid};
+use crate::scene::{
+    GaussianScene, InconsistentScene, rotation_matrix, sh_coeffs_for_degree, sigmoid,
+};
 
 /// Trainable Gaussians, one entry per Gaussian in every array (structure of arrays).
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -99,7 +101,7 @@ impl GaussianParams {
     }
 
     /// Checks that every array has one entry per Gaussian and the degree is at most 3.
-    pub fn check_lengths(&self) -> Result<(), String> {
+    pub fn check_lengths(&self) -> Result<(), InconsistentScene> {
         self.to_scene().check_lengths()
     }
 
