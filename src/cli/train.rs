@@ -10,11 +10,11 @@ use glam::Vec3;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use super::args::{GlobalArgs, ProgressMode};
-use super::exit::{Exit, Failure, WithExit};
+use super::exit::{Exit, ExitClass, Failure, WithExit};
 use super::logging;
 use crate::atomic_file;
 use crate::render::Camera;
-use crate::scene::{load, repair};
+use crate::scene::{load, ply, repair};
 use crate::train::dataset::{self, Background, load_split};
 use crate::train::metrics;
 use crate::train::trainer::{self, Init, TrainOptions, TrainProgress};
@@ -199,31 +199,32 @@ fn point_cloud(path: &Path) -> Result<Init, Failure> {
     let bytes = std::fs::read(path).map_err(|e| {
         Failure::input(anyhow::anyhow!("cannot read the point cloud `{}`: {e}", path.display()))
     })?;
-    let (positions, colors) = match parse_point_cloud(&bytes) {
-        Ok(points) => points,
-        Err(plain_error) => {
-            let mut scene = load::parse_scene(path, &bytes).map_err(|e| {
-                Failure::input(anyhow::anyhow!(
+    let (positions, colors) =
+        match ply::parse_points(&bytes) {
+            Ok(points) => (points.positions, points.colors),
+            Err(plain_error) => {
+                let mut scene = load::parse_scene(path, &bytes).map_err(|e| {
+                Failure::new(plain_error.exit(), anyhow::anyhow!(
                     "`{}` is neither a PLY point cloud ({plain_error}) nor a 3DGS scene ({e})",
                     path.display()
                 ))
             })?;
-            let report = repair::drop_invalid(&mut scene);
-            if !report.is_clean() {
-                tracing::warn!("{}: {report}", path.display());
+                let report = repair::drop_invalid(&mut scene);
+                if !report.is_clean() {
+                    tracing::warn!("{}: {report}", path.display());
+                }
+                let k = scene.sh_coeffs() * 3;
+                let colors = scene
+                    .sh
+                    .chunks_exact(k)
+                    .map(|c| {
+                        let rgb = crate::render::sh::dc_to_rgb(Vec3::new(c[0], c[1], c[2]));
+                        rgb.clamp(Vec3::ZERO, Vec3::ONE)
+                    })
+                    .collect();
+                (scene.positions, colors)
             }
-            let k = scene.sh_coeffs() * 3;
-            let colors = scene
-                .sh
-                .chunks_exact(k)
-                .map(|c| {
-                    let rgb = crate::render::sh::dc_to_rgb(Vec3::new(c[0], c[1], c[2]));
-                    rgb.clamp(Vec3::ZERO, Vec3::ONE)
-                })
-                .collect();
-            (scene.positions, colors)
-        }
-    };
+        };
     // Only finite points are usable.
     let (positions, colors): (Vec<Vec3>, Vec<Vec3>) =
         positions.into_iter().zip(colors).filter(|(p, c)| p.is_finite() && c.is_finite()).unzip();
@@ -234,139 +235,6 @@ fn point_cloud(path: &Path) -> Result<Init, Failure> {
         )));
     }
     Ok(Init::Points { positions, colors })
-}
-
-/// A PLY scalar type and its size in bytes.
-fn ply_scalar(name: &str) -> Option<usize> {
-    Some(match name {
-        "char" | "uchar" | "int8" | "uint8" => 1,
-        "short" | "ushort" | "int16" | "uint16" => 2,
-        "int" | "uint" | "int32" | "uint32" | "float" | "float32" => 4,
-        "double" | "float64" => 8,
-        _ => return None,
-    })
-}
-
-/// Reads a little-endian binary scalar of PLY type `ty` as f64.
-fn ply_value(ty: &str, b: &[u8]) -> f64 {
-    match ty {
-        "char" | "int8" => b[0] as i8 as f64,
-        "uchar" | "uint8" => b[0] as f64,
-        "short" | "int16" => i16::from_le_bytes([b[0], b[1]]) as f64,
-        "ushort" | "uint16" => u16::from_le_bytes([b[0], b[1]]) as f64,
-        "int" | "int32" => i32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64,
-        "uint" | "uint32" => u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64,
-        "float" | "float32" => f32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64,
-        _ => f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]),
-    }
-}
-
-/// Positions and colours in [0, 1] of a PLY point cloud whose first element is `vertex` with
-/// scalar properties `x y z` and optionally `red green blue` (integers are scaled by their
-/// maximum, floats taken as they are; grey without them). ASCII or binary little-endian.
-pub fn parse_point_cloud(bytes: &[u8]) -> Result<(Vec<Vec3>, Vec<Vec3>), String> {
-    let end = bytes
-        .windows(11)
-        .position(|w| w == b"end_header\n")
-        .ok_or("no `end_header` line: not a PLY file")?;
-    let header = std::str::from_utf8(&bytes[..end]).map_err(|_| "the header is not text")?;
-    let body = &bytes[end + 11..];
-    let mut lines = header.lines().map(str::trim);
-    if lines.next() != Some("ply") {
-        return Err("the file does not start with `ply`".into());
-    }
-    let mut ascii = None;
-    let mut count = None;
-    let mut props: Vec<(String, String)> = Vec::new();
-    for line in lines {
-        let words: Vec<&str> = line.split_whitespace().collect();
-        match words.as_slice() {
-            ["format", "ascii", _] => ascii = Some(true),
-            ["format", "binary_little_endian", _] => ascii = Some(false),
-            ["format", other, _] => return Err(format!("format `{other}` is not supported")),
-            ["element", "vertex", n] if count.is_none() => {
-                count = Some(n.parse::<usize>().map_err(|_| format!("bad vertex count `{n}`"))?)
-            }
-            ["element", other, ..] if count.is_none() => {
-                return Err(format!("the first element is `{other}`, not `vertex`"));
-            }
-            ["element", ..] => break,
-            ["property", "list", ..] => {
-                return Err("vertex list properties are not supported".into());
-            }
-            ["property", ty, name] => {
-                ply_scalar(ty).ok_or_else(|| format!("unknown property type `{ty}`"))?;
-                props.push((ty.to_string(), name.to_string()));
-            }
-            _ => {}
-        }
-    }
-    let ascii = ascii.ok_or("no `format` line")?;
-    let count = count.ok_or("no `element vertex` line")?;
-    let find = |n: &str| props.iter().position(|(_, name)| name == n);
-    let (Some(x), Some(y), Some(z)) = (find("x"), find("y"), find("z")) else {
-        return Err("the vertices have no `x y z` properties".into());
-    };
-    let rgb = match (find("red"), find("green"), find("blue")) {
-        (Some(r), Some(g), Some(b)) => Some([r, g, b]),
-        _ => None,
-    };
-    let scale = |i: usize| match props[i].0.as_str() {
-        "uchar" | "uint8" => 1.0 / 255.0,
-        "ushort" | "uint16" => 1.0 / 65535.0,
-        _ => 1.0,
-    };
-    let mut rows: Vec<Vec<f64>> = Vec::with_capacity(count.min(1 << 24));
-    if ascii {
-        let text = std::str::from_utf8(body).map_err(|_| "the ASCII body is not text")?;
-        for (k, line) in text.lines().filter(|l| !l.trim().is_empty()).take(count).enumerate() {
-            let row: Result<Vec<f64>, _> = line.split_whitespace().map(str::parse::<f64>).collect();
-            let row = row.map_err(|_| format!("vertex {k} is not a list of numbers"))?;
-            if row.len() < props.len() {
-                return Err(format!(
-                    "vertex {k} has {} values, expected {}",
-                    row.len(),
-                    props.len()
-                ));
-            }
-            rows.push(row);
-        }
-    } else {
-        let stride: usize = props.iter().filter_map(|(ty, _)| ply_scalar(ty)).sum();
-        if body.len() < stride * count {
-            return Err(format!("the file ends before its {count} vertices"));
-        }
-        for v in body.chunks_exact(stride).take(count) {
-            let mut o = 0;
-            let row = props
-                .iter()
-                .map(|(ty, _)| {
-                    let size = ply_scalar(ty).unwrap_or(4);
-                    let value = ply_value(ty, &v[o..o + size]);
-                    o += size;
-                    value
-                })
-                .collect();
-            rows.push(row);
-        }
-    }
-    if rows.len() < count {
-        return Err(format!("the file holds {} of its {count} vertices", rows.len()));
-    }
-    let positions = rows.iter().map(|r| Vec3::new(r[x] as f32, r[y] as f32, r[z] as f32)).collect();
-    let colors = rows
-        .iter()
-        .map(|r| match rgb {
-            Some([i, j, k]) => Vec3::new(
-                (r[i] * scale(i)) as f32,
-                (r[j] * scale(j)) as f32,
-                (r[k] * scale(k)) as f32,
-            )
-            .clamp(Vec3::ZERO, Vec3::ONE),
-            None => Vec3::splat(0.5),
-        })
-        .collect();
-    Ok((positions, colors))
 }
 
 /// 3DGS `cameras.json`: per camera id, img_name, width, height, position, rotation
@@ -461,40 +329,5 @@ impl Drop for TrainBar {
             bar.finish_and_clear();
             logging::set_active_bar(None);
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn point_clouds_in_ascii_and_binary() {
-        let ascii =
-            b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\n\
-property float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n\
-1 2 3 255 0 51\n-1 0.5 0 0 255 255\n";
-        let (p, c) = parse_point_cloud(ascii).unwrap();
-        assert_eq!(p, [Vec3::new(1.0, 2.0, 3.0), Vec3::new(-1.0, 0.5, 0.0)]);
-        assert!((c[0] - Vec3::new(1.0, 0.0, 0.2)).length() < 1e-6);
-
-        // Binary with doubles, normals and no colour: grey.
-        let mut bin = b"ply\nformat binary_little_endian 1.0\ncomment x\nelement vertex 1\n\
-property double x\nproperty double y\nproperty double z\nproperty float nx\nend_header\n"
-            .to_vec();
-        for v in [0.25f64, -4.0, 8.0] {
-            bin.extend_from_slice(&v.to_le_bytes());
-        }
-        bin.extend_from_slice(&1.0f32.to_le_bytes());
-        let (p, c) = parse_point_cloud(&bin).unwrap();
-        assert_eq!((p[0], c[0]), (Vec3::new(0.25, -4.0, 8.0), Vec3::splat(0.5)));
-        // Truncated, or no positions: clear errors.
-        let err = parse_point_cloud(&bin[..bin.len() - 3]).unwrap_err();
-        assert!(err.contains("ends before"), "{err}");
-        let err = parse_point_cloud(
-            b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float q\nend_header\n1\n",
-        );
-        assert!(err.unwrap_err().contains("x y z"));
-        assert!(parse_point_cloud(b"hello").unwrap_err().contains("not a PLY"));
     }
 }

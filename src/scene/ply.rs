@@ -1,10 +1,15 @@
-//! Reading and writing 3DGS PLY files (`binary_little_endian 1.0`, one `vertex` element).
+//! Reading and writing 3DGS PLY files (`binary_little_endian 1.0`, one `vertex` element), and
+//! reading plain PLY point clouds.
 //!
-//! The reader takes the properties of a trained 3DGS scene in any order, skips unknown extra
-//! properties by their byte size, accepts `float` or `double` for the known ones and ignores any
-//! elements that follow the vertex data. Values are kept as stored (logit opacity, log scale,
-//! unnormalised quaternion); `f_rest` is converted from the file's channel-major order to the
+//! The scene reader ([`parse`]) takes the properties of a trained 3DGS scene in any order, skips
+//! unknown extra properties by their byte size, accepts `float` or `double` for the known ones and
+//! ignores any elements that follow the vertex data. Values are kept as stored (logit opacity, log
+//! scale, unnormalised quaternion); `f_rest` is converted from the file's channel-major order to the
 //! interleaved layout of [`GaussianScene::sh`].
+//!
+//! The point-cloud reader ([`parse_points`]) shares the header parsing and takes the `x y z` and
+//! optional `red green blue` of the vertices, in ASCII or binary little-endian, as COLMAP's
+//! `points3D.ply` and 3DGS's random `points3d.ply` store them.
 //!
 //! The writer emits the standard layout `x y z [nx ny nz] f_dc_0..2 f_rest_* opacity scale_0..2
 //! rot_0..3`, all `float`, with normals only when the scene has them, so a write followed by a
@@ -13,6 +18,7 @@
 use rayon::prelude::*;
 
 use super::{GaussianScene, MAX_SH_DEGREE, sh_coeffs_for_degree};
+use crate::exit::{Exit, ExitClass};
 use glam::Vec3;
 
 /// Headers longer than this are refused; real 3DGS headers are a few KiB.
@@ -91,6 +97,54 @@ pub enum PlyError {
     Truncated { complete: usize, count: usize, expected: usize, found: usize },
 }
 
+/// Why a byte buffer is not a readable PLY point cloud.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum PointCloudError {
+    /// The header cannot be read (shared with the 3DGS reader).
+    #[error(transparent)]
+    Header(#[from] PlyError),
+    #[error(
+        "unsupported PLY format `{0}`; a point cloud must be `ascii` or `binary_little_endian` \
+         (convert the file, e.g. by saving it as binary little-endian)"
+    )]
+    UnsupportedFormat(String),
+    #[error(
+        "the vertex element has a list property `{0}`; the vertices of a point cloud hold only \
+         scalar properties"
+    )]
+    ListProperty(String),
+    #[error(
+        "the vertices have no `x y z` properties; a point cloud needs them (and may have \
+         `red green blue`)"
+    )]
+    NoPositions,
+    #[error("the ASCII vertex data is not text")]
+    AsciiNotText,
+    #[error("vertex {index} is not a list of numbers")]
+    NotNumbers { index: usize },
+    #[error("vertex {index} has {found} values, expected {expected}")]
+    ShortRow { index: usize, found: usize, expected: usize },
+    #[error(
+        "the file ends before its {count} vertices: it holds {found} (it is cut short, or its \
+         header declares more vertices than it has)"
+    )]
+    Truncated { found: usize, count: usize },
+}
+
+/// Bad input (exit 3): reading the same bytes again gives the same error.
+impl ExitClass for PointCloudError {
+    fn exit(&self) -> Exit {
+        Exit::BadInput
+    }
+}
+
+/// A PLY point cloud: positions, and colours in [0, 1] (grey where the file has none).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct PointCloud {
+    pub positions: Vec<Vec3>,
+    pub colors: Vec<Vec3>,
+}
+
 /// A PLY scalar type.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Scalar {
@@ -141,6 +195,30 @@ impl Scalar {
         };
         usize::try_from(v).ok()
     }
+
+    /// Reads a little-endian value; `b` holds at least [`Scalar::size`] bytes.
+    fn read_f64(self, b: &[u8]) -> f64 {
+        match self {
+            Self::I8 => b[0] as i8 as f64,
+            Self::U8 => b[0] as f64,
+            Self::I16 => i16::from_le_bytes([b[0], b[1]]) as f64,
+            Self::U16 => u16::from_le_bytes([b[0], b[1]]) as f64,
+            Self::I32 => i32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64,
+            Self::U32 => u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64,
+            Self::F32 => f32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64,
+            Self::F64 => f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]),
+        }
+    }
+
+    /// The factor that maps a colour of this type to [0, 1]: integer colours span their type's
+    /// range, as in COLMAP's `uchar` files; floats are taken as they are.
+    fn color_scale(self) -> f64 {
+        match self {
+            Self::U8 => 1.0 / 255.0,
+            Self::U16 => 1.0 / 65535.0,
+            _ => 1.0,
+        }
+    }
 }
 
 #[derive(Debug, Clone)]
@@ -173,8 +251,25 @@ impl Element {
     }
 }
 
+/// How the records after the header are stored.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Encoding {
+    Ascii,
+    BinaryLittleEndian,
+}
+
+/// Which reader parses the header, and so which formats it takes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Reader {
+    /// 3DGS scenes: `binary_little_endian 1.0` only.
+    Scene,
+    /// Point clouds: `ascii` or `binary_little_endian`, any version.
+    PointCloud,
+}
+
 struct Header {
     elements: Vec<Element>,
+    encoding: Encoding,
     /// Offset of the first byte after `end_header\n`.
     data_start: usize,
 }
@@ -212,10 +307,10 @@ fn split_header(bytes: &[u8]) -> Result<(&[u8], usize), PlyError> {
     }
 }
 
-fn parse_header(bytes: &[u8]) -> Result<Header, PlyError> {
+fn parse_header(bytes: &[u8], reader: Reader) -> Result<Header, PlyError> {
     let (text, data_start) = split_header(bytes)?;
     let mut elements: Vec<Element> = Vec::new();
-    let mut format_seen = false;
+    let mut encoding = None;
     for (idx, raw) in text.split(|&b| b == b'\n').enumerate() {
         let line_no = idx + 1;
         let raw = raw.strip_suffix(b"\r").unwrap_or(raw);
@@ -233,10 +328,14 @@ fn parse_header(bytes: &[u8]) -> Result<Header, PlyError> {
             "comment" | "obj_info" => {}
             "format" => {
                 let rest: Vec<&str> = words.collect();
-                if rest.len() != 2 || rest[0] != "binary_little_endian" || rest[1] != "1.0" {
-                    return Err(PlyError::UnsupportedFormat(rest.join(" ")));
-                }
-                format_seen = true;
+                encoding = Some(match (reader, rest.as_slice()) {
+                    (_, ["binary_little_endian", "1.0"]) => Encoding::BinaryLittleEndian,
+                    (Reader::PointCloud, ["binary_little_endian", _]) => {
+                        Encoding::BinaryLittleEndian
+                    }
+                    (Reader::PointCloud, ["ascii", _]) => Encoding::Ascii,
+                    _ => return Err(PlyError::UnsupportedFormat(rest.join(" "))),
+                });
             }
             "element" => {
                 let (Some(name), Some(count), None) = (words.next(), words.next(), words.next())
@@ -291,10 +390,8 @@ fn parse_header(bytes: &[u8]) -> Result<Header, PlyError> {
             _ => return Err(bad("unknown header keyword")),
         }
     }
-    if !format_seen {
-        return Err(PlyError::MissingFormat);
-    }
-    Ok(Header { elements, data_start })
+    let encoding = encoding.ok_or(PlyError::MissingFormat)?;
+    Ok(Header { elements, encoding, data_start })
 }
 
 /// Skips one element's records starting at `pos`, returning the offset after them.
@@ -462,7 +559,7 @@ fn vertex_layout(element: &Element) -> Result<Layout, PlyError> {
 
 /// Parses a binary little-endian 3DGS PLY.
 pub fn parse(bytes: &[u8]) -> Result<GaussianScene, PlyError> {
-    let header = parse_header(bytes)?;
+    let header = parse_header(bytes, Reader::Scene)?;
     let mut pos = header.data_start;
     let mut vertex = None;
     for element in &header.elements {
@@ -566,6 +663,104 @@ fn decode_vertices(data: &[u8], count: usize, layout: &Layout) -> GaussianScene 
         }
     });
     scene
+}
+
+/// Parses a PLY point cloud: the `x y z` of its `vertex` element, and `red green blue` when the
+/// vertices have all three (integer colours are scaled by their type's maximum, floats taken as
+/// they are, then clamped to [0, 1]; grey without them). ASCII or binary little-endian; elements
+/// before the vertices are skipped and elements after them ignored.
+///
+/// A 3DGS PLY reads too, as its centres; its colours are grey, since it has no `red green blue`.
+pub fn parse_points(bytes: &[u8]) -> Result<PointCloud, PointCloudError> {
+    let header = parse_header(bytes, Reader::PointCloud).map_err(|e| match e {
+        PlyError::UnsupportedFormat(format) => PointCloudError::UnsupportedFormat(format),
+        e => PointCloudError::Header(e),
+    })?;
+    let position =
+        header.elements.iter().position(|e| e.name == "vertex").ok_or(PlyError::NoVertexElement)?;
+    let (before, rest) = header.elements.split_at(position);
+    let vertex = &rest[0];
+    let mut scalars = Vec::with_capacity(vertex.properties.len());
+    for p in &vertex.properties {
+        match p.kind {
+            PropertyKind::Scalar(s) => scalars.push(s),
+            PropertyKind::List { .. } => return Err(PointCloudError::ListProperty(p.name.clone())),
+        }
+    }
+    // The first property of each name is the one read.
+    let find = |name: &str| vertex.properties.iter().position(|p| p.name == name);
+    let (Some(x), Some(y), Some(z)) = (find("x"), find("y"), find("z")) else {
+        return Err(PointCloudError::NoPositions);
+    };
+    let rgb = match (find("red"), find("green"), find("blue")) {
+        (Some(r), Some(g), Some(b)) => Some([r, g, b]),
+        _ => None,
+    };
+    // Vertex counts beyond the address space cannot fit in the file either.
+    let count = usize::try_from(vertex.count).unwrap_or(usize::MAX);
+    let mut cloud = PointCloud {
+        positions: Vec::with_capacity(count.min(1 << 24)),
+        colors: Vec::with_capacity(count.min(1 << 24)),
+    };
+    let mut push = |row: &dyn Fn(usize) -> f64| {
+        cloud.positions.push(Vec3::new(row(x) as f32, row(y) as f32, row(z) as f32));
+        cloud.colors.push(match rgb {
+            Some(channels) => {
+                let [r, g, b] = channels.map(|i| (row(i) * scalars[i].color_scale()) as f32);
+                Vec3::new(r, g, b).clamp(Vec3::ZERO, Vec3::ONE)
+            }
+            None => Vec3::splat(0.5),
+        });
+    };
+    let body = &bytes[header.data_start..];
+    match header.encoding {
+        Encoding::Ascii => {
+            let text = std::str::from_utf8(body).map_err(|_| PointCloudError::AsciiNotText)?;
+            // One record per line, so the elements before the vertices take one line each.
+            let skip = before.iter().fold(0u64, |n, e| n.saturating_add(e.count));
+            let skip = usize::try_from(skip).unwrap_or(usize::MAX);
+            let lines = text.lines().filter(|l| !l.trim().is_empty());
+            let mut found = 0;
+            for (index, line) in lines.skip(skip).take(count).enumerate() {
+                let row: Result<Vec<f64>, _> =
+                    line.split_whitespace().map(str::parse::<f64>).collect();
+                let row = row.map_err(|_| PointCloudError::NotNumbers { index })?;
+                if row.len() < scalars.len() {
+                    return Err(PointCloudError::ShortRow {
+                        index,
+                        found: row.len(),
+                        expected: scalars.len(),
+                    });
+                }
+                push(&|i| row[i]);
+                found += 1;
+            }
+            if found < count {
+                return Err(PointCloudError::Truncated { found, count });
+            }
+        }
+        Encoding::BinaryLittleEndian => {
+            let mut pos = header.data_start;
+            for element in before {
+                pos = skip_element(bytes, pos, element)?;
+            }
+            let mut offsets = Vec::with_capacity(scalars.len());
+            let mut stride = 0;
+            for s in &scalars {
+                offsets.push(stride);
+                stride += s.size();
+            }
+            let data = &bytes[pos..];
+            let found = data.len().checked_div(stride).unwrap_or(0);
+            if count.checked_mul(stride).is_none_or(|len| len > data.len()) {
+                return Err(PointCloudError::Truncated { found, count });
+            }
+            for record in data.chunks_exact(stride).take(count) {
+                push(&|i| scalars[i].read_f64(&record[offsets[i]..]));
+            }
+        }
+    }
+    Ok(cloud)
 }
 
 /// Writes the scene as a standard 3DGS PLY (all `float`, normals only when present).
@@ -1027,6 +1222,112 @@ mod tests {
     }
 
     #[test]
+    fn point_clouds_in_ascii_and_binary() {
+        let ascii =
+            b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\n\
+property float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n\
+1 2 3 255 0 51\n-1 0.5 0 0 255 255\n";
+        let c = parse_points(ascii).unwrap();
+        assert_eq!(c.positions, [Vec3::new(1.0, 2.0, 3.0), Vec3::new(-1.0, 0.5, 0.0)]);
+        assert!((c.colors[0] - Vec3::new(1.0, 0.0, 0.2)).length() < 1e-6);
+        assert_eq!(c.colors[1], Vec3::new(0.0, 1.0, 1.0));
+
+        // Binary with doubles, normals and no colour: grey.
+        let mut bin = b"ply\nformat binary_little_endian 1.0\ncomment x\nelement vertex 1\n\
+property double x\nproperty double y\nproperty double z\nproperty float nx\nend_header\n"
+            .to_vec();
+        for v in [0.25f64, -4.0, 8.0] {
+            bin.extend_from_slice(&v.to_le_bytes());
+        }
+        bin.extend_from_slice(&1.0f32.to_le_bytes());
+        let c = parse_points(&bin).unwrap();
+        assert_eq!((c.positions[0], c.colors[0]), (Vec3::new(0.25, -4.0, 8.0), Vec3::splat(0.5)));
+        // Truncated, or no positions: clear errors.
+        let err = parse_points(&bin[..bin.len() - 3]).unwrap_err();
+        assert_eq!(err, PointCloudError::Truncated { found: 0, count: 1 });
+        assert!(err.to_string().contains("ends before"), "{err}");
+        let err = parse_points(
+            b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float q\nend_header\n1\n",
+        )
+        .unwrap_err();
+        assert_eq!(err, PointCloudError::NoPositions);
+        assert!(err.to_string().contains("x y z"), "{err}");
+        let err = parse_points(b"hello").unwrap_err();
+        assert_eq!(err, PointCloudError::Header(PlyError::NotPly));
+        assert!(err.to_string().contains("not a PLY"), "{err}");
+    }
+
+    #[test]
+    fn point_cloud_types_elements_and_errors() {
+        // Integer positions, ushort colours, and an element before the vertices in both encodings.
+        let header = |format: &str| {
+            format!(
+                "ply\nformat {format} 1.0\nelement camera 2\nproperty float k\n\
+                 element vertex 2\nproperty int x\nproperty short y\nproperty uchar z\n\
+                 property ushort red\nproperty ushort green\nproperty ushort blue\n\
+                 element face 1\nproperty list uchar int vertex_indices\nend_header\n"
+            )
+        };
+        let ascii = header("ascii") + "9\n8\n-3 4 5 65535 0 13107\n1 -2 255 0 65535 0\n3 0 1 2\n";
+        let mut bin = header("binary_little_endian").into_bytes();
+        bin.extend([9.0f32, 8.0].iter().flat_map(|v| v.to_le_bytes()));
+        for (x, y, z, rgb) in
+            [(-3i32, 4i16, 5u8, [65535u16, 0, 13107]), (1, -2, 255, [0, 65535, 0])]
+        {
+            bin.extend(x.to_le_bytes());
+            bin.extend(y.to_le_bytes());
+            bin.push(z);
+            bin.extend(rgb.iter().flat_map(|c| c.to_le_bytes()));
+        }
+        for bytes in [ascii.as_bytes(), &bin] {
+            let c = parse_points(bytes).unwrap();
+            assert_eq!(c.positions, [Vec3::new(-3.0, 4.0, 5.0), Vec3::new(1.0, -2.0, 255.0)]);
+            assert!((c.colors[0] - Vec3::new(1.0, 0.0, 0.2)).length() < 1e-6, "{:?}", c.colors);
+            assert_eq!(c.colors[1], Vec3::new(0.0, 1.0, 0.0));
+        }
+        // Float colours are taken as they are, then clamped.
+        let floats = "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\n\
+                      property float z\nproperty float red\nproperty float green\n\
+                      property float blue\nend_header\n0 0 0 0.25 2 -1\n";
+        assert_eq!(parse_points(floats.as_bytes()).unwrap().colors, [Vec3::new(0.25, 1.0, 0.0)]);
+
+        let xyz = "property float x\nproperty float y\nproperty float z\n";
+        let text = |format: &str, props: &str, body: &str| {
+            format!("ply\nformat {format}\nelement vertex 2\n{props}end_header\n{body}")
+        };
+        let big_endian = text("binary_big_endian 1.0", xyz, "");
+        assert_eq!(
+            parse_points(big_endian.as_bytes()),
+            Err(PointCloudError::UnsupportedFormat("binary_big_endian 1.0".into()))
+        );
+        let list = text("ascii 1.0", &format!("{xyz}property list uchar int i\n"), "");
+        assert_eq!(parse_points(list.as_bytes()), Err(PointCloudError::ListProperty("i".into())));
+        let words = text("ascii 1.0", xyz, "1 2 3\n1 two 3\n");
+        assert_eq!(parse_points(words.as_bytes()), Err(PointCloudError::NotNumbers { index: 1 }));
+        let short = text("ascii 1.0", xyz, "1 2 3\n1 2\n");
+        let want = PointCloudError::ShortRow { index: 1, found: 2, expected: 3 };
+        assert_eq!(parse_points(short.as_bytes()), Err(want));
+        let one = text("ascii 1.0", xyz, "1 2 3\n\n");
+        assert_eq!(
+            parse_points(one.as_bytes()),
+            Err(PointCloudError::Truncated { found: 1, count: 2 })
+        );
+        let no_vertex = "ply\nformat ascii 1.0\nelement face 0\nend_header\n";
+        assert_eq!(
+            parse_points(no_vertex.as_bytes()),
+            Err(PointCloudError::Header(PlyError::NoVertexElement))
+        );
+    }
+
+    #[test]
+    fn a_3dgs_scene_reads_as_a_grey_point_cloud() {
+        let scene = sample_scene(5, 1, false, 3);
+        let c = parse_points(&write(&scene)).unwrap();
+        assert_eq!(c.positions, scene.positions);
+        assert_eq!(c.colors, vec![Vec3::splat(0.5); 5]);
+    }
+
+    #[test]
     fn random_mutations_never_panic() {
         let base = fruit_like(6);
         let header_len =
@@ -1050,6 +1351,9 @@ mod tests {
             if case % 3 == 0 {
                 let keep = r.next() as usize % (bytes.len() + 1);
                 bytes.truncate(keep);
+            }
+            if let Ok(c) = parse_points(&bytes) {
+                assert_eq!(c.positions.len(), c.colors.len());
             }
             match parse(&bytes) {
                 Ok(s) => s.check_lengths().unwrap(),
