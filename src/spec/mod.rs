@@ -9,6 +9,7 @@
 pub mod errors;
 pub mod hash;
 pub mod load;
+pub mod physgaussian;
 pub mod physics;
 pub mod resolve;
 pub mod validate;
