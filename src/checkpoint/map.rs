@@ -12,7 +12,7 @@ use glam::{Mat3, Vec3};
 use mcap::records::{MessageHeader, Metadata};
 use sha2::{Digest, Sha256};
 
-use super::layout::{self, DType, Field};
+use super::layout::{self, DType, Field, PayloadError};
 use super::mcapio::{Compression, McapIn, McapOut};
 use super::{CheckpointError, RunInfo, Unusable, hex, write_run_info};
 use crate::atomic_file::partial_path;
@@ -84,10 +84,10 @@ fn encode(buf: &mut Vec<u8>, m: &GaussianMap) {
     layout::put_f32s(&mut buf[r[7].clone()], std::iter::once(t.translation.to_array()));
 }
 
-fn decode(bytes: &[u8]) -> Result<GaussianMap, String> {
+fn decode(bytes: &[u8]) -> Result<GaussianMap, PayloadError> {
     let p = layout::decode(bytes)?;
     if p.kind != MAP_KIND {
-        return Err(format!("the payload is a `{}`, not a `{MAP_KIND}`", p.kind));
+        return Err(PayloadError::WrongKind { found: p.kind.into(), expected: MAP_KIND });
     }
     let one = |name: &str, k: u32| p.array_n(name, DType::F32, k, 1).map(|a| a.bytes);
     let rotation = layout::get_f32s::<9, _>(one("rotation", 9)?, |a| Mat3::from_cols_array(&a));
@@ -166,7 +166,7 @@ fn read(path: &Path) -> Result<GaussianMap, Unusable> {
             "SHA-256 of the map is {got}, its metadata says {want:?}"
         )));
     }
-    decode(&data).map_err(invalid)
+    decode(&data).map_err(Unusable::Payload)
 }
 
 #[cfg(test)]

@@ -33,7 +33,9 @@ use mcap::records::{MessageHeader, Metadata};
 use sha2::{Digest, Sha256};
 
 pub use error::{CheckpointError, Unusable};
+pub use layout::PayloadError;
 pub use map::{GaussianMap, map_path, read_gaussian_map, write_gaussian_map};
+pub use payload::StateError;
 pub use segment::{SegmentReader, SegmentWriter};
 
 use crate::atomic_file::{self, partial_path};
@@ -174,7 +176,7 @@ fn write_checkpoint_with(
 ) -> Result<PathBuf, CheckpointError> {
     let path = state_path(dir, checkpoint.frame);
     payload::check_state(checkpoint)
-        .map_err(|what| CheckpointError::BadInput { path: path.clone(), what })?;
+        .map_err(|problem| CheckpointError::BadState { path: path.clone(), problem })?;
     let mut buf = Vec::new();
     payload::encode_state(&mut buf, checkpoint);
     let sha = hex(&Sha256::digest(&buf));
@@ -235,7 +237,7 @@ fn read_state(path: &Path) -> Result<SolverCheckpoint, Unusable> {
             "SHA-256 of the state is {got}, its metadata says {want:?}"
         )));
     }
-    payload::decode_state(&data).map_err(invalid)
+    payload::decode_state(&data).map_err(Unusable::Payload)
 }
 
 /// The data of the one message of `channel` in a file that must hold exactly one.
