@@ -378,3 +378,19 @@ fn a_runaway_simulation_stops_with_exit_4_naming_the_frame() {
     assert!(stderr(&out).contains("at frame 1, substep"), "{}", stderr(&out));
     assert!(!tmp.path().join("out/drop/video.mp4").exists());
 }
+
+#[test]
+fn particles_that_keep_leaving_the_grid_stop_the_job_with_exit_4() {
+    // Without walls the ball falls through the floor of the grid; clamping it back frame after
+    // frame is not a simulation to deliver.
+    let tmp = tempfile::tempdir().unwrap();
+    let text = PHYSICS_JOB
+        .replace("grid_resolution = 24\n", "grid_resolution = 24\nwalls = 0\n")
+        .replace("frames = 6\n", "frames = 16\n");
+    let spec = write(tmp.path(), "nowalls.toml", &text);
+    let out = physsplat(tmp.path(), &["run", spec.to_str().unwrap()]);
+    assert_eq!(code(&out), 4, "{}", stderr(&out));
+    assert!(stderr(&out).contains("particles keep leaving the grid"), "{}", stderr(&out));
+    assert!(stderr(&out).contains("simulation.walls"), "{}", stderr(&out));
+    assert!(!tmp.path().join("out/drop/video.mp4").exists());
+}

@@ -540,3 +540,95 @@ fn every_model_dropped_on_the_floor_stays_finite_and_inside_the_grid() {
         assert!(lowest < 4.0 * dx, "{name}: never reached the floor (lowest {lowest})");
     }
 }
+
+/// Hangs the bar of [`bar`] (E = 3e4) between two clamps under gravity with RPIC damping `r`
+/// and returns the sag of its middle once it has settled.
+fn clamped_bar_sag(rpic_damping: f32) -> f32 {
+    let mut sim = bar(Model::FixedCorotated);
+    let mat = Material::new(Model::FixedCorotated, 3e4, 0.3, 1000.0);
+    sim.params.materials = vec![mat];
+    for m in &mut sim.state.particles.mass {
+        *m = mat.density * (sim.params.grid.dx / 2.0).powi(3);
+    }
+    sim.params.dt = cfl_dt(sim.dx(), &mat);
+    sim.params.gravity = Vec3::new(0.0, 0.0, -G);
+    sim.params.rpic_damping = rpic_damping;
+    // Grid damping of 20 /s settles the bar within the run.
+    sim.params.grid_velocity_damping = (-20.0 * sim.params.dt).exp();
+    let dx = sim.dx();
+    let clamp = Vec3::new(2.5, 4.0, 4.0) * dx;
+    let b = &mut sim.params.grid_boundaries;
+    b.push(GridBoundary::cuboid(Vec3::new(7.5, 16.0, 16.0) * dx, clamp, Vec3::ZERO));
+    b.push(GridBoundary::cuboid(Vec3::new(24.5, 16.0, 16.0) * dx, clamp, Vec3::ZERO));
+    let x0 = sim.positions_by_id();
+    sim.run((1.5 / sim.params.dt).round() as usize);
+    -mean_dz(&x0, &sim.positions_by_id(), 16.0 * dx, dx)
+}
+
+#[test]
+fn rpic_damping_damps_the_transfer_not_the_material() {
+    // Expectation: RPIC damping removes the affine transfer's shear modes; it must not change how
+    // stiff the material is, so a clamped bar sags under gravity by the same amount with r = 0
+    // and r = 0.5 (within 10%: the damped transfer dissipates differently while it settles).
+    // Measured: 0.0457 m with r = 0 and with r = 0.5; when F followed the damped C the bar sagged
+    // 0.0870 m with r = 0.5.
+    let sag = clamped_bar_sag(0.0);
+    let damped = clamped_bar_sag(0.5);
+    assert!(sag > 0.01, "the bar sagged only {sag} m");
+    assert!((damped / sag - 1.0).abs() < 0.1, "sag {damped} m with r = 0.5, {sag} m with r = 0");
+}
+
+#[test]
+fn a_pic_ball_deforms_when_it_lands() {
+    // Expectation: PIC (rpic_damping = −1) drops the affine transfer, not the deformation: a
+    // jelly ball landing on the floor is compressed (J = det F below 1 somewhere). Measured:
+    // min J 0.33; when F followed the damped C it stayed the identity (J = 1 exactly).
+    let mat = Material::new(Model::FixedCorotated, 3e4, 0.3, 1000.0);
+    let dx = 1.0 / 32.0;
+    let mut sim = Sim::cube(32, dx, cfl_dt(dx, &mat), mat);
+    sim.params.gravity = Vec3::new(0.0, 0.0, -G);
+    sim.params.rpic_damping = -1.0;
+    let (center, radius) = (Vec3::new(16.0, 16.0, 10.0) * dx, 5.0 * dx);
+    let mut points = Vec::new();
+    for i in 0..64 {
+        for j in 0..64 {
+            for k in 0..64 {
+                let x = center + (Vec3::new(i as f32, j as f32, k as f32) - 31.5) * (dx / 6.0);
+                if (x - center).length() < radius {
+                    points.push(x);
+                }
+            }
+        }
+    }
+    sim.add_points(&points, 0);
+    let mut min_j = 1.0f32;
+    // 0.4 s: the fall from 5 cells above the floor and the landing.
+    for _ in 0..(0.4 / sim.params.dt).round() as usize {
+        sim.run(1);
+        let j = sim.p().f.iter().map(Mat3::determinant).fold(f32::INFINITY, f32::min);
+        min_j = min_j.min(j);
+    }
+    assert!(min_j < 0.99, "det F stayed at least {min_j}: the ball did not deform");
+}
+
+#[test]
+fn a_particle_clamped_into_the_grid_loses_its_outward_velocity() {
+    // Expectation: without walls a falling block comes to rest on the grid's safe region, the
+    // clamp removing the velocity that points out of it; it must not keep gaining speed under
+    // gravity. Measured: 0.04 m/s after 1 s; when the clamp kept the velocity, 9.4 m/s.
+    let mat = Material::new(Model::FixedCorotated, 3e4, 0.3, 1000.0);
+    let dx = 1.0 / 32.0;
+    let mut sim = Sim::cube(32, dx, cfl_dt(dx, &mat), mat);
+    sim.params.grid_boundaries.clear();
+    sim.params.gravity = Vec3::new(0.0, 0.0, -G);
+    sim.add_box(Vec3::new(12.0, 12.0, 4.0), Vec3::new(20.0, 20.0, 8.0), 2, 0);
+    let mut clamped = 0;
+    for _ in 0..(1.0 / sim.params.dt).round() as usize {
+        let s = fast::step(&mut sim.state, &sim.params, &mut sim.work);
+        assert_eq!(s.non_finite, 0);
+        clamped += s.clamped;
+    }
+    assert!(clamped > 0, "the block never reached the bottom of the grid");
+    let fastest = sim.p().v.iter().map(|v| v.length()).fold(0.0f32, f32::max);
+    assert!(fastest < 1.0, "a particle moves at {fastest} m/s after resting on the bottom");
+}

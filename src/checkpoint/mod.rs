@@ -51,7 +51,7 @@ pub const STATE_TOPIC: &str = "/physsplat/state";
 pub const FRAME_SCHEMA: &str = "physsplat.Frame";
 pub const FRAME_ENCODING: &str = "physsplat.frame.v1";
 pub const STATE_SCHEMA: &str = "physsplat.State";
-pub const STATE_ENCODING: &str = "physsplat.state.v1";
+pub const STATE_ENCODING: &str = "physsplat.state.v2";
 pub const STATS_SCHEMA: &str = "physsplat.Stats";
 /// Metadata records: the run (caller's keys), a segment's frame table, a state's checksum.
 pub const RUN_METADATA: &str = "physsplat";

@@ -1,4 +1,4 @@
-//! The two message payloads, `physsplat.frame.v1` and `physsplat.state.v1`, in the array layout of
+//! The two message payloads, `physsplat.frame.v1` and `physsplat.state.v2`, in the array layout of
 //! [`super::layout`], and the JSON text registered as their MCAP schemas.
 
 use glam::{Mat3, Quat, Vec3};

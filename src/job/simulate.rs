@@ -23,7 +23,8 @@ use super::progress::Progress;
 use super::setup::{self, SimulationSetup};
 use crate::backend::BackendInfo;
 use crate::checkpoint::{self, FrameState, GaussianMap, RunInfo, SegmentWriter, SolverCheckpoint};
-use crate::physics::DeformedGaussians;
+use crate::physics::simulation::ClampWatch;
+use crate::physics::{DeformedGaussians, FrameError};
 use crate::spec::Backend;
 use crate::spec::resolved::Physics;
 
@@ -110,6 +111,7 @@ pub fn simulate_stage(
     progress.begin("simulate", frames as u64, next_frame as u64);
     let started = Instant::now();
     let (mut clamped, mut substeps) = (0usize, 0u64);
+    let mut clamp_watch = ClampWatch::default();
     let mut frame = next_frame;
     while frame < frames {
         let mut segment = SegmentWriter::create(dir, frame, &run)?;
@@ -119,6 +121,7 @@ pub fn simulate_stage(
             let mut stats = json!({});
             if frame > 0 {
                 let s = sim.advance_frame(frame)?;
+                clamp_watch.observe(frame, &s).map_err(FrameError::from)?;
                 clamped += s.clamped;
                 substeps += s.substeps as u64;
                 stats = json!({ "substeps": s.substeps, "max_speed": s.max_speed, "clamped": s.clamped });

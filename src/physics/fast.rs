@@ -44,7 +44,7 @@ use super::Particles;
 use super::boundary;
 use super::grid::{BLOCK, BLOCK_NODES, GridSpec, SparseGrid, SparseIndex, bspline_weights};
 use super::material::{self, Material, Model, PlasticState};
-use super::solver::{SimParams, SimState, StepStats, rpic};
+use super::solver::{SimParams, SimState, StepStats, rpic, without_outward_velocity};
 use crate::math::svd::{self, LANES, Mat3Lanes};
 
 /// Side of a block's node window: the block plus one node before and three after (a particle
@@ -777,7 +777,9 @@ fn p2g_bin_body(
             let Stencil { fx, at } = sten[i];
             let w = bspline_weights(fx);
             let m = mass[i];
-            let affine = m * c[i] - (dt * volume0[i] * 4.0 * inv_dx * inv_dx) * tau[l];
+            // The transfer carries the RPIC-damped C; the stored C stays the velocity gradient.
+            let affine = m * rpic(c[i], params.rpic_damping)
+                - (dt * volume0[i] * 4.0 * inv_dx * inv_dx) * tau[l];
             let mv = (m * v[i]).extend(m);
             // affine · dpos, split per axis as the reference's Mat3 × Vec3 evaluates it.
             let axis = |col: Vec3, k: usize| {
@@ -1057,10 +1059,10 @@ fn g2p_bin_body(
             cz += uz * w[a].x;
         }
         let k = 4.0 * inv_dx;
+        // The velocity gradient ∇v: F and the kinematics use it as it is; only the next P2G
+        // transfer damps it (RPIC), as the official code does.
         let cm = Mat3::from_cols(cx.truncate() * k, cy.truncate() * k, cz.truncate() * k);
-        let cm = rpic(cm, params.rpic_damping);
-        let vel = vel.truncate();
-        v[i] = vel;
+        let mut vel = vel.truncate();
         c[i] = cm;
         // Mat3A evaluates the product in the same order as Mat3, on SIMD lanes.
         let fa = (Mat3A::IDENTITY + dt * Mat3A::from(cm)) * Mat3A::from(f[i]);
@@ -1069,7 +1071,9 @@ fn g2p_bin_body(
         let clamped = xn.clamp(safe_lo, safe_hi);
         if clamped != xn {
             stats.clamped += 1;
+            vel = without_outward_velocity(vel, xn, safe_lo, safe_hi);
         }
+        v[i] = vel;
         x[i] = clamped;
         // x · 0 is 0 for finite x and NaN otherwise, and sums of zeros cannot overflow.
         let zero = Vec3A::ZERO;

@@ -33,7 +33,9 @@ pub struct Particles {
     pub x: Vec<Vec3>,
     /// Velocities.
     pub v: Vec<Vec3>,
-    /// APIC affine velocity matrices C (MLS-MPM uses them as the velocity gradient).
+    /// APIC affine velocity matrices C: the velocity gradient ∇v of the last G2P, undamped. F
+    /// and the incremental kinematics use it as it is; P2G transfers its RPIC-damped form
+    /// (`SimParams::rpic_damping`).
     pub c: Vec<Mat3>,
     /// Elastic deformation gradients F_E (F = F_E F_P; the plastic part lives in `plastic`).
     pub f: Vec<Mat3>,

@@ -22,7 +22,8 @@ pub struct SimParams {
     pub gravity: Vec3,
     /// Grid velocities are multiplied by this every substep (1: no damping).
     pub grid_velocity_damping: f32,
-    /// RPIC damping r: C ← (1 − r) C + (r/2)(C − Cᵀ); r < 0 selects PIC (C = 0).
+    /// RPIC damping r of the C that P2G transfers: (1 − r) C + (r/2)(C − Cᵀ); r < 0 selects PIC
+    /// (C = 0). F and the kinematics always use the undamped C.
     pub rpic_damping: f32,
     pub materials: Vec<Material>,
     pub grid_boundaries: Vec<GridBoundary>,
@@ -69,7 +70,9 @@ pub fn step_reference(state: &mut SimState, params: &SimParams, grid: &mut Grid)
         let mat = &params.materials[p.material[i] as usize];
         p.f[i] = material::return_mapping(mat, p.f[i], &mut p.plastic[i], dt);
         let tau = material::kirchhoff_stress(mat, &p.f[i], &p.plastic[i]);
-        let affine = p.mass[i] * p.c[i] - (dt * p.volume0[i] * 4.0 * inv_dx * inv_dx) * tau;
+        // The transfer carries the RPIC-damped C; the stored C stays the velocity gradient.
+        let c = rpic(p.c[i], params.rpic_damping);
+        let affine = p.mass[i] * c - (dt * p.volume0[i] * 4.0 * inv_dx * inv_dx) * tau;
         let (base, fx) = spec.stencil(p.x[i]);
         let w = bspline_weights(fx);
         let mv = p.mass[i] * p.v[i];
@@ -126,21 +129,32 @@ pub fn step_reference(state: &mut SimState, params: &SimParams, grid: &mut Grid)
                 }
             }
         }
-        let cm = rpic(cm, params.rpic_damping);
-        p.v[i] = v;
+        // F and the kinematics use the undamped gradient; only the transfer is damped.
         p.c[i] = cm;
         p.f[i] = (Mat3::IDENTITY + dt * cm) * p.f[i];
         let x = p.x[i] + dt * v;
-        let clamped = x.clamp(lo, hi - Vec3::splat(1e-4 * spec.dx));
+        let (lo, hi) = (lo, hi - Vec3::splat(1e-4 * spec.dx));
+        let clamped = x.clamp(lo, hi);
         if clamped != x {
             stats.clamped += 1;
+            v = without_outward_velocity(v, x, lo, hi);
         }
+        p.v[i] = v;
         p.x[i] = clamped;
         stats.max_speed = stats.max_speed.max(v.length());
     }
     state.time += dt as f64;
     state.substep += 1;
     stats
+}
+
+/// A particle clamped back into the safe region `[lo, hi]` from `x` keeps no velocity that would
+/// carry it out again: without this, a clamped particle keeps gaining speed (gravity, say) that
+/// the grid never sees removed, and the clamp repeats every substep.
+#[inline]
+pub fn without_outward_velocity(v: Vec3, x: Vec3, lo: Vec3, hi: Vec3) -> Vec3 {
+    let v = Vec3::select(x.cmplt(lo), v.max(Vec3::ZERO), v);
+    Vec3::select(x.cmpgt(hi), v.min(Vec3::ZERO), v)
 }
 
 /// a bᵀ.
