@@ -140,7 +140,7 @@ impl JobInputs {
                 // PhysGaussian's orbit: centre and up in simulation space, radius in world units.
                 let transform = match sim {
                     Some(t) => *t,
-                    None => self.sim_transform()?,
+                    None => self.sim_transform().map_err(|source| JobError::SimOrbit { source })?,
                 };
                 up = transform.direction_to_world(up).normalize();
                 transform.point_to_world(Vec3::from(o.center))
@@ -168,16 +168,17 @@ impl JobInputs {
     }
 
     /// The world ↔ simulation transform `[scene]` gives, from preparing the scene alone (no
-    /// filling, no simulation set-up).
-    fn sim_transform(&self) -> Result<SimTransform, JobError> {
+    /// filling, no simulation set-up): what places simulation-space things (a `sim` orbit, the
+    /// ground) in a job without simulation, which has no recorded transform.
+    pub fn sim_transform(&self) -> Result<SimTransform, prepare::PrepareError> {
         let domain = self
             .physics
             .as_ref()
             .map_or(crate::spec::SimulationSection::default().domain_size, |p| {
                 p.simulation.domain_size
             });
-        let prepared = prepare::prepare(&self.scene, &setup::preparation(&self.spec.scene, domain))
-            .map_err(|source| JobError::SimOrbit { source })?;
+        let prepared =
+            prepare::prepare(&self.scene, &setup::preparation(&self.spec.scene, domain))?;
         Ok(prepared.transform)
     }
 }

@@ -6,6 +6,7 @@
 //! rendered from; frames from the same inputs are kept, so a render can be resumed or split into
 //! ranges.
 
+use std::borrow::Cow;
 use std::fs;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -16,11 +17,13 @@ use super::error::JobError;
 use super::inputs::JobInputs;
 use super::output::{OutputLayout, write_file};
 use super::progress::Progress;
+use super::setup::SetupError;
 use crate::backend::BackendInfo;
-use crate::checkpoint;
-use crate::render::{FrameSplats, RenderOptions, Renderer, SceneSplats, SplatInput};
+use crate::checkpoint::{self, GaussianMap};
+use crate::render::{CheckerGround, FrameSplats, RenderOptions, Renderer, SceneSplats, SplatInput};
+use crate::scene::GaussianScene;
 use crate::scene::prepare::SimTransform;
-use crate::spec::JobSpec;
+use crate::spec::{self, JobSpec};
 use crate::video;
 
 /// Rasteriser settings of a spec.
@@ -87,8 +90,12 @@ pub fn render_stage(
         tracing::info!("frames {first}..={last} were already rendered from the same inputs");
         return Ok(RenderOutcome { rendered: 0, complete: complete(layout), info });
     }
-    let mut source = FrameSource::new(inputs, layout)?;
-    let camera_path = inputs.camera_path(source.sim_transform())?;
+    let map = recorded_map(inputs, layout)?;
+    let transform = map.as_ref().map(|m| m.transform);
+    let ground = ground_gaussians(inputs, transform.as_ref())?;
+    let scene = with_ground(&inputs.scene, ground.as_ref());
+    let mut source = FrameSource::new(&scene, map, layout);
+    let camera_path = inputs.camera_path(transform.as_ref())?;
     progress.begin("render", todo.len() as u64, 0);
     let started = Instant::now();
     for (done, &frame) in todo.iter().enumerate() {
@@ -110,53 +117,108 @@ pub fn render_stage(
     Ok(RenderOutcome { rendered: todo.len() as u32, complete: complete(layout), info })
 }
 
+/// The ground a spec draws, in simulation space; `None` without `[render.ground]`.
+pub fn checker_ground(spec: &JobSpec) -> Option<CheckerGround> {
+    let g = spec.render.ground.as_ref()?;
+    // A loaded spec has these filled in; the defaults only stand in for a spec built in code.
+    let d = spec::resolve::ground_defaults(spec);
+    Some(CheckerGround {
+        colors: g.colors.map(Vec3::from),
+        tile_size: g.tile_size.unwrap_or(d.tile_size),
+        extent: g.extent.unwrap_or(d.extent),
+        height: g.height.unwrap_or(d.height),
+        splats_per_tile: g.splats_per_tile,
+    })
+}
+
+/// The ground's Gaussians in the scene's world frame, placed with `transform` (the one the
+/// simulate stage recorded) or, for a job without simulation, with the transform its `[scene]`
+/// preparation gives; `None` when the spec draws no ground.
+pub fn ground_gaussians(
+    inputs: &JobInputs,
+    transform: Option<&SimTransform>,
+) -> Result<Option<GaussianScene>, JobError> {
+    let Some(ground) = checker_ground(&inputs.spec) else { return Ok(None) };
+    let transform = match transform {
+        Some(t) => *t,
+        None => inputs.sim_transform().map_err(|e| JobError::Setup(SetupError::Prepare(e)))?,
+    };
+    Ok(Some(ground.gaussians(&transform, inputs.scene.sh_degree)))
+}
+
+/// The Gaussians frames draw from: the scene's own, followed by the ground's when there is one.
+/// Without a ground it is the scene itself, so such frames are rendered exactly as before the
+/// ground existed.
+pub fn with_ground<'a>(
+    scene: &'a GaussianScene,
+    ground: Option<&GaussianScene>,
+) -> Cow<'a, GaussianScene> {
+    let Some(ground) = ground else { return Cow::Borrowed(scene) };
+    let mut all = scene.clone();
+    all.positions.extend_from_slice(&ground.positions);
+    if let Some(normals) = all.normals.as_mut() {
+        normals.resize(normals.len() + ground.len(), Vec3::ZERO);
+    }
+    all.sh.extend_from_slice(&ground.sh);
+    all.opacity_logits.extend_from_slice(&ground.opacity_logits);
+    all.log_scales.extend_from_slice(&ground.log_scales);
+    all.rotations.extend_from_slice(&ground.rotations);
+    Cow::Owned(all)
+}
+
+/// The Gaussian map of a simulated job's `sim/`, checked against its inputs; `None` for a job
+/// without simulation.
+fn recorded_map(
+    inputs: &JobInputs,
+    layout: &OutputLayout,
+) -> Result<Option<GaussianMap>, JobError> {
+    if !inputs.simulated() {
+        return Ok(None);
+    }
+    // The simulation must be this job's: a spec or scene changed since simulate would
+    // otherwise be rendered with the old motion.
+    let stamp = fs::read_to_string(layout.sim_dir.join("INPUTS")).unwrap_or_default();
+    if stamp.trim() != inputs.inputs_hash {
+        return Err(JobError::NotSimulated { dir: layout.sim_dir.clone() });
+    }
+    let map = checkpoint::read_gaussian_map(&layout.sim_dir)?;
+    if map.scene_gaussians != inputs.scene.len() as u64
+        || map
+            .static_gaussians
+            .iter()
+            .chain(&map.sources)
+            .any(|&g| g as usize >= inputs.scene.len())
+    {
+        return Err(JobError::MapMismatch {
+            path: checkpoint::map_path(&layout.sim_dir),
+            recorded: map.scene_gaussians,
+            loaded: inputs.scene.len(),
+        });
+    }
+    Ok(Some(map))
+}
+
 /// Where a frame's Gaussians come from.
 enum FrameSource<'a> {
     Static(SceneSplats<'a>),
-    Simulated { splats: Box<FrameSplats<'a>>, transform: SimTransform, sim_dir: PathBuf },
+    Simulated { splats: Box<FrameSplats<'a>>, sim_dir: PathBuf },
 }
 
 impl<'a> FrameSource<'a> {
-    fn new(inputs: &'a JobInputs, layout: &OutputLayout) -> Result<Self, JobError> {
-        if !inputs.simulated() {
-            return Ok(Self::Static(SceneSplats::new(&inputs.scene)));
-        }
-        // The simulation must be this job's: a spec or scene changed since simulate would
-        // otherwise be rendered with the old motion.
-        let stamp = fs::read_to_string(layout.sim_dir.join("INPUTS")).unwrap_or_default();
-        if stamp.trim() != inputs.inputs_hash {
-            return Err(JobError::NotSimulated { dir: layout.sim_dir.clone() });
-        }
-        let map = checkpoint::read_gaussian_map(&layout.sim_dir)?;
-        if map.scene_gaussians != inputs.scene.len() as u64
-            || map
-                .static_gaussians
-                .iter()
-                .chain(&map.sources)
-                .any(|&g| g as usize >= inputs.scene.len())
-        {
-            return Err(JobError::MapMismatch {
-                path: checkpoint::map_path(&layout.sim_dir),
-                recorded: map.scene_gaussians,
-                loaded: inputs.scene.len(),
-            });
-        }
-        let splats = FrameSplats::new(&inputs.scene, &map.static_gaussians, &map.sources);
-        let sim_dir = layout.sim_dir.clone();
-        Ok(Self::Simulated { splats: Box::new(splats), transform: map.transform, sim_dir })
-    }
-
-    fn sim_transform(&self) -> Option<&SimTransform> {
-        match self {
-            Self::Static(_) => None,
-            Self::Simulated { transform, .. } => Some(transform),
-        }
+    /// `scene` is the job's scene, possibly followed by Gaussians drawn at render time (the
+    /// ground), which join the static slots after the scene's own.
+    fn new(scene: &'a GaussianScene, map: Option<GaussianMap>, layout: &OutputLayout) -> Self {
+        let Some(map) = map else { return Self::Static(SceneSplats::new(scene)) };
+        let mut statics = map.static_gaussians;
+        statics.extend(map.scene_gaussians as u32..scene.len() as u32);
+        let splats = FrameSplats::new(scene, &statics, &map.sources);
+        Self::Simulated { splats: Box::new(splats), sim_dir: layout.sim_dir.clone() }
     }
 
     fn input(&mut self, frame: u32) -> Result<SplatInput<'_>, JobError> {
         match self {
             Self::Static(splats) => Ok(splats.input()),
-            Self::Simulated { splats, sim_dir, .. } => {
+            Self::Simulated { splats, sim_dir } => {
                 let state = checkpoint::read_frame(sim_dir, frame)
                     .map_err(|source| JobError::FrameUnavailable { frame, source })?;
                 let rotations: Vec<Mat3> =
@@ -166,6 +228,129 @@ impl<'a> FrameSource<'a> {
                 )?;
                 Ok(splats.input())
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::path::Path;
+    use std::sync::atomic::AtomicBool;
+
+    use super::*;
+    use crate::job::progress::NoProgress;
+    use crate::job::{Job, JobInputs};
+    use crate::render::{CpuRenderer, Image};
+
+    /// A small drop onto the floor, seen from above the floor's plane.
+    const DROP: &str = "[job]\nname = \"drop\"\n[scene]\nbuiltin = \"ball\"\ncount = 600\n\
+        sh_degree = 1\nmargin = 0.3\n[camera]\nwidth = 64\nheight = 48\n[camera.orbit]\n\
+        center = [1.0, 1.0, 0.6]\ncenter_frame = \"sim\"\nradius = 7.0\nelevation_deg = 25.0\n\
+        [material]\nmodel = \"elastic\"\n[simulation]\ngrid_resolution = 16\n\
+        [output]\nframes = 4\nvideo = false\nkeep_frames = true\n";
+
+    /// `text` without its physics: the same scene and camera, only rendered.
+    fn static_spec(text: &str) -> String {
+        text.replace("[material]\nmodel = \"elastic\"\n[simulation]\ngrid_resolution = 16\n", "")
+    }
+
+    fn with_ground_table(text: &str) -> String {
+        text.replace("[output]", "[render.ground]\ntile_size = 0.3\n[output]")
+    }
+
+    fn inputs(text: &str) -> JobInputs {
+        let spec = crate::spec::parse(text, "job.toml").unwrap();
+        JobInputs::from_spec(Path::new("job.toml"), spec).unwrap()
+    }
+
+    fn render(scene: &GaussianScene, inputs: &JobInputs, sim: Option<&SimTransform>) -> Image {
+        let camera = inputs.camera_path(sim).unwrap().camera_at(0, 4, 30.0);
+        let options = render_options(&inputs.spec);
+        CpuRenderer.render(&SceneSplats::new(scene).input(), &camera, &options).unwrap().0
+    }
+
+    /// Pixels (as indices) where two RGB byte images differ, each checked against `footprint`:
+    /// the alpha of the ground rendered alone, which is 0 exactly where no ground Gaussian
+    /// reaches the pixel.
+    fn changes_inside(a: &[u8], b: &[u8], footprint: &Image) -> usize {
+        assert_eq!(a.len(), b.len());
+        let mut changed = 0;
+        for (i, (pa, pb)) in a.chunks_exact(3).zip(b.chunks_exact(3)).enumerate() {
+            if pa != pb {
+                let alpha = footprint.rgba[i * 4 + 3];
+                assert!(alpha > 0.0, "pixel {i} changed where no ground Gaussian reaches");
+                changed += 1;
+            }
+        }
+        changed
+    }
+
+    #[test]
+    fn without_a_ground_frames_draw_from_the_scene_itself() {
+        let plain = inputs(&static_spec(DROP));
+        let ground = ground_gaussians(&plain, None).unwrap();
+        assert!(ground.is_none());
+        assert!(matches!(with_ground(&plain.scene, ground.as_ref()), Cow::Borrowed(_)));
+    }
+
+    #[test]
+    fn a_ground_changes_a_static_frame_only_where_it_is_seen() {
+        let plain = inputs(&static_spec(DROP));
+        let with = inputs(&with_ground_table(&static_spec(DROP)));
+        let ground = ground_gaussians(&with, None).unwrap().unwrap();
+        let both = with_ground(&with.scene, Some(&ground));
+        assert_eq!(both.len(), with.scene.len() + ground.len());
+        assert_eq!(both.positions[..with.scene.len()], with.scene.positions[..]);
+        // The ground lies on the floor of the domain the scene is fitted into.
+        let t = with.sim_transform().unwrap();
+        let floor = 2.0 * 2.0 / 64.0;
+        assert!(ground.positions.iter().all(|&p| (t.point_to_sim(p).z - floor).abs() < 1e-5));
+        let a = render(&plain.scene, &plain, None).to_rgb8();
+        let b = render(&both, &with, None).to_rgb8();
+        let alone = render(&ground, &with, None);
+        let changed = changes_inside(&a, &b, &alone);
+        assert!(changed > 100, "{changed} pixels changed");
+        // The ball hides some of the ground: not every pixel the ground reaches shows it alone.
+        let covered = alone.rgba.chunks_exact(4).filter(|p| p[3] > 0.0).count();
+        assert!(covered > changed, "{covered} ≤ {changed}");
+    }
+
+    /// Simulates and renders `text` in `dir`; the frames as RGB bytes, and the job's inputs and
+    /// recorded transform.
+    fn run(dir: &Path, text: &str) -> (Vec<Vec<u8>>, JobInputs, SimTransform) {
+        std::fs::create_dir_all(dir).unwrap();
+        let path = dir.join("job.toml");
+        std::fs::write(&path, text).unwrap();
+        let spec = crate::job::inputs::load_spec(&path).unwrap();
+        let layout = OutputLayout::for_spec(&path, &spec, Some(&dir.join("out")));
+        layout.create().unwrap();
+        let mut job = Job::open(&path, spec, layout.clone(), false, None).unwrap();
+        job.simulate(false, &AtomicBool::new(false), &mut NoProgress).unwrap();
+        job.render(None, false, &mut NoProgress).unwrap();
+        let frames = (0..4)
+            .map(|f| {
+                let png = layout.frames_dir.join(video::frame_file_name(f));
+                image::open(png).unwrap().to_rgb8().into_raw()
+            })
+            .collect();
+        let transform = checkpoint::read_gaussian_map(&layout.sim_dir).unwrap().transform;
+        (frames, JobInputs::load(&path).unwrap(), transform)
+    }
+
+    #[test]
+    fn a_ground_joins_a_simulated_job_on_its_recorded_floor() {
+        let tmp = tempfile::tempdir().unwrap();
+        let (plain, _, _) = run(&tmp.path().join("plain"), DROP);
+        let (with, inputs, transform) = run(&tmp.path().join("ground"), &with_ground_table(DROP));
+        let ground = ground_gaussians(&inputs, Some(&transform)).unwrap().unwrap();
+        // Resting particles sit on the top node of the floor wall: 3 nodes thick, dx = 2 / 16.
+        let floor = 2.0 * 2.0 / 16.0;
+        let on_floor = |p: Vec3| (transform.point_to_sim(p).z - floor).abs() < 1e-5;
+        assert!(ground.positions.iter().all(|&p| on_floor(p)));
+        let alone = render(&ground, &inputs, Some(&transform));
+        for (frame, (a, b)) in plain.iter().zip(&with).enumerate() {
+            let changed = changes_inside(a, b, &alone);
+            assert!(changed > 100, "frame {frame}: {changed} pixels changed");
         }
     }
 }

@@ -7,6 +7,7 @@ pub mod camera;
 pub mod camera_files;
 pub mod camera_path;
 pub mod frame_splats;
+pub mod ground;
 pub mod image;
 pub mod rasterize;
 pub mod renderer;
@@ -14,6 +15,7 @@ pub mod sh;
 
 pub use camera::Camera;
 pub use frame_splats::FrameSplats;
+pub use ground::CheckerGround;
 pub use image::Image;
 pub use rasterize::{RenderOptions, SceneSplats, SplatInput, rasterize};
 pub use renderer::{CpuRenderer, Renderer};

@@ -338,6 +338,9 @@ pub struct RenderSection {
     pub sh_degree: Option<u32>,
     /// Gaussians nearer than this view-space depth are culled (3DGS: 0.2).
     pub near_plane: f32,
+    /// A checkered ground drawn on the simulation's floor; none without this table.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ground: Option<GroundSpec>,
 }
 
 impl Default for RenderSection {
@@ -347,6 +350,50 @@ impl Default for RenderSection {
             background: [0.0, 0.0, 0.0],
             sh_degree: None,
             near_plane: 0.2,
+            ground: None,
+        }
+    }
+}
+
+/// `[render.ground]`: a checkerboard of static Gaussians lying on the simulation's floor, so a
+/// falling object lands on something visible. It is drawn, never simulated: the floor the
+/// particles meet is the grid's walls (or the `[[boundary]]`s), and this only shows where it is.
+///
+/// Its keys are in simulation space (the grid domain `[0, domain_size]³`, z up), like the
+/// positions of `[[boundary]]`; a job without `[material]` places it in the domain its scene would
+/// be fitted into by `[scene]`. An empty `[render.ground]` table draws the default ground.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields, default)]
+pub struct GroundSpec {
+    /// The two tile colours, RGB in [0, 1] as `background`; the tile whose corner is the
+    /// middle of `extent` (on its +x, +y side) takes the first.
+    pub colors: [[f32; 3]; 2],
+    /// Side of a square tile in simulation units (default: `domain_size` / 8). Tiles are laid
+    /// out from the middle of `extent`, so the board is symmetric about it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tile_size: Option<f32>,
+    /// The part of the floor covered, `[xmin, xmax, ymin, ymax]` in simulation units (default:
+    /// the whole floor of the domain, `[0, domain_size, 0, domain_size]`). It may reach beyond
+    /// the domain to give a wider view a horizon.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub extent: Option<[f32; 4]>,
+    /// Height (simulation z) of the ground's plane (default: the top of the floor wall, where
+    /// resting particles sit: (wall thickness − 1) × domain_size / grid_resolution, or 0 without
+    /// walls).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub height: Option<f32>,
+    /// Gaussians along each side of a tile (1..=32); more give sharper tile edges.
+    pub splats_per_tile: u32,
+}
+
+impl Default for GroundSpec {
+    fn default() -> Self {
+        Self {
+            colors: [[0.78, 0.78, 0.76], [0.42, 0.43, 0.45]],
+            tile_size: None,
+            extent: None,
+            height: None,
+            splats_per_tile: 8,
         }
     }
 }
@@ -446,6 +493,19 @@ mod tests {
         assert_eq!(schema["required"], serde_json::json!(["job"]));
         let text = schema.to_string();
         assert!(text.contains("\"frames\"") && text.contains("\"fov_y_deg\""), "{text}");
+    }
+
+    #[test]
+    fn schema_describes_the_ground() {
+        let schema = json_schema();
+        let text = schema.to_string();
+        let ground = &schema["$defs"]["GroundSpec"];
+        let keys = ground["properties"].as_object().expect("GroundSpec properties");
+        for key in ["colors", "tile_size", "extent", "height", "splats_per_tile"] {
+            let description = keys[key]["description"].as_str().unwrap_or_default();
+            assert!(!description.is_empty(), "`render.ground.{key}` has no description: {text}");
+        }
+        assert_eq!(ground["additionalProperties"], serde_json::Value::Bool(false));
     }
 
     #[test]

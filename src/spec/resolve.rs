@@ -69,8 +69,46 @@ fn fill_model_parameters(m: &mut MaterialSpec, model: MaterialModel) {
     }
 }
 
+/// Tiles along each side of the domain's floor for a `[render.ground]` that sets no `tile_size`.
+pub const DEFAULT_GROUND_TILES: f32 = 8.0;
+
+/// What `[render.ground]` takes where it sets no value; they follow from `[simulation]` and the
+/// walls, so they are worked out from the spec.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GroundDefaults {
+    pub tile_size: f32,
+    pub extent: [f32; 4],
+    pub height: f32,
+}
+
+/// The ground's defaults: tiles of `domain_size / 8` over the whole floor of the domain, at the
+/// top of the floor wall. The walls are `simulation.walls` nodes thick unless a `walls` boundary
+/// replaces them (the thickest one counts); grid node k sits at k·dx and nodes below the
+/// thickness are wall, so the floor's top node is at (thickness − 1)·dx, and that is where the
+/// centres of particles resting on it settle. Without walls the ground lies at z = 0.
+pub fn ground_defaults(spec: &JobSpec) -> GroundDefaults {
+    let sim = spec.simulation.clone().unwrap_or_default();
+    let walls = spec
+        .boundary
+        .iter()
+        .filter(|b| b.kind == BoundaryKind::Walls)
+        .map(|b| b.thickness.unwrap_or(DEFAULT_WALL_THICKNESS))
+        .max()
+        .unwrap_or(sim.walls);
+    let l = sim.domain_size;
+    let dx = l / sim.grid_resolution.max(1) as f32;
+    let height = walls.saturating_sub(1) as f32 * dx;
+    GroundDefaults { tile_size: l / DEFAULT_GROUND_TILES, extent: [0.0, l, 0.0, l], height }
+}
+
 /// Fills every default of a validated spec in place.
 pub fn resolve(spec: &mut JobSpec) {
+    let defaults = ground_defaults(spec);
+    if let Some(g) = spec.render.ground.as_mut() {
+        g.tile_size.get_or_insert(defaults.tile_size);
+        g.extent.get_or_insert(defaults.extent);
+        g.height.get_or_insert(defaults.height);
+    }
     let Some(material) = spec.material.as_mut() else { return };
     let model = material.model.unwrap_or(MaterialModel::Elastic);
     material.model = Some(model);
@@ -307,5 +345,44 @@ mod tests {
         assert_eq!(spec.boundary[0].surface, Some(SurfaceKind::Slip));
         // Resolving is idempotent: the resolved text parses to the same spec.
         assert_eq!(parse(&toml::to_string(&spec).unwrap(), "r").unwrap(), spec);
+    }
+
+    #[test]
+    fn the_ground_defaults_to_the_whole_floor_on_top_of_the_floor_wall() {
+        let ground = |text: &str| {
+            let spec =
+                parse(&format!("[job]\nname = \"a\"\n[render.ground]\n{text}"), "j").unwrap();
+            spec.render.ground.unwrap()
+        };
+        // No physics: the default domain [0, 2]³ with 64 nodes per axis and walls 3 thick.
+        let g = ground("");
+        assert_eq!(
+            (g.tile_size, g.extent, g.height),
+            (Some(0.25), Some([0.0, 2.0, 0.0, 2.0]), Some(2.0 * 2.0 / 64.0))
+        );
+        let g = ground(
+            "[material]\nmodel = \"elastic\"\n[simulation]\ndomain_size = 4.0\ngrid_resolution = 32\nwalls = 1\n",
+        );
+        assert_eq!(
+            (g.tile_size, g.extent, g.height),
+            (Some(0.5), Some([0.0, 4.0, 0.0, 4.0]), Some(0.0))
+        );
+        // A `walls` boundary replaces the implicit walls.
+        let g = ground(
+            "[material]\nmodel = \"elastic\"\n[simulation]\ngrid_resolution = 32\n[[boundary]]\nkind = \"walls\"\nthickness = 5\n",
+        );
+        assert_eq!(g.height, Some(4.0 * 2.0 / 32.0));
+        let g = ground("[material]\nmodel = \"elastic\"\n[simulation]\nwalls = 0\n");
+        assert_eq!(g.height, Some(0.0));
+        // What is set is kept.
+        let g = ground("tile_size = 0.1\nextent = [0.5, 1.5, 0.5, 1.5]\nheight = 0.3\n");
+        assert_eq!(
+            (g.tile_size, g.extent, g.height),
+            (Some(0.1), Some([0.5, 1.5, 0.5, 1.5]), Some(0.3))
+        );
+        // Without the table nothing is added, so such a spec resolves and hashes as before.
+        let spec = parse("[job]\nname = \"a\"\n", "j").unwrap();
+        assert!(spec.render.ground.is_none());
+        assert!(!serde_json::to_string(&spec).unwrap().contains("\"ground\""));
     }
 }

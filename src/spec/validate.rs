@@ -99,6 +99,9 @@ pub fn validate(spec: &JobSpec) -> Vec<Issue> {
         f.range("render.sh_degree", d, 0, 3);
     }
     f.positive("render.near_plane", r.near_plane as f64);
+    if let Some(g) = &r.ground {
+        validate_ground(spec, g, &mut f);
+    }
     let o = &spec.output;
     f.range("output.frames", o.frames, 1, 1_000_000);
     if !(o.fps > 0.0 && o.fps <= 1000.0) {
@@ -325,6 +328,47 @@ fn validate_physics(spec: &JobSpec, f: &mut Findings) {
     validate_simulation(f, &sim);
     for (i, b) in spec.boundary.iter().enumerate() {
         validate_boundary(f, &format!("boundary[{i}]"), b);
+    }
+}
+
+/// Most Gaussians a `[render.ground]` may add; past it the ground alone outweighs most scenes.
+pub const MAX_GROUND_SPLATS: f64 = 4.0e6;
+
+fn validate_ground(spec: &JobSpec, g: &super::GroundSpec, f: &mut Findings) {
+    for (i, c) in g.colors.iter().enumerate() {
+        if !c.iter().all(|v| (0.0..=1.0).contains(v)) {
+            let msg = format!("= {c:?} is out of range (allowed RGB values in 0..=1)");
+            f.push(SpecErrorKind::OutOfRange, format!("render.ground.colors[{i}]"), msg, None);
+        }
+    }
+    if let Some(t) = g.tile_size {
+        f.positive("render.ground.tile_size", t as f64);
+    }
+    if let Some(e) = g.extent
+        && !(e.iter().all(|v| v.is_finite()) && e[0] < e[1] && e[2] < e[3])
+    {
+        let hint = Some("give [xmin, xmax, ymin, ymax] with each min below its max".into());
+        let msg = format!("= {e:?} is not a rectangle");
+        f.push(SpecErrorKind::Invalid, "render.ground.extent", msg, hint);
+    }
+    if let Some(h) = g.height
+        && !h.is_finite()
+    {
+        f.push(SpecErrorKind::OutOfRange, "render.ground.height", "must be finite".into(), None);
+    }
+    f.range("render.ground.splats_per_tile", g.splats_per_tile, 1, 32);
+    let d = super::resolve::ground_defaults(spec);
+    let (t, e) = (g.tile_size.unwrap_or(d.tile_size), g.extent.unwrap_or(d.extent));
+    let spacing = t as f64 / g.splats_per_tile.max(1) as f64;
+    let count = ((e[1] - e[0]) as f64 / spacing + 1.0) * ((e[3] - e[2]) as f64 / spacing + 1.0);
+    if spacing > 0.0 && count.is_finite() && count > MAX_GROUND_SPLATS {
+        let msg = format!(
+            "gives about {count:.0} Gaussians, more than {MAX_GROUND_SPLATS:.0} (the covered \
+             rectangle over (tile_size / splats_per_tile)²)"
+        );
+        let hint = Some("use larger tiles, fewer splats_per_tile or a smaller extent".into());
+        let path = if g.tile_size.is_some() { "render.ground.tile_size" } else { "render.ground" };
+        f.push(SpecErrorKind::OutOfRange, path, msg, hint);
     }
 }
 
@@ -717,6 +761,28 @@ mod tests {
         assert!(e.contains("no `friction`"), "{e}");
         let e = errors("[material]\nmodel = \"elastic\"\n[[boundary]]\nkind = \"surfce\"\n");
         assert!(e.contains("did you mean `surface`?"), "{e}");
+    }
+
+    #[test]
+    fn ground_keys_are_checked_with_locations() {
+        let e = errors("[render.ground]\ncolors = [[0.5, 0.5, 0.5], [0.0, 1.5, 0.0]]\n");
+        assert!(
+            e.contains("`render.ground.colors[1]` = [0.0, 1.5, 0.0] is out of range")
+                && e.contains("job.toml:4:"),
+            "{e}"
+        );
+        let e = errors("[render.ground]\ntile_size = 0.0\nsplats_per_tile = 0\n");
+        assert!(e.contains("`render.ground.tile_size` = 0 is out of range"), "{e}");
+        assert!(e.contains("greater than 0) at job.toml:4:13"), "{e}");
+        assert!(e.contains("`render.ground.splats_per_tile` = 0 is out of range (allowed 1..=32)"));
+        let e = errors("[render.ground]\nextent = [1.0, 0.5, 0.0, 2.0]\n");
+        assert!(e.contains("`render.ground.extent` = [1.0, 0.5, 0.0, 2.0] is not a rectangle"));
+        let e = errors("[render.ground]\ntile_size = 0.001\n");
+        assert!(e.contains("`render.ground.tile_size` gives about 2"), "{e}");
+        assert!(e.contains("use larger tiles"), "{e}");
+        let e = errors("[render.ground]\ntile_sise = 0.2\n");
+        assert!(e.contains("unknown key `tile_sise` in [render.ground]"), "{e}");
+        assert!(e.contains("did you mean `tile_size`?"), "{e}");
     }
 
     #[test]
