@@ -72,16 +72,19 @@ fn quickstart_runs_end_to_end_into_an_mp4() {
     assert_eq!(stdout(&out).trim(), Path::new("out/quickstart/video.mp4").display().to_string());
     assert!(video.exists());
     let (codec, w, h, frames, pix, fps) = probe(&video);
-    assert_eq!((codec.as_str(), w, h, frames), ("h264", 640, 480, 60));
+    assert_eq!((codec.as_str(), w, h, frames), ("h264", 640, 480, 45));
     assert_eq!((pix.as_str(), fps.as_str()), ("yuv420p", "30/1"));
     let job = tmp.path().join("out/quickstart");
     assert!(job.join("job.resolved.toml").exists());
     assert!(job.join("logs/run.jsonl").exists());
     let manifest: serde_json::Value =
         serde_json::from_slice(&std::fs::read(job.join("manifest.json")).unwrap()).unwrap();
+    // The quickstart is a simulation: all three stages ran.
+    assert_eq!(manifest["stages"]["simulate"]["status"], "done");
     assert_eq!(manifest["stages"]["encode"]["status"], "done");
     assert_eq!(manifest["stages"]["render"]["status"], "done");
-    assert_eq!(manifest["frames"], 60);
+    assert_eq!(manifest["frames"], 45);
+    assert!(job.join("sim/gaussians.mcap").exists());
     // Frames are not kept by default, and nothing half-written is left.
     assert!(!job.join("frames").exists());
     let leftovers: Vec<_> = std::fs::read_dir(&job)
