@@ -365,7 +365,8 @@ pub struct RenderSection {
     /// Gaussians nearer than this view-space depth are culled, world units, > 0 (default 0.2,
     /// as 3DGS).
     pub near_plane: f32,
-    /// A checkered ground drawn on the simulation's floor; none without this table.
+    /// A checkered ground drawn on the simulation's floor (default: none; an empty
+    /// `[render.ground]` table draws the default board).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub ground: Option<GroundSpec>,
 }
