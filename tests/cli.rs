@@ -123,6 +123,13 @@ fn odd_sizes_are_padded_frames_kept_and_reused() {
     assert!(job.join("video.mp4").exists());
     let after = std::fs::metadata(job.join("frames/00003.png")).unwrap().modified().unwrap();
     assert_eq!(before, after);
+    // A video cut short is not "already done": it is encoded again, whole.
+    let video = std::fs::read(job.join("video.mp4")).unwrap();
+    std::fs::write(job.join("video.mp4"), &video[..video.len() / 2]).unwrap();
+    let again = physsplat(tmp.path(), &["run", spec.to_str().unwrap()]);
+    assert_eq!(code(&again), 0, "{}", stderr(&again));
+    assert!(!stderr(&again).contains("job already done"), "{}", stderr(&again));
+    assert_eq!(std::fs::read(job.join("video.mp4")).unwrap(), video);
 }
 
 #[test]

@@ -151,9 +151,9 @@ fn stages_run_separately_and_render_takes_frame_ranges() {
     let tmp = tempfile::tempdir().unwrap();
     let spec = job_in(tmp.path());
     let s = spec.to_str().unwrap();
-    // Rendering before simulating is a clear, retryable error.
+    // Rendering before simulating is a clear error that names the fix; retrying cannot help.
     let out = run(tmp.path(), &["render", s, "--frames", "0-3"]);
-    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    assert_eq!(out.status.code(), Some(3), "{}", stderr(&out));
     assert!(stderr(&out).contains("run the simulate stage first"), "{}", stderr(&out));
     assert_eq!(run(tmp.path(), &["simulate", s]).status.code(), Some(0));
     assert_eq!(run(tmp.path(), &["render", s, "--frames", "10-23"]).status.code(), Some(0));
@@ -190,11 +190,87 @@ fn a_file_size_limit_is_a_clear_transient_error_and_the_job_resumes_once_lifted(
         let path = e.unwrap().path();
         let name = path.file_name().unwrap().to_string_lossy().into_owned();
         if name.starts_with("state-") {
-            physsplat::checkpoint::read_checkpoint(&path)
+            physsplat::checkpoint::read_checkpoint(&path, physsplat::checkpoint::Owner::ANY)
                 .expect("a state with a final name is complete");
         }
     }
     let out = run(tmp.path(), &["run", spec.to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
     assert_eq!(frames_of(&tmp.path().join("out/resume")), want);
+}
+
+/// The names of the files in `dir` that start with `prefix`, sorted.
+fn names(dir: &Path, prefix: &str) -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with(prefix) && n.ends_with(".mcap"))
+        .collect();
+    names.sort();
+    names
+}
+
+#[test]
+fn files_of_another_job_are_never_rendered_or_resumed_from() {
+    let want = reference_frames();
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    std::fs::create_dir_all(&a).unwrap();
+    std::fs::create_dir_all(&b).unwrap();
+    let spec_a = job_in(&a);
+    let spec_b = b.join("job.toml");
+    std::fs::write(&spec_b, JOB.replace("E = 2e4", "E = 3e4")).unwrap();
+    assert_eq!(run(&a, &["simulate", spec_a.to_str().unwrap()]).status.code(), Some(0));
+    assert_eq!(run(&b, &["simulate", spec_b.to_str().unwrap()]).status.code(), Some(0));
+    let (sim_a, sim_b) = (a.join("out/resume/sim"), b.join("out/resume/sim"));
+    // A segment of the stiffer job, under the same name, in this job's folder.
+    let first = &names(&sim_a, "seg-")[0];
+    let own = std::fs::read(sim_a.join(first)).unwrap();
+    std::fs::copy(sim_b.join(first), sim_a.join(first)).unwrap();
+    let out = run(&a, &["render", spec_a.to_str().unwrap(), "--frames", "0-2"]);
+    assert_eq!(out.status.code(), Some(3), "{}", stderr(&out));
+    assert!(stderr(&out).contains("belongs to another job"), "{}", stderr(&out));
+    assert!(stderr(&out).contains("physsplat simulate"), "{}", stderr(&out));
+    // Every state of the other job, beside this job's own segments: none may be resumed from,
+    // so the run starts over.
+    std::fs::write(sim_a.join(first), own).unwrap();
+    for name in names(&sim_b, "state-") {
+        std::fs::copy(sim_b.join(&name), sim_a.join(&name)).unwrap();
+    }
+    let manifest = a.join("out/resume/manifest.json");
+    let mut m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&manifest).unwrap()).unwrap();
+    m["stages"]["simulate"]["status"] = "interrupted".into();
+    std::fs::write(&manifest, serde_json::to_vec(&m).unwrap()).unwrap();
+    let out = run(&a, &["run", spec_a.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    assert!(stderr(&out).contains("belongs to another job"), "{}", stderr(&out));
+    assert!(!stderr(&out).contains("resuming from"), "{}", stderr(&out));
+    assert_eq!(frames_of(&a.join("out/resume")), want);
+}
+
+#[test]
+fn a_simulation_recorded_as_done_is_checked_before_it_is_skipped() {
+    let want = reference_frames();
+    let tmp = tempfile::tempdir().unwrap();
+    let spec = job_in(tmp.path());
+    let s = spec.to_str().unwrap();
+    assert_eq!(run(tmp.path(), &["simulate", s]).status.code(), Some(0));
+    let sim = tmp.path().join("out/resume/sim");
+    let segments = names(&sim, "seg-");
+    // One segment deleted, another cut short: the manifest still says done.
+    std::fs::remove_file(sim.join(&segments[2])).unwrap();
+    let cut = sim.join(&segments[5]);
+    let bytes = std::fs::read(&cut).unwrap();
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let out = run(tmp.path(), &["simulate", s]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    assert!(stderr(&out).contains("recorded as done is incomplete"), "{}", stderr(&out));
+    assert!(!stderr(&out).contains("already done"), "{}", stderr(&out));
+    assert_eq!(names(&sim, "seg-"), segments);
+    assert_eq!(run(tmp.path(), &["render", s]).status.code(), Some(0));
+    assert_eq!(frames_of(&tmp.path().join("out/resume")), want);
+    // Complete again: now it is skipped.
+    let out = run(tmp.path(), &["simulate", s]);
+    assert!(stderr(&out).contains("already done from the same inputs"), "{}", stderr(&out));
 }

@@ -20,6 +20,8 @@ pub enum Unusable {
     IndexMissing,
     /// It is a readable MCAP file but not one this program wrote, or its content is inconsistent.
     Invalid(String),
+    /// It was written for another job: its run metadata records other inputs (or none).
+    Foreign { found: Option<String>, expected: String },
     /// A frame or state message in it cannot be decoded.
     Payload(PayloadError),
 }
@@ -34,6 +36,15 @@ impl fmt::Display for Unusable {
             Unusable::BadChecksum(what) => write!(f, "its checksum does not match ({what})"),
             Unusable::IndexMissing => write!(f, "it has no summary or chunk index"),
             Unusable::Invalid(what) => write!(f, "its content is not valid ({what})"),
+            Unusable::Foreign { found: Some(found), expected } => write!(
+                f,
+                "it belongs to another job (its inputs hash is {found}, this job's is {expected})"
+            ),
+            Unusable::Foreign { found: None, expected } => write!(
+                f,
+                "it records no inputs hash, so it cannot be shown to belong to this job \
+                 (inputs hash {expected})"
+            ),
             Unusable::Payload(why) => write!(f, "its content is not valid ({why})"),
         }
     }

@@ -14,7 +14,7 @@ use sha2::{Digest, Sha256};
 
 use super::layout::{self, DType, Field, PayloadError};
 use super::mcapio::{Compression, McapIn, McapOut};
-use super::{CheckpointError, RunInfo, Unusable, hex, write_run_info};
+use super::{CheckpointError, Owner, RunInfo, Unusable, hex, write_run_info};
 use crate::atomic_file::partial_path;
 use crate::scene::prepare::SimTransform;
 
@@ -142,14 +142,15 @@ pub fn write_gaussian_map(
 }
 
 /// Reads and verifies `dir/gaussians.mcap`.
-pub fn read_gaussian_map(dir: &Path) -> Result<GaussianMap, CheckpointError> {
+pub fn read_gaussian_map(dir: &Path, owner: Owner) -> Result<GaussianMap, CheckpointError> {
     let path = map_path(dir);
-    read(&path).map_err(|r| CheckpointError::unusable(&path, r))
+    read(&path, owner).map_err(|r| CheckpointError::unusable(&path, r))
 }
 
-fn read(path: &Path) -> Result<GaussianMap, Unusable> {
+fn read(path: &Path, owner: Owner) -> Result<GaussianMap, Unusable> {
     let invalid = Unusable::Invalid;
     let mut f = McapIn::open(path)?;
+    owner.check(&mut f)?;
     let (channel, schema, encoding) =
         f.channel(MAP_TOPIC).ok_or_else(|| invalid(format!("it has no `{MAP_TOPIC}` channel")))?;
     if schema != MAP_SCHEMA || encoding != MAP_ENCODING {
@@ -193,16 +194,16 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let run = RunInfo { spec_toml: "x = 1".into(), metadata: BTreeMap::new() };
         let path = write_gaussian_map(dir.path(), &map(), &run).unwrap();
-        assert_eq!(read_gaussian_map(dir.path()).unwrap(), map());
+        assert_eq!(read_gaussian_map(dir.path(), Owner::ANY).unwrap(), map());
         // Corrupt the payload's static list (uncompressed bytes would be found; zstd frames fail
         // their checksum): either way the file is refused, never misread.
         let mut bytes = std::fs::read(&path).unwrap();
         let mid = bytes.len() / 2;
         bytes[mid] ^= 0x40;
         std::fs::write(&path, bytes).unwrap();
-        assert!(read_gaussian_map(dir.path()).is_err());
+        assert!(read_gaussian_map(dir.path(), Owner::ANY).is_err());
         std::fs::remove_file(&path).unwrap();
-        let e = read_gaussian_map(dir.path()).unwrap_err().to_string();
+        let e = read_gaussian_map(dir.path(), Owner::ANY).unwrap_err().to_string();
         assert!(e.contains("gaussians.mcap"), "{e}");
     }
 }

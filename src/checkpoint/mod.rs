@@ -66,6 +66,32 @@ pub const SPEC_ATTACHMENT: &str = "job.toml";
 const SEGMENT_COMPRESSION: Compression = Compression::Zstd(1);
 const STATE_COMPRESSION: Compression = Compression::Zstd(1);
 
+/// The job whose files a reader accepts. Every file a job writes records its inputs hash in the
+/// run metadata (key `inputs_hash`); a reader given [`Owner::job`] treats a file that records
+/// other inputs, or none, as not usable, so a file copied in from another job is never resumed
+/// from or rendered. [`Owner::ANY`] accepts any file (tools that inspect files, tests).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Owner<'a>(Option<&'a str>);
+
+impl<'a> Owner<'a> {
+    pub const ANY: Owner<'static> = Owner(None);
+
+    /// Files of the job with this inputs hash.
+    pub fn job(inputs_hash: &'a str) -> Self {
+        Owner(Some(inputs_hash))
+    }
+
+    /// Checks the run metadata of an open file.
+    fn check(&self, f: &mut McapIn) -> Result<(), Unusable> {
+        let Some(expected) = self.0 else { return Ok(()) };
+        let found = f.metadata(RUN_METADATA)?.and_then(|m| m.get("inputs_hash").cloned());
+        if found.as_deref() == Some(expected) {
+            return Ok(());
+        }
+        Err(Unusable::Foreign { found, expected: expected.to_string() })
+    }
+}
+
 /// The render state of every rendered Gaussian at one output frame, in the world frame.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct FrameState {
@@ -213,13 +239,14 @@ fn write_checkpoint_with(
 }
 
 /// Reads and verifies one state file (SHA-256 of the payload against its metadata).
-pub fn read_checkpoint(path: &Path) -> Result<SolverCheckpoint, CheckpointError> {
-    read_state(path).map_err(|r| CheckpointError::unusable(path, r))
+pub fn read_checkpoint(path: &Path, owner: Owner) -> Result<SolverCheckpoint, CheckpointError> {
+    read_state(path, owner).map_err(|r| CheckpointError::unusable(path, r))
 }
 
-fn read_state(path: &Path) -> Result<SolverCheckpoint, Unusable> {
+fn read_state(path: &Path, owner: Owner) -> Result<SolverCheckpoint, Unusable> {
     let invalid = |s: String| Unusable::Invalid(s);
     let mut f = McapIn::open(path)?;
+    owner.check(&mut f)?;
     let (channel, schema, encoding) = f
         .channel(STATE_TOPIC)
         .ok_or_else(|| invalid(format!("it has no `{STATE_TOPIC}` channel")))?;
@@ -369,9 +396,9 @@ fn state_frame(e: &Entry) -> u32 {
     }
 }
 
-fn check_segment(e: &Entry) -> Option<Unusable> {
+fn check_segment(e: &Entry, owner: Owner) -> Option<Unusable> {
     let FileKind::Segment { first, last } = e.kind else { return None };
-    match SegmentReader::open(&e.path) {
+    match SegmentReader::open(&e.path, owner) {
         Ok(r) if r.frames() == (first..=last) => None,
         Ok(r) => Some(Unusable::Invalid(format!(
             "it holds frames {}..={}, its name says {first}..={last}",
@@ -383,9 +410,9 @@ fn check_segment(e: &Entry) -> Option<Unusable> {
     }
 }
 
-fn check_state_file(e: &Entry) -> (Option<Unusable>, Option<SolverCheckpoint>) {
+fn check_state_file(e: &Entry, owner: Owner) -> (Option<Unusable>, Option<SolverCheckpoint>) {
     let frame = state_frame(e);
-    match read_state(&e.path) {
+    match read_state(&e.path, owner) {
         Ok(c) if c.frame == frame => (None, Some(c)),
         Ok(c) => {
             let why = format!("it holds frame {}, its name says {frame}", c.frame);
@@ -396,13 +423,13 @@ fn check_state_file(e: &Entry) -> (Option<Unusable>, Option<SolverCheckpoint>) {
 }
 
 /// Lists and checks every segment and state file in `dir` (an absent folder lists nothing).
-pub fn scan(dir: &Path) -> Result<Listing, CheckpointError> {
+pub fn scan(dir: &Path, owner: Owner) -> Result<Listing, CheckpointError> {
     let mut listing = list(dir)?;
     for e in &mut listing.segments {
-        e.problem = check_segment(e);
+        e.problem = check_segment(e, owner);
     }
     for e in &mut listing.states {
-        e.problem = check_state_file(e).0;
+        e.problem = check_state_file(e, owner).0;
     }
     Ok(listing)
 }
@@ -437,17 +464,17 @@ fn coverage_problem(frame: u32, done: &Option<RangeInclusive<u32>>) -> Option<Un
 
 /// The newest state that verifies and whose frames are all in finished segments. Newer states
 /// that fail are returned in `skipped` and logged as warnings, never passed over silently.
-pub fn latest_valid_checkpoint(dir: &Path) -> Result<Resume, CheckpointError> {
+pub fn latest_valid_checkpoint(dir: &Path, owner: Owner) -> Result<Resume, CheckpointError> {
     let mut listing = list(dir)?;
     for e in &mut listing.segments {
-        e.problem = check_segment(e);
+        e.problem = check_segment(e, owner);
     }
     let frames_done = listing.frames_done();
     let mut skipped = Vec::new();
     for mut e in listing.states.into_iter().rev() {
         let problem = match coverage_problem(state_frame(&e), &frames_done) {
             Some(p) => Some(p),
-            None => match check_state_file(&e) {
+            None => match check_state_file(&e, owner) {
                 (None, Some(c)) => {
                     return Ok(Resume { checkpoint: Some((e.path, c)), skipped, frames_done });
                 }
@@ -468,7 +495,7 @@ pub fn latest_valid_checkpoint(dir: &Path) -> Result<Resume, CheckpointError> {
 /// Reads frame `frame` from the finished segment of `dir` that holds it. Of several segments
 /// holding it, the one starting last wins: a resumed run's segment over a stale one left by an
 /// interrupted [`remove_after`]. To read many frames, open a [`SegmentReader`] once instead.
-pub fn read_frame(dir: &Path, frame: u32) -> Result<FrameState, CheckpointError> {
+pub fn read_frame(dir: &Path, frame: u32, owner: Owner) -> Result<FrameState, CheckpointError> {
     let listing = list(dir)?;
     let mut last_err = None;
     for e in listing.segments.iter().rev() {
@@ -476,7 +503,7 @@ pub fn read_frame(dir: &Path, frame: u32) -> Result<FrameState, CheckpointError>
         if !(first..=last).contains(&frame) {
             continue;
         }
-        match SegmentReader::open(&e.path).and_then(|mut r| r.read_frame(frame)) {
+        match SegmentReader::open(&e.path, owner).and_then(|mut r| r.read_frame(frame)) {
             Ok(f) => return Ok(f),
             Err(err) => last_err = Some(err),
         }
@@ -487,13 +514,17 @@ pub fn read_frame(dir: &Path, frame: u32) -> Result<FrameState, CheckpointError>
 /// Deletes all but the newest `keep` resumable states (`keep` = 0 keeps all). Only states older
 /// than the oldest kept one go, so the newest file is never deleted, and unusable newer states
 /// stay for [`scan`] to report. Returns the deleted files.
-pub fn prune_states(dir: &Path, keep: usize) -> Result<Vec<PathBuf>, CheckpointError> {
+pub fn prune_states(
+    dir: &Path,
+    keep: usize,
+    owner: Owner,
+) -> Result<Vec<PathBuf>, CheckpointError> {
     if keep == 0 {
         return Ok(Vec::new());
     }
     let mut listing = list(dir)?;
     for e in &mut listing.segments {
-        e.problem = check_segment(e);
+        e.problem = check_segment(e, owner);
     }
     let done = listing.frames_done();
     let mut kept = 0;
@@ -501,7 +532,7 @@ pub fn prune_states(dir: &Path, keep: usize) -> Result<Vec<PathBuf>, CheckpointE
     for e in listing.states.iter().rev() {
         if kept < keep {
             let usable = coverage_problem(state_frame(e), &done).is_none()
-                && check_state_file(e).0.is_none();
+                && check_state_file(e, owner).0.is_none();
             kept += usable as usize;
         } else {
             fs::remove_file(&e.path).map_err(|err| CheckpointError::io("delete", &e.path, err))?;
@@ -519,7 +550,7 @@ pub fn clean(dir: &Path) -> Result<usize, CheckpointError> {
 /// Prepares `dir` for a resume after `frame`: deletes states after it and segments that start
 /// after it, and cuts a segment that runs past it down to its frames up to `frame` (a new file,
 /// written atomically, before the old one is deleted). Returns the deleted files.
-pub fn remove_after(dir: &Path, frame: u32) -> Result<Vec<PathBuf>, CheckpointError> {
+pub fn remove_after(dir: &Path, frame: u32, owner: Owner) -> Result<Vec<PathBuf>, CheckpointError> {
     let listing = list(dir)?;
     let mut deleted = Vec::new();
     let mut delete = |path: &Path| -> Result<(), CheckpointError> {
@@ -537,7 +568,7 @@ pub fn remove_after(dir: &Path, frame: u32) -> Result<Vec<PathBuf>, CheckpointEr
         if first > frame {
             delete(&e.path)?;
         } else if last > frame {
-            SegmentReader::open(&e.path)?.copy_prefix(dir, frame)?;
+            SegmentReader::open(&e.path, owner)?.copy_prefix(dir, frame)?;
             delete(&e.path)?;
         }
     }

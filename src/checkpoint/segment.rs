@@ -13,7 +13,7 @@ use super::{
     FRAME_ENCODING, FRAME_SCHEMA, FRAME_TOPIC, POINTS_TOPIC, SEGMENT_COMPRESSION, SEGMENT_METADATA,
     STATS_SCHEMA, STATS_TOPIC,
 };
-use super::{FrameState, RunInfo, foxglove, payload};
+use super::{FrameState, Owner, RunInfo, foxglove, payload};
 use crate::atomic_file::partial_path;
 
 /// Log time of a simulated time: nanoseconds, rounded, clamped to be non-negative.
@@ -194,12 +194,13 @@ pub struct SegmentReader {
 
 impl SegmentReader {
     /// Opens and checks a segment: footer, summary CRC, channels and schemas, frame table.
-    pub fn open(path: &Path) -> Result<Self, CheckpointError> {
-        Self::open_checked(path).map_err(|r| CheckpointError::unusable(path, r))
+    pub fn open(path: &Path, owner: Owner) -> Result<Self, CheckpointError> {
+        Self::open_checked(path, owner).map_err(|r| CheckpointError::unusable(path, r))
     }
 
-    fn open_checked(path: &Path) -> Result<Self, Unusable> {
+    fn open_checked(path: &Path, owner: Owner) -> Result<Self, Unusable> {
         let mut file = McapIn::open(path)?;
+        owner.check(&mut file)?;
         let invalid = |s: String| Unusable::Invalid(s);
         let expect = [
             (FRAME_TOPIC, FRAME_SCHEMA, FRAME_ENCODING),

@@ -97,7 +97,7 @@ fn run_info() -> RunInfo {
     RunInfo {
         spec_toml: "[output]\nname = \"test\"\n".into(),
         metadata: BTreeMap::from([
-            ("job_hash".into(), "0123abcd".into()),
+            ("inputs_hash".into(), "0123abcd".into()),
             ("backend".into(), "cpu".into()),
             ("device".into(), "test machine".into()),
         ]),
@@ -163,7 +163,7 @@ fn state_round_trip_is_bit_exact_with_and_without_incremental_state() {
         let c = random_checkpoint(&mut rng, frame, 257, incremental);
         let path = write_checkpoint(dir.path(), &c, &run_info()).unwrap();
         assert_eq!(path, state_path(dir.path(), frame));
-        let back = read_checkpoint(&path).unwrap();
+        let back = read_checkpoint(&path, Owner::ANY).unwrap();
         assert_eq!(fingerprint(&back), fingerprint(&c));
         assert_eq!(back, c);
         assert_eq!(back.incremental.is_some(), incremental);
@@ -171,14 +171,43 @@ fn state_round_trip_is_bit_exact_with_and_without_incremental_state() {
     // Uncompressed chunks read the same (other tools may rewrite files without compression).
     let c = random_checkpoint(&mut rng, 6, 100, true);
     let path = write_checkpoint_with(dir.path(), &c, &run_info(), Compression::None).unwrap();
-    assert_eq!(fingerprint(&read_checkpoint(&path).unwrap()), fingerprint(&c));
+    assert_eq!(fingerprint(&read_checkpoint(&path, Owner::ANY).unwrap()), fingerprint(&c));
     fs::remove_file(path).unwrap();
     // An empty state is a state too.
     let mut c = random_checkpoint(&mut rng, 5, 0, true);
     c.incremental = Some(IncrementalState { covariances: vec![], rotations: vec![] });
-    let back = read_checkpoint(&write_checkpoint(dir.path(), &c, &run_info()).unwrap()).unwrap();
+    let back = read_checkpoint(&write_checkpoint(dir.path(), &c, &run_info()).unwrap(), Owner::ANY)
+        .unwrap();
     assert_eq!(fingerprint(&back), fingerprint(&c));
     assert_eq!(names(dir.path()), ["state-00003.mcap", "state-00004.mcap", "state-00005.mcap"]);
+}
+
+#[test]
+fn files_of_another_job_are_not_usable_for_this_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut rng = Rng(7);
+    let state =
+        write_checkpoint(dir.path(), &random_checkpoint(&mut rng, 2, 10, false), &run_info())
+            .unwrap();
+    write_segment(dir.path(), 0, 2, 10, &mut rng);
+    // The job that wrote them.
+    read_checkpoint(&state, Owner::job("0123abcd")).unwrap();
+    read_frame(dir.path(), 1, Owner::job("0123abcd")).unwrap();
+    // Another job: every reader refuses, naming both hashes.
+    let e = read_checkpoint(&state, Owner::job("ffff")).unwrap_err().to_string();
+    assert!(e.contains("another job") && e.contains("0123abcd") && e.contains("ffff"), "{e}");
+    assert!(read_frame(dir.path(), 1, Owner::job("ffff")).is_err());
+    let resume = latest_valid_checkpoint(dir.path(), Owner::job("ffff")).unwrap();
+    assert!(resume.checkpoint.is_none() && resume.frames_done.is_none());
+    let listing = scan(dir.path(), Owner::job("ffff")).unwrap();
+    assert_eq!(listing.problems().count(), 2);
+    // A file that records no inputs hash cannot be shown to be this job's.
+    let bare = RunInfo { spec_toml: String::new(), metadata: BTreeMap::new() };
+    let c = random_checkpoint(&mut rng, 5, 10, false);
+    let path = write_checkpoint(dir.path(), &c, &bare).unwrap();
+    let e = read_checkpoint(&path, Owner::job("0123abcd")).unwrap_err().to_string();
+    assert!(e.contains("records no inputs hash"), "{e}");
+    read_checkpoint(&path, Owner::ANY).unwrap();
 }
 
 #[test]
@@ -197,7 +226,7 @@ fn frame_round_trip_through_the_index() {
     let mut rng = Rng(3);
     let frames = write_segment(dir.path(), 7, 11, 100, &mut rng);
     for f in &frames {
-        assert_eq!(&read_frame(dir.path(), f.frame).unwrap(), f);
+        assert_eq!(&read_frame(dir.path(), f.frame, Owner::ANY).unwrap(), f);
     }
     // The same without compression.
     let raw = tempfile::tempdir().unwrap();
@@ -205,13 +234,13 @@ fn frame_round_trip_through_the_index() {
     let (f, colours) = random_frame(&mut rng, 7, 100, true);
     w.write_frame(&f, &colours, &stats_of(7)).unwrap();
     w.finish().unwrap();
-    assert_eq!(read_frame(raw.path(), 7).unwrap(), f);
-    let mut r = SegmentReader::open(&segment_path(dir.path(), 7, 11)).unwrap();
+    assert_eq!(read_frame(raw.path(), 7, Owner::ANY).unwrap(), f);
+    let mut r = SegmentReader::open(&segment_path(dir.path(), 7, 11), Owner::ANY).unwrap();
     assert_eq!(r.frames(), 7..=11);
     assert_eq!(r.read_stats(9).unwrap(), stats_of(9));
     assert!(frames[0].rotations.is_empty() != frames[1].rotations.is_empty());
     assert!(matches!(
-        read_frame(dir.path(), 12),
+        read_frame(dir.path(), 12, Owner::ANY),
         Err(CheckpointError::NoSuchFrame { frame: 12, .. })
     ));
     assert!(matches!(r.read_frame(6), Err(CheckpointError::NoSuchFrame { .. })));
@@ -263,7 +292,7 @@ fn check_run_info(bytes: &[u8], summary: &mcap::Summary, extra_metadata: &str) {
     assert_eq!(meta, BTreeSet::from([RUN_METADATA, extra_metadata]));
     let idx = summary.metadata_indexes.iter().find(|m| m.name == RUN_METADATA).unwrap();
     let m = mcap::read::metadata(bytes, idx).unwrap().metadata;
-    assert_eq!(m["job_hash"], "0123abcd");
+    assert_eq!(m["inputs_hash"], "0123abcd");
     assert_eq!(m["device"], "test machine");
     assert_eq!(m["physsplat_version"], env!("CARGO_PKG_VERSION"));
 }
@@ -410,7 +439,7 @@ fn state_file_opens_with_the_mcap_crate_with_the_documented_channel() {
 }
 
 fn problem_of(dir: &Path, name: &str) -> Option<Unusable> {
-    let listing = scan(dir).unwrap();
+    let listing = scan(dir, Owner::ANY).unwrap();
     let e = listing.segments.iter().chain(&listing.states).find(|e| e.path.ends_with(name));
     e.unwrap_or_else(|| panic!("{name} not listed")).problem.clone()
 }
@@ -450,7 +479,7 @@ fn scan_reports_a_flipped_payload_byte_as_a_bad_checksum() {
     fs::write(&path, &bytes).unwrap();
     let p = problem_of(dir.path(), "state-00001.mcap");
     assert!(matches!(p, Some(Unusable::BadChecksum(_))), "{p:?}");
-    let err = read_checkpoint(&path).unwrap_err().to_string();
+    let err = read_checkpoint(&path, Owner::ANY).unwrap_err().to_string();
     assert!(err.contains("state-00001.mcap") && err.contains("checksum"), "{err}");
 
     // A flipped byte in the summary (the index): the summary CRC catches it.
@@ -523,7 +552,7 @@ fn latest_valid_checkpoint_skips_a_corrupt_newer_state() {
     write_checkpoint(dir.path(), &older, &run_info()).unwrap();
     let newer = random_checkpoint(&mut rng, 4, 50, true);
     let newer_path = write_checkpoint(dir.path(), &newer, &run_info()).unwrap();
-    let r = latest_valid_checkpoint(dir.path()).unwrap();
+    let r = latest_valid_checkpoint(dir.path(), Owner::ANY).unwrap();
     assert_eq!(fingerprint(&r.checkpoint.unwrap().1), fingerprint(&newer));
     assert!(r.skipped.is_empty());
 
@@ -531,7 +560,7 @@ fn latest_valid_checkpoint_skips_a_corrupt_newer_state() {
     let at = bytes.len() / 2;
     bytes[at] ^= 1;
     fs::write(&newer_path, &bytes).unwrap();
-    let r = latest_valid_checkpoint(dir.path()).unwrap();
+    let r = latest_valid_checkpoint(dir.path(), Owner::ANY).unwrap();
     let (path, c) = r.checkpoint.unwrap();
     assert_eq!(path, state_path(dir.path(), 2));
     assert_eq!(fingerprint(&c), fingerprint(&older));
@@ -550,16 +579,16 @@ fn a_state_past_the_finished_segments_is_not_resumed_from() {
     // State 6 was written while the segment of frames 4.. was still open.
     write_checkpoint(dir.path(), &random_checkpoint(&mut rng, 6, 5, false), &run_info()).unwrap();
     fs::write(dir.path().join(".seg-00004.mcap.partial"), b"half a file").unwrap();
-    let r = latest_valid_checkpoint(dir.path()).unwrap();
+    let r = latest_valid_checkpoint(dir.path(), Owner::ANY).unwrap();
     assert_eq!(r.checkpoint.unwrap().1.frame, 3);
     assert_eq!(r.skipped.len(), 1);
     // No segments at all: nothing to resume from.
     fs::remove_file(segment_path(dir.path(), 1, 3)).unwrap();
-    let r = latest_valid_checkpoint(dir.path()).unwrap();
+    let r = latest_valid_checkpoint(dir.path(), Owner::ANY).unwrap();
     assert!(r.checkpoint.is_none());
     assert_eq!(r.skipped.len(), 2);
     // A folder that does not exist yet is a fresh start.
-    let r = latest_valid_checkpoint(&dir.path().join("missing")).unwrap();
+    let r = latest_valid_checkpoint(&dir.path().join("missing"), Owner::ANY).unwrap();
     assert!(r.checkpoint.is_none() && r.skipped.is_empty());
 }
 
@@ -570,12 +599,12 @@ fn frames_done_stops_at_a_gap_or_a_broken_first_segment() {
     write_segment(dir.path(), 1, 2, 5, &mut rng);
     write_segment(dir.path(), 3, 5, 5, &mut rng);
     write_segment(dir.path(), 8, 9, 5, &mut rng);
-    let listing = scan(dir.path()).unwrap();
+    let listing = scan(dir.path(), Owner::ANY).unwrap();
     assert_eq!(listing.frames_done(), Some(1..=5));
     assert_eq!(listing.segment_for(4).unwrap().path, segment_path(dir.path(), 3, 5));
     assert!(listing.segment_for(6).is_none());
     fs::write(segment_path(dir.path(), 1, 2), b"broken").unwrap();
-    let listing = scan(dir.path()).unwrap();
+    let listing = scan(dir.path(), Owner::ANY).unwrap();
     assert_eq!(listing.frames_done(), None);
     assert_eq!(listing.problems().count(), 1);
 }
@@ -589,8 +618,8 @@ fn prune_states_keeps_the_newest() {
         write_checkpoint(dir.path(), &random_checkpoint(&mut rng, frame, 5, false), &run_info())
             .unwrap();
     }
-    assert!(prune_states(dir.path(), 0).unwrap().is_empty());
-    assert_eq!(prune_states(dir.path(), 2).unwrap().len(), 3);
+    assert!(prune_states(dir.path(), 0, Owner::ANY).unwrap().is_empty());
+    assert_eq!(prune_states(dir.path(), 2, Owner::ANY).unwrap().len(), 3);
     let states: Vec<String> =
         names(dir.path()).into_iter().filter(|n| n.starts_with("state")).collect();
     assert_eq!(states, ["state-00004.mcap", "state-00005.mcap"]);
@@ -600,9 +629,12 @@ fn prune_states_keeps_the_newest() {
     let at = bytes.len() / 2;
     bytes[at] ^= 4;
     fs::write(&newest, &bytes).unwrap();
-    assert!(prune_states(dir.path(), 1).unwrap().is_empty());
+    assert!(prune_states(dir.path(), 1, Owner::ANY).unwrap().is_empty());
     assert!(newest.exists() && state_path(dir.path(), 4).exists());
-    assert_eq!(latest_valid_checkpoint(dir.path()).unwrap().checkpoint.unwrap().1.frame, 4);
+    assert_eq!(
+        latest_valid_checkpoint(dir.path(), Owner::ANY).unwrap().checkpoint.unwrap().1.frame,
+        4
+    );
 }
 
 #[test]
@@ -613,17 +645,20 @@ fn partial_files_are_never_taken_as_complete() {
     let (f, colours) = random_frame(&mut rng, 1, 20, true);
     w.write_frame(&f, &colours, &stats_of(1)).unwrap();
     // While it is being written: a partial file, which no listing takes for a segment.
-    let listing = scan(dir.path()).unwrap();
+    let listing = scan(dir.path(), Owner::ANY).unwrap();
     assert!(listing.segments.is_empty());
     assert_eq!(listing.partials, [dir.path().join(".seg-00001.mcap.partial")]);
-    assert!(matches!(read_frame(dir.path(), 1), Err(CheckpointError::NoSuchFrame { .. })));
+    assert!(matches!(
+        read_frame(dir.path(), 1, Owner::ANY),
+        Err(CheckpointError::NoSuchFrame { .. })
+    ));
     // Abandoned (an error or a panic in the caller): the partial file goes with it.
     drop(w);
     assert!(names(dir.path()).is_empty());
     // One left by a crash is listed as partial and removed by clean.
     fs::write(dir.path().join(".state-00002.mcap.partial"), b"MCAP").unwrap();
     fs::write(dir.path().join("notes.txt"), b"kept").unwrap();
-    let listing = scan(dir.path()).unwrap();
+    let listing = scan(dir.path(), Owner::ANY).unwrap();
     assert!(listing.states.is_empty() && listing.partials.len() == 1);
     assert_eq!(clean(dir.path()).unwrap(), 1);
     assert_eq!(names(dir.path()), ["notes.txt"]);
@@ -640,30 +675,30 @@ fn remove_after_cuts_back_to_a_frame() {
         write_checkpoint(dir.path(), &random_checkpoint(&mut rng, frame, 5, false), &run_info())
             .unwrap();
     }
-    let deleted = remove_after(dir.path(), 4).unwrap();
+    let deleted = remove_after(dir.path(), 4, Owner::ANY).unwrap();
     assert_eq!(deleted.len(), 4, "{deleted:?}");
     assert_eq!(
         names(dir.path()),
         ["seg-00001-00003.mcap", "seg-00004-00004.mcap", "state-00003.mcap"]
     );
     for f in a.iter().chain(&b[..1]) {
-        assert_eq!(&read_frame(dir.path(), f.frame).unwrap(), f);
+        assert_eq!(&read_frame(dir.path(), f.frame, Owner::ANY).unwrap(), f);
     }
-    let mut r = SegmentReader::open(&segment_path(dir.path(), 4, 4)).unwrap();
+    let mut r = SegmentReader::open(&segment_path(dir.path(), 4, 4), Owner::ANY).unwrap();
     assert_eq!(r.read_stats(4).unwrap(), stats_of(4));
     assert_eq!(read_run_info(r.path()).unwrap(), {
         let mut info = run_info();
         info.metadata.insert("physsplat_version".into(), env!("CARGO_PKG_VERSION").into());
         info
     });
-    assert!(read_frame(dir.path(), 5).is_err());
-    assert_eq!(scan(dir.path()).unwrap().frames_done(), Some(1..=4));
+    assert!(read_frame(dir.path(), 5, Owner::ANY).is_err());
+    assert_eq!(scan(dir.path(), Owner::ANY).unwrap().frames_done(), Some(1..=4));
     // A stale segment beside a resumed run's new one: the one starting later wins.
     let stale = write_segment(dir.path(), 3, 5, 8, &mut rng);
     let fresh = write_segment(dir.path(), 5, 6, 8, &mut rng);
-    assert_eq!(read_frame(dir.path(), 5).unwrap(), fresh[0]);
+    assert_eq!(read_frame(dir.path(), 5, Owner::ANY).unwrap(), fresh[0]);
     assert_ne!(stale[2], fresh[0]);
-    let listing = scan(dir.path()).unwrap();
+    let listing = scan(dir.path(), Owner::ANY).unwrap();
     assert_eq!(listing.segment_for(5).unwrap().path, segment_path(dir.path(), 5, 6));
 }
 
@@ -680,9 +715,9 @@ fn a_damaged_chunk_fails_only_the_frames_in_it() {
     let at = (chunk.chunk_start_offset + chunk.chunk_length / 2) as usize;
     bytes[at] ^= 0xff;
     fs::write(&path, &bytes).unwrap();
-    assert!(read_frame(dir.path(), 1).is_err());
-    assert_eq!(read_frame(dir.path(), 2).unwrap(), frames[1]);
-    assert_eq!(read_frame(dir.path(), 3).unwrap(), frames[2]);
+    assert!(read_frame(dir.path(), 1, Owner::ANY).is_err());
+    assert_eq!(read_frame(dir.path(), 2, Owner::ANY).unwrap(), frames[1]);
+    assert_eq!(read_frame(dir.path(), 3, Owner::ANY).unwrap(), frames[2]);
     // The structural scan does not read chunks, so the segment still lists as valid.
     assert_eq!(problem_of(dir.path(), "seg-00001-00003.mcap"), None);
 }
@@ -699,16 +734,16 @@ fn damaged_files_give_errors_or_the_exact_data_never_a_panic() {
     let seg_bytes = fs::read(&seg).unwrap();
     let state_bytes = fs::read(&state).unwrap();
     let check = || {
-        let _ = scan(dir.path()).unwrap();
+        let _ = scan(dir.path(), Owner::ANY).unwrap();
         for f in &frames {
-            if let Ok(got) = read_frame(dir.path(), f.frame) {
+            if let Ok(got) = read_frame(dir.path(), f.frame, Owner::ANY) {
                 assert_eq!(&got, f);
             }
         }
-        if let Ok(got) = read_checkpoint(&state) {
+        if let Ok(got) = read_checkpoint(&state, Owner::ANY) {
             assert_eq!(fingerprint(&got), fingerprint(&c));
         }
-        let _ = latest_valid_checkpoint(dir.path()).unwrap();
+        let _ = latest_valid_checkpoint(dir.path(), Owner::ANY).unwrap();
     };
     for (path, full) in [(&seg, &seg_bytes), (&state, &state_bytes)] {
         for i in (0..full.len()).step_by(3) {

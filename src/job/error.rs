@@ -66,8 +66,16 @@ pub enum JobError {
         "interrupted by a signal; checkpoint written at frame {frame}, resume with the same command"
     )]
     Interrupted { frame: u32 },
-    #[error("frame {frame} is not available from the simulate stage: {source}")]
+    #[error(
+        "frame {frame} is not available from the simulate stage: {source}; run the simulate stage \
+         again (`physsplat simulate` with this spec) to recompute it"
+    )]
     FrameUnavailable { frame: u32, source: CheckpointError },
+    #[error(
+        "the simulate stage's output cannot be used: {source}; run the simulate stage again \
+         (`physsplat simulate` with this spec) to recompute it"
+    )]
+    SimulationUnusable { source: CheckpointError },
     #[error("frame {frame} in `{}`: {source}", dir.display())]
     FrameMismatch { frame: u32, dir: PathBuf, source: SlotCountMismatch },
     #[error(
@@ -109,17 +117,17 @@ impl ExitClass for JobError {
             | InvalidGaussian { .. }
             | EmptyScene { .. }
             | CameraFile { .. } => Exit::BadInput,
+            // A render cannot mend missing or damaged simulation output: retrying it is useless
+            // until the simulate stage has run again.
+            FrameUnavailable { .. }
+            | SimulationUnusable { .. }
+            | FrameMismatch { .. }
+            | MapMismatch { .. }
+            | NotSimulated { .. } => Exit::BadInput,
             Frame(e) => e.exit(),
             Backend(e) => e.exit(),
             Interrupted { .. } => Exit::Interrupted,
-            Io { .. }
-            | Checkpoint(_)
-            | FrameUnavailable { .. }
-            | FrameMismatch { .. }
-            | MapMismatch { .. }
-            | NotSimulated { .. }
-            | FramesMissing { .. }
-            | Video(_) => Exit::Transient,
+            Io { .. } | Checkpoint(_) | FramesMissing { .. } | Video(_) => Exit::Transient,
         }
     }
 }

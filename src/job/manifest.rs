@@ -73,9 +73,13 @@ pub struct StageRecord {
     /// Render: frames rendered by this run.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub rendered: Option<u32>,
-    /// Encode: the video's path.
+    /// Encode: the video's path, size and SHA-256 as written, checked before a run is skipped.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub video: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub video_bytes: Option<u64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub video_sha256: Option<String>,
 }
 
 impl StageRecord {
@@ -90,6 +94,8 @@ impl StageRecord {
             checkpoint_frame: None,
             rendered: None,
             video: None,
+            video_bytes: None,
+            video_sha256: None,
         }
     }
 

@@ -32,6 +32,7 @@ pub use progress::{NoProgress, Progress};
 pub use render::RenderOutcome;
 pub use simulate::SimulateOutcome;
 
+use crate::checkpoint;
 use crate::spec::{Backend, JobSpec};
 
 /// A job with its inputs loaded and its output folder and manifest ready.
@@ -82,9 +83,55 @@ impl Job {
         Ok(Self { inputs, layout, manifest, backends })
     }
 
-    /// Whether every stage the job has is done from the same inputs and its result is on disk.
+    /// Whether every stage the job has is done from the same inputs and its result is on disk as
+    /// the stage wrote it (for a video: its size and SHA-256 as recorded at encoding).
     pub fn is_done(&self) -> bool {
-        self.manifest.status(Stage::Encode) == Some(StageStatus::Done) && self.result().exists()
+        let Some(record) = self.manifest.manifest.stages.get(&Stage::Encode) else { return false };
+        if record.status != StageStatus::Done {
+            return false;
+        }
+        if !self.inputs.spec.output.video {
+            return self.result().exists();
+        }
+        match video_fingerprint(&self.layout.video) {
+            Some((bytes, sha)) => {
+                let same = record.video_bytes == Some(bytes) && record.video_sha256 == Some(sha);
+                if !same {
+                    tracing::warn!(
+                        "`{}` is not the video the encode stage wrote; encoding it again",
+                        self.layout.video.display()
+                    );
+                }
+                same
+            }
+            None => false,
+        }
+    }
+
+    /// Why the simulation recorded as done is not complete on disk, if it is not: every frame
+    /// must be in a finished segment of this job, and the Gaussian map must read back.
+    fn simulation_incomplete(&self) -> Option<String> {
+        let dir = &self.layout.sim_dir;
+        let owner = checkpoint::Owner::job(&self.inputs.inputs_hash);
+        let listing = match checkpoint::scan(dir, owner) {
+            Ok(l) => l,
+            Err(e) => return Some(e.to_string()),
+        };
+        let frames = self.inputs.spec.output.frames;
+        if listing.frames_done() != Some(0..=frames - 1) {
+            let why = listing.problems().next().map_or_else(
+                || "some frames are in no segment".to_string(),
+                |e| {
+                    format!(
+                        "{}: {}",
+                        e.path.display(),
+                        e.problem.as_ref().map_or(String::new(), |p| p.to_string())
+                    )
+                },
+            );
+            return Some(why);
+        }
+        checkpoint::read_gaussian_map(dir, owner).err().map(|e| e.to_string())
     }
 
     /// What the job produces: the video, or the frames folder when it encodes none.
@@ -104,8 +151,16 @@ impl Job {
             return Ok(StageRun::NotNeeded);
         };
         if !fresh && self.manifest.status(Stage::Simulate) == Some(StageStatus::Done) {
-            tracing::info!("the simulation is already done from the same inputs");
-            return Ok(StageRun::AlreadyDone);
+            match self.simulation_incomplete() {
+                None => {
+                    tracing::info!("the simulation is already done from the same inputs");
+                    return Ok(StageRun::AlreadyDone);
+                }
+                Some(why) => tracing::warn!(
+                    "the simulation recorded as done is incomplete ({why}); simulating what is \
+                     missing"
+                ),
+            }
         }
         let start = Instant::now();
         self.manifest.set(Stage::Simulate, StageRecord::new(StageStatus::Running))?;
@@ -167,6 +222,10 @@ impl Job {
         encode::encode_stage(&self.inputs, &self.layout, progress)?;
         let mut record = StageRecord::new(StageStatus::Done).seconds(start.elapsed().as_secs_f64());
         record.video = Some(self.layout.video.display().to_string());
+        if let Some((bytes, sha)) = video_fingerprint(&self.layout.video) {
+            record.video_bytes = Some(bytes);
+            record.video_sha256 = Some(sha);
+        }
         self.manifest.set(Stage::Encode, record)
     }
 
@@ -189,6 +248,24 @@ impl Job {
         }
         Ok(())
     }
+}
+
+/// Size and SHA-256 (hex) of a file, or `None` when it cannot be read.
+fn video_fingerprint(path: &Path) -> Option<(u64, String)> {
+    use sha2::{Digest, Sha256};
+    use std::io::Read;
+    let mut file = std::fs::File::open(path).ok()?;
+    let mut hasher = Sha256::new();
+    let (mut buf, mut bytes) = (vec![0u8; 1 << 20], 0u64);
+    loop {
+        let n = file.read(&mut buf).ok()?;
+        if n == 0 {
+            break;
+        }
+        hasher.update(&buf[..n]);
+        bytes += n as u64;
+    }
+    Some((bytes, crate::spec::hash::hex(&hasher.finalize())))
 }
 
 #[cfg(test)]

@@ -18,7 +18,7 @@ use super::output::{OutputLayout, stamp_folder, stamped_with, write_file};
 use super::progress::Progress;
 use super::setup::SetupError;
 use crate::backend::BackendInfo;
-use crate::checkpoint::{self, GaussianMap};
+use crate::checkpoint::{self, GaussianMap, Owner};
 use crate::render::{CheckerGround, FrameSplats, RenderOptions, Renderer, SceneSplats, SplatInput};
 use crate::scene::GaussianScene;
 use crate::scene::prepare::SimTransform;
@@ -76,7 +76,7 @@ pub fn render_stage(
     let transform = map.as_ref().map(|m| m.transform);
     let ground = ground_gaussians(inputs, transform.as_ref())?;
     let scene = with_ground(&inputs.scene, ground.as_ref());
-    let mut source = FrameSource::new(&scene, map, layout);
+    let mut source = FrameSource::new(&scene, map, layout, &inputs.inputs_hash);
     let camera_path = inputs.camera_path(transform.as_ref())?;
     progress.begin("render", todo.len() as u64, 0);
     let started = Instant::now();
@@ -162,7 +162,8 @@ fn recorded_map(
     if !stamped_with(&layout.sim_dir, &inputs.inputs_hash) {
         return Err(JobError::NotSimulated { dir: layout.sim_dir.clone() });
     }
-    let map = checkpoint::read_gaussian_map(&layout.sim_dir)?;
+    let map = checkpoint::read_gaussian_map(&layout.sim_dir, Owner::job(&inputs.inputs_hash))
+        .map_err(|source| JobError::SimulationUnusable { source })?;
     if map.scene_gaussians != inputs.scene.len() as u64
         || map
             .static_gaussians
@@ -182,25 +183,31 @@ fn recorded_map(
 /// Where a frame's Gaussians come from.
 enum FrameSource<'a> {
     Static(SceneSplats<'a>),
-    Simulated { splats: Box<FrameSplats<'a>>, sim_dir: PathBuf },
+    Simulated { splats: Box<FrameSplats<'a>>, sim_dir: PathBuf, owner: Owner<'a> },
 }
 
 impl<'a> FrameSource<'a> {
     /// `scene` is the job's scene, possibly followed by Gaussians drawn at render time (the
     /// ground), which join the static slots after the scene's own.
-    fn new(scene: &'a GaussianScene, map: Option<GaussianMap>, layout: &OutputLayout) -> Self {
+    fn new(
+        scene: &'a GaussianScene,
+        map: Option<GaussianMap>,
+        layout: &OutputLayout,
+        inputs_hash: &'a str,
+    ) -> Self {
         let Some(map) = map else { return Self::Static(SceneSplats::new(scene)) };
         let mut statics = map.static_gaussians;
         statics.extend(map.scene_gaussians as u32..scene.len() as u32);
         let splats = FrameSplats::new(scene, &statics, &map.sources);
-        Self::Simulated { splats: Box::new(splats), sim_dir: layout.sim_dir.clone() }
+        let sim_dir = layout.sim_dir.clone();
+        Self::Simulated { splats: Box::new(splats), sim_dir, owner: Owner::job(inputs_hash) }
     }
 
     fn input(&mut self, frame: u32) -> Result<SplatInput<'_>, JobError> {
         match self {
             Self::Static(splats) => Ok(splats.input()),
-            Self::Simulated { splats, sim_dir } => {
-                let state = checkpoint::read_frame(sim_dir, frame)
+            Self::Simulated { splats, sim_dir, owner } => {
+                let state = checkpoint::read_frame(sim_dir, frame, *owner)
                     .map_err(|source| JobError::FrameUnavailable { frame, source })?;
                 let rotations: Vec<Mat3> =
                     state.rotations.iter().map(|q| Mat3::from_quat(*q)).collect();
@@ -314,7 +321,8 @@ mod tests {
                 image::open(png).unwrap().to_rgb8().into_raw()
             })
             .collect();
-        let transform = checkpoint::read_gaussian_map(&layout.sim_dir).unwrap().transform;
+        let transform =
+            checkpoint::read_gaussian_map(&layout.sim_dir, Owner::ANY).unwrap().transform;
         (frames, JobInputs::load(&path).unwrap(), transform)
     }
 

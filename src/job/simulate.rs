@@ -22,7 +22,9 @@ use super::output::{OutputLayout, stamp_folder};
 use super::progress::Progress;
 use super::setup::{self, SimulationSetup};
 use crate::backend::BackendInfo;
-use crate::checkpoint::{self, FrameState, GaussianMap, RunInfo, SegmentWriter, SolverCheckpoint};
+use crate::checkpoint::{
+    self, FrameState, GaussianMap, Owner, RunInfo, SegmentWriter, SolverCheckpoint,
+};
 use crate::physics::simulation::ClampWatch;
 use crate::physics::{DeformedGaussians, FrameError};
 use crate::spec::Backend;
@@ -63,6 +65,7 @@ pub fn simulate_stage(
     let keep = physics.simulation.keep_checkpoints as usize;
     prepare_sim_dir(inputs, layout, fresh)?;
     let dir = &layout.sim_dir;
+    let owner = Owner::job(&inputs.inputs_hash);
 
     let setup = setup::build(&inputs.spec.scene, physics, &inputs.scene)?;
     log_simulation(&setup);
@@ -71,7 +74,7 @@ pub fn simulate_stage(
     let mut sim = backend::simulation_backend(choice, setup.simulation);
     let info = sim.info();
     let mut next_frame = 0;
-    match checkpoint::latest_valid_checkpoint(dir).map(|r| r.checkpoint.map(|(_, c)| c)) {
+    match checkpoint::latest_valid_checkpoint(dir, owner).map(|r| r.checkpoint.map(|(_, c)| c)) {
         Ok(Some(c)) if c.frame + 1 < frames => {
             tracing::info!(
                 "resuming from the checkpoint of frame {} (substep {})",
@@ -92,7 +95,7 @@ pub fn simulate_stage(
     if next_frame == 0 {
         prepare_sim_dir(inputs, layout, true)?;
     } else {
-        checkpoint::remove_after(dir, next_frame - 1)?;
+        checkpoint::remove_after(dir, next_frame - 1, owner)?;
     }
 
     let run = RunInfo {
@@ -146,7 +149,7 @@ pub fn simulate_stage(
         let ckpt = SolverCheckpoint { frame: done, state, incremental };
         checkpoint::write_checkpoint(dir, &ckpt, &run)?;
         drop(ckpt);
-        checkpoint::prune_states(dir, keep)?;
+        checkpoint::prune_states(dir, keep, owner)?;
         if interrupted || (stop.load(Ordering::Relaxed) && frame < frames) {
             progress.end();
             return Ok(SimulateOutcome::Interrupted { frame: done, info });
