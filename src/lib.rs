@@ -11,6 +11,7 @@ pub mod cli;
 pub mod exit;
 pub mod farm;
 pub mod job;
+pub mod lock;
 pub mod math;
 pub mod physics;
 pub mod render;

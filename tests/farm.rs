@@ -553,3 +553,28 @@ fn sigterm_to_the_worker_checkpoints_requeues_and_the_job_completes() {
     assert!(frames_of(&j.job_dir) == want);
     assert_eq!(job(&queue, &big_id).state, JobState::Cancelled);
 }
+
+#[test]
+fn submit_refuses_a_folder_that_belongs_to_another_spec() {
+    let tmp = tempfile::tempdir().unwrap();
+    let queue = tmp.path().join("queue");
+    let spec = write_spec(tmp.path(), "same", "static");
+    submit(tmp.path(), &queue, &spec, &[]);
+    // Another spec under the same name, while the first is queued.
+    std::fs::write(&spec, spec_text("same", "cube")).unwrap();
+    let out = run(tmp.path(), &["submit", "same.toml", "--queue", queue.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out.stderr));
+    let err = text(&out.stderr);
+    assert!(err.contains("output folder of another spec") && err.contains("not finished"), "{err}");
+    // The same spec again is only a warning.
+    std::fs::write(&spec, spec_text("same", "static")).unwrap();
+    submit(tmp.path(), &queue, &spec, &[]);
+    // A folder that another spec's run has written is refused too.
+    let other = write_spec(tmp.path(), "ran", "static");
+    assert_eq!(run(tmp.path(), &["run", "ran.toml"]).status.code(), Some(0));
+    std::fs::write(&other, spec_text("ran", "cube")).unwrap();
+    let out = run(tmp.path(), &["submit", "ran.toml", "--queue", queue.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out.stderr));
+    assert!(text(&out.stderr).contains("spec hash"), "{}", text(&out.stderr));
+    assert_eq!(Queue::at(&queue).unwrap().ids().unwrap().len(), 2);
+}

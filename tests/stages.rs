@@ -274,3 +274,89 @@ fn a_simulation_recorded_as_done_is_checked_before_it_is_skipped() {
     let out = run(tmp.path(), &["simulate", s]);
     assert!(stderr(&out).contains("already done from the same inputs"), "{}", stderr(&out));
 }
+
+#[test]
+fn a_folder_belongs_to_one_spec_until_fresh_takes_it_over() {
+    let tmp = tempfile::tempdir().unwrap();
+    let spec = job_in(tmp.path());
+    let s = spec.to_str().unwrap();
+    let short = |text: &str| text.replace("frames = 24", "frames = 3");
+    std::fs::write(&spec, short(JOB)).unwrap();
+    assert_eq!(run(tmp.path(), &["simulate", s]).status.code(), Some(0));
+    // The same name and folder, another spec: its files would interleave with the first one's.
+    std::fs::write(&spec, short(&JOB.replace("E = 2e4", "E = 3e4"))).unwrap();
+    for stage in ["simulate", "render", "run"] {
+        let out = run(tmp.path(), &[stage, s]);
+        assert_eq!(out.status.code(), Some(2), "{stage}: {}", stderr(&out));
+        assert!(stderr(&out).contains("holds the outputs of another spec"), "{}", stderr(&out));
+        assert!(stderr(&out).contains("--fresh"), "{}", stderr(&out));
+    }
+    let out = run(tmp.path(), &["run", s, "--fresh"]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    // Now the folder is the second spec's: it runs without --fresh, and the first is refused.
+    assert_eq!(run(tmp.path(), &["render", s]).status.code(), Some(0));
+    std::fs::write(&spec, short(JOB)).unwrap();
+    assert_eq!(run(tmp.path(), &["render", s]).status.code(), Some(2));
+}
+
+#[test]
+fn two_simulate_runs_of_one_job_never_overlap() {
+    let tmp = tempfile::tempdir().unwrap();
+    let spec = tmp.path().join("job.toml");
+    // Long enough that the first run is still simulating when the second one starts.
+    std::fs::write(&spec, JOB.replace("frames = 24", "frames = 400")).unwrap();
+    let s = spec.to_str().unwrap();
+    let mut first = bin()
+        .args(["simulate", s])
+        .current_dir(tmp.path())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // Once the first run holds its stage lock (its manifest says so), a second is turned away.
+    let manifest = tmp.path().join("out/resume/manifest.json");
+    let start = Instant::now();
+    while !std::fs::read_to_string(&manifest).is_ok_and(|m| m.contains("\"running\"")) {
+        assert!(start.elapsed() < Duration::from_secs(60), "the first simulate never started");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let second = run(tmp.path(), &["simulate", s]);
+    let still_running = first.try_wait().unwrap().is_none();
+    let _ = first.kill();
+    let _ = first.wait();
+    assert!(still_running, "the first run ended before the second one was tried");
+    assert_eq!(second.status.code(), Some(1), "{}", stderr(&second));
+    assert!(stderr(&second).contains("another simulate of this job is running"));
+    // The lock went with the killed process: a shorter job takes the folder over and runs.
+    std::fs::write(&spec, JOB.replace("frames = 24", "frames = 3")).unwrap();
+    let out = run(tmp.path(), &["simulate", s, "--fresh"]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+}
+
+#[test]
+fn render_frame_ranges_of_one_job_run_at_once() {
+    let want = reference_frames();
+    let tmp = tempfile::tempdir().unwrap();
+    let spec = job_in(tmp.path());
+    let s = spec.to_str().unwrap();
+    assert_eq!(run(tmp.path(), &["simulate", s]).status.code(), Some(0));
+    let manifest = tmp.path().join("out/resume/manifest.json");
+    // Render frame ranges of one job run at once, as array tasks do, and give the same frames.
+    let ranges = ["0-7", "8-15", "16-23"].map(|r| {
+        bin()
+            .args(["render", s, "--frames", r])
+            .current_dir(tmp.path())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap()
+    });
+    for child in ranges {
+        let out = child.wait_with_output().unwrap();
+        assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    }
+    assert_eq!(frames_of(&tmp.path().join("out/resume")), want);
+    // Each range's record survived the others' writes of the manifest.
+    let m: serde_json::Value = serde_json::from_slice(&std::fs::read(&manifest).unwrap()).unwrap();
+    assert_eq!(m["stages"]["simulate"]["status"], "done", "{m}");
+    assert_eq!(m["stages"]["render"]["status"], "done", "{m}");
+}

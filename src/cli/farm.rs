@@ -110,7 +110,9 @@ fn parse_seconds(s: &str) -> Result<Duration, String> {
 fn failure(e: FarmError) -> Failure {
     match e {
         FarmError::Spec(errors) => Failure::spec(errors),
-        e @ (FarmError::UnknownJob { .. } | FarmError::AmbiguousJob { .. }) => Failure::spec(e),
+        e @ (FarmError::UnknownJob { .. }
+        | FarmError::AmbiguousJob { .. }
+        | FarmError::FolderOfAnotherSpec { .. }) => Failure::spec(e),
         e => Failure::transient(e),
     }
 }

@@ -18,7 +18,7 @@ use crate::video;
 fn open(args: &RunArgs) -> Result<Job, Failure> {
     let spec = job::load_spec(&args.job)?;
     let layout = OutputLayout::for_spec(&args.job, &spec, args.out.as_deref());
-    layout.create()?;
+    layout.claim(&crate::spec::hash::content_hash(&spec), args.fresh)?;
     if let Err(e) = logging::attach_file(&layout.logs_dir.join("run.jsonl")) {
         tracing::warn!("cannot open the log file in `{}`: {e}", layout.logs_dir.display());
     }

@@ -38,6 +38,12 @@ pub enum FarmError {
     UnknownJob { id: String, queue: PathBuf },
     #[error("`{id}` matches several jobs: {matches}; give more of the ID")]
     AmbiguousJob { id: String, matches: String },
+    #[error(
+        "`{}` is the output folder of another spec ({owner}); give this job another \
+         `job.name` or `--out`, or remove that folder once its job is finished",
+        job_dir.display()
+    )]
+    FolderOfAnotherSpec { job_dir: PathBuf, owner: String },
     #[error("{0}")]
     Runtime(String),
 }
@@ -263,6 +269,7 @@ pub fn submit(
         None => spec_dir.join(&spec.job.output_dir),
     };
     let job_dir = out.join(&spec.job.name);
+    let spec_hash = crate::spec::hash::content_hash(&spec);
     let mut stages = vec![];
     if spec.material.is_some() {
         stages.push(Stage::Simulate);
@@ -275,6 +282,7 @@ pub fn submit(
         format: RECORD_FORMAT,
         id: String::new(),
         name: spec.job.name.clone(),
+        spec_hash,
         spec: spec_abs,
         spec_dir,
         out,
@@ -292,10 +300,24 @@ pub fn submit(
         updated_ms: now,
         history: vec![],
     };
+    // A folder belongs to one spec: another spec's files there would be refused by every stage
+    // (or, worse, interleaved with this job's), so the job is refused now, not on a worker.
+    if let Some(found) = fs::read(record.job_dir.join("manifest.json"))
+        .ok()
+        .and_then(|b| serde_json::from_slice::<crate::job::Manifest>(&b).ok())
+        .filter(|m| m.spec_hash != record.spec_hash)
+    {
+        let owner = format!("spec hash {}, this spec's is {}", found.spec_hash, record.spec_hash);
+        return Err(FarmError::FolderOfAnotherSpec { job_dir: record.job_dir, owner });
+    }
     let mut same_output = vec![];
     for id in queue.ids()? {
         if let Ok(other) = queue.read_job(&id) {
             if !other.state.is_final() && other.job_dir == record.job_dir {
+                if !other.spec_hash.is_empty() && other.spec_hash != record.spec_hash {
+                    let owner = format!("queued job {id}, not finished");
+                    return Err(FarmError::FolderOfAnotherSpec { job_dir: record.job_dir, owner });
+                }
                 same_output.push(id);
             }
         }

@@ -147,6 +147,10 @@ pub struct JobRecord {
     pub id: String,
     /// `job.name` of the spec.
     pub name: String,
+    /// The spec's content hash when it was submitted: the identity that owns `job_dir` (empty in
+    /// records written before it was kept).
+    #[serde(default)]
+    pub spec_hash: String,
     /// Absolute path of the spec, which stays where it was submitted from.
     pub spec: PathBuf,
     /// The spec's folder: its relative paths resolve against it.
@@ -526,6 +530,7 @@ mod tests {
             format: RECORD_FORMAT,
             id: "20261214-231500-abcd".into(),
             name: "j".into(),
+            spec_hash: String::new(),
             spec: "/s/job.toml".into(),
             spec_dir: "/s".into(),
             out: "/s/out".into(),

@@ -1,44 +1,12 @@
-//! The few operating-system calls the scheduler needs, through `libc`: BSD `flock` locks, passing
-//! a locked descriptor to a child, process identity from `/proc`, and signalling process groups.
+//! The few operating-system calls the scheduler needs, through `libc`: BSD `flock` locks (from
+//! `crate::lock`), passing a locked descriptor to a child, process identity from `/proc`, and
+//! signalling process groups.
 
-use std::fs::{File, OpenOptions};
 use std::io;
-use std::os::fd::{AsRawFd, RawFd};
+use std::os::fd::RawFd;
 use std::os::unix::process::CommandExt;
-use std::path::Path;
 
-/// An exclusive `flock` on a file, held while this value lives (and while any child that was
-/// given the descriptor lives: a BSD lock belongs to the open file description, not the process).
-#[derive(Debug)]
-pub struct FileLock {
-    file: File,
-}
-
-impl FileLock {
-    /// Takes the lock without waiting; `None` when someone holds it.
-    pub fn try_acquire(path: &Path) -> io::Result<Option<Self>> {
-        // std opens with O_CLOEXEC, so other children never inherit the lock by accident.
-        let file =
-            OpenOptions::new().read(true).write(true).create(true).truncate(false).open(path)?;
-        loop {
-            // SAFETY: flock on a descriptor this function owns; no memory is involved.
-            let rc = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) };
-            if rc == 0 {
-                return Ok(Some(Self { file }));
-            }
-            let e = io::Error::last_os_error();
-            match e.raw_os_error() {
-                Some(libc::EINTR) => continue,
-                Some(libc::EWOULDBLOCK) => return Ok(None),
-                _ => return Err(e),
-            }
-        }
-    }
-
-    pub fn raw_fd(&self) -> RawFd {
-        self.file.as_raw_fd()
-    }
-}
+pub use crate::lock::FileLock;
 
 /// Makes `cmd`'s process keep `fd` open across exec, so it shares the lock on it.
 pub fn inherit_fd(cmd: &mut std::process::Command, fd: RawFd) {

@@ -96,6 +96,18 @@ pub enum JobError {
     FramesMissing { missing: u32, frames: u32, dir: PathBuf },
     #[error(transparent)]
     Video(#[from] VideoError),
+    #[error(
+        "`{}` holds the outputs of another spec (spec hash {found}, this spec's is {this}); give \
+         this job another `job.name` or `--out`, or pass `--fresh` to replace them",
+        dir.display()
+    )]
+    FolderOfAnotherJob { dir: PathBuf, found: String, this: String },
+    #[error(
+        "another {stage} of this job is running in `{}`; wait for it to finish (two would \
+         overwrite each other's files)",
+        dir.display()
+    )]
+    StageRunning { stage: super::Stage, dir: PathBuf },
 }
 
 impl JobError {
@@ -108,9 +120,14 @@ impl ExitClass for JobError {
     fn exit(&self) -> Exit {
         use JobError::*;
         match self {
-            Spec(_) | Keyframes { .. } | SimOrbit { .. } | Setup(_) | FrameRange { .. } => {
-                Exit::InvalidSpec
-            }
+            Spec(_)
+            | Keyframes { .. }
+            | SimOrbit { .. }
+            | Setup(_)
+            | FrameRange { .. }
+            | FolderOfAnotherJob { .. } => Exit::InvalidSpec,
+            // The other run ends by itself; trying again later succeeds.
+            StageRunning { .. } => Exit::Transient,
             ReadInput { .. }
             | NotUtf8 { .. }
             | Scene(_)

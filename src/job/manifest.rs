@@ -3,7 +3,7 @@
 use std::collections::BTreeMap;
 use std::fmt;
 use std::fs;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
@@ -11,6 +11,7 @@ use super::error::JobError;
 use super::inputs::JobInputs;
 use super::output::{OutputLayout, write_file};
 use crate::backend::BackendInfo;
+use crate::lock::FileLock;
 
 /// A stage of a job, run as `physsplat <stage> SPEC --out OUT` (the scheduler's unit of work).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
@@ -174,10 +175,32 @@ impl ManifestFile {
         self.manifest.stages.get(&stage).map(|r| r.status)
     }
 
-    /// Records a stage and writes the manifest.
+    /// Records a stage and writes the manifest. Render frame ranges of one job run at once, each
+    /// with the manifest it opened: the file is read again under a lock, so one run's record
+    /// never erases another's.
     pub fn set(&mut self, stage: Stage, record: StageRecord) -> Result<(), JobError> {
+        let _lock = Self::lock(&self.path)?;
+        if let Some(on_disk) = fs::read(&self.path)
+            .ok()
+            .and_then(|b| serde_json::from_slice::<Manifest>(&b).ok())
+            .filter(|m| m.inputs_hash == self.manifest.inputs_hash)
+        {
+            for (s, r) in on_disk.stages {
+                if s != stage {
+                    self.manifest.stages.insert(s, r);
+                }
+            }
+        }
         self.manifest.stages.insert(stage, record);
         self.save()
+    }
+
+    /// Holds the lock of the job's shared files (`manifest.json`, `job.resolved.toml`), whose
+    /// manifest is at `manifest`, while the value lives: runs of one job that may overlap
+    /// (render frame ranges) write them one at a time.
+    pub fn lock(manifest: &Path) -> Result<FileLock, JobError> {
+        let path = manifest.with_file_name(".manifest.lock");
+        FileLock::acquire(&path).map_err(|e| JobError::io("lock", &path, e))
     }
 
     pub fn save(&self) -> Result<(), JobError> {

@@ -55,8 +55,9 @@ pub enum StageRun<T> {
 
 impl Job {
     /// Loads the inputs of `spec` (read from `spec_path`), writes `job.resolved.toml` and opens
-    /// the manifest in `layout`, which the caller has created. `fresh` forgets earlier stage
-    /// records; `backend` overrides the spec's backends.
+    /// the manifest in `layout`, after claiming the folder for this spec
+    /// ([`OutputLayout::claim`]). `fresh` forgets earlier stage records and takes over a folder
+    /// of another spec; `backend` overrides the spec's backends.
     pub fn open(
         spec_path: &Path,
         spec: JobSpec,
@@ -65,6 +66,7 @@ impl Job {
         backend: Option<Backend>,
     ) -> Result<Self, JobError> {
         let backends = Backends::of(&spec, backend);
+        layout.claim(&crate::spec::hash::content_hash(&spec), fresh)?;
         let inputs = JobInputs::from_spec(spec_path, spec)?;
         if !inputs.repair.is_clean() {
             tracing::warn!("scene {}: {}", inputs.scene_source, inputs.repair);
@@ -77,9 +79,13 @@ impl Job {
         );
         let resolved = toml::to_string(&inputs.spec)
             .map_err(|e| JobError::io("encode", &layout.resolved_spec, std::io::Error::other(e)))?;
-        output::write_file(&layout.resolved_spec, resolved.as_bytes())?;
-        let manifest = ManifestFile::open(&layout, &inputs, fresh);
-        manifest.save()?;
+        let manifest = {
+            let _lock = ManifestFile::lock(&layout.manifest)?;
+            output::write_file(&layout.resolved_spec, resolved.as_bytes())?;
+            let manifest = ManifestFile::open(&layout, &inputs, fresh);
+            manifest.save()?;
+            manifest
+        };
         Ok(Self { inputs, layout, manifest, backends })
     }
 
@@ -162,6 +168,7 @@ impl Job {
                 ),
             }
         }
+        let _lock = stage_lock(&self.layout, Stage::Simulate)?;
         let start = Instant::now();
         self.manifest.set(Stage::Simulate, StageRecord::new(StageStatus::Running))?;
         let outcome = simulate::simulate_stage(
@@ -218,6 +225,7 @@ impl Job {
 
     /// The encode stage, recorded in the manifest.
     pub fn encode(&mut self, progress: &mut dyn Progress) -> Result<(), JobError> {
+        let _lock = stage_lock(&self.layout, Stage::Encode)?;
         let start = Instant::now();
         encode::encode_stage(&self.inputs, &self.layout, progress)?;
         let mut record = StageRecord::new(StageStatus::Done).seconds(start.elapsed().as_secs_f64());
@@ -247,6 +255,17 @@ impl Job {
             }
         }
         Ok(())
+    }
+}
+
+/// Holds `stage`'s lock in the job folder while the value lives: two runs of the same stage of
+/// one job never overlap (render frame ranges take none, so farms may run them at once).
+fn stage_lock(layout: &OutputLayout, stage: Stage) -> Result<crate::lock::FileLock, JobError> {
+    let path = layout.job_dir.join(format!(".{stage}.lock"));
+    match crate::lock::FileLock::try_acquire(&path) {
+        Ok(Some(lock)) => Ok(lock),
+        Ok(None) => Err(JobError::StageRunning { stage, dir: layout.job_dir.clone() }),
+        Err(e) => Err(JobError::io("lock", path, e)),
     }
 }
 
@@ -286,7 +305,7 @@ mod tests {
         std::fs::write(&path, SPEC).unwrap();
         let spec = load_spec(&path).unwrap();
         let layout = OutputLayout::for_spec(&path, &spec, Some(&tmp.join("out")));
-        layout.create().unwrap();
+        layout.claim("", true).unwrap();
         (Job::open(&path, spec, layout, false, None).unwrap(), path)
     }
 

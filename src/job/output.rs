@@ -48,14 +48,28 @@ impl OutputLayout {
         Self::new(&normalize(&root), &spec.job.name)
     }
 
-    /// Creates the folders and removes partial files a crash left.
-    pub fn create(&self) -> Result<(), JobError> {
+    /// Makes the folder this spec's (its hash `spec_hash`) and creates its subfolders. A folder
+    /// belongs to the spec that made it, as its manifest records: another spec under the same
+    /// name would interleave its files with the first one's, so it is refused unless `fresh`.
+    ///
+    /// Partial files a crash left are not removed here: render frame ranges of one job may run
+    /// at once, and one must not delete the file another is writing. Each is overwritten when
+    /// its file is written again; `sim/` is cleaned by the simulate stage under its lock.
+    pub fn claim(&self, spec_hash: &str, fresh: bool) -> Result<(), JobError> {
+        if !fresh {
+            let found = fs::read(&self.manifest)
+                .ok()
+                .and_then(|b| serde_json::from_slice::<super::Manifest>(&b).ok());
+            if let Some(found) = found.filter(|m| m.spec_hash != spec_hash) {
+                return Err(JobError::FolderOfAnotherJob {
+                    dir: self.job_dir.clone(),
+                    found: found.spec_hash,
+                    this: spec_hash.to_string(),
+                });
+            }
+        }
         for d in [&self.job_dir, &self.sim_dir, &self.frames_dir, &self.logs_dir] {
             fs::create_dir_all(d).map_err(|e| JobError::io("create the folder", d, e))?;
-        }
-        for d in [&self.job_dir, &self.frames_dir] {
-            atomic_file::remove_partials(d)
-                .map_err(|e| JobError::io("clean partial files in", d, e))?;
         }
         Ok(())
     }

@@ -311,7 +311,7 @@ mod tests {
         std::fs::write(&path, text).unwrap();
         let spec = crate::job::inputs::load_spec(&path).unwrap();
         let layout = OutputLayout::for_spec(&path, &spec, Some(&dir.join("out")));
-        layout.create().unwrap();
+        layout.claim("", true).unwrap();
         let mut job = Job::open(&path, spec, layout.clone(), false, None).unwrap();
         job.simulate(false, &AtomicBool::new(false), &mut NoProgress).unwrap();
         job.render(None, false, &mut NoProgress).unwrap();
