@@ -404,3 +404,83 @@ fn particles_that_keep_leaving_the_grid_stop_the_job_with_exit_4() {
     assert!(stderr(&out).contains("simulation.walls"), "{}", stderr(&out));
     assert!(!tmp.path().join("out/drop/video.mp4").exists());
 }
+
+/// A 3DGS PLY of the built-in ball, with `bad` (a position and log scale) added last when given.
+fn ball_ply(dir: &Path, name: &str, bad: Option<([f32; 3], [f32; 3])>) -> PathBuf {
+    use physsplat::scene::procedural::{Builtin, generate};
+    let mut scene = generate(Builtin::Ball, 400, 0, 7);
+    if let Some((p, s)) = bad {
+        scene.positions.push(p.into());
+        if let Some(n) = scene.normals.as_mut() {
+            n.push(glam::Vec3::ZERO);
+        }
+        scene.sh.extend([1.0, 1.0, 1.0]);
+        scene.opacity_logits.push(3.0);
+        scene.log_scales.push(s.into());
+        scene.rotations.push([1.0, 0.0, 0.0, 0.0]);
+    }
+    let path = dir.join(name);
+    std::fs::write(&path, physsplat::scene::ply::write(&scene)).unwrap();
+    path
+}
+
+#[test]
+fn one_gaussian_too_large_to_render_is_dropped_or_refused_on_the_render_only_path() {
+    let tmp = tempfile::tempdir().unwrap();
+    let spec = |name: &str, extra: &str| {
+        let text = format!(
+            "[job]\nname = \"{name}\"\n[scene]\npath = \"{name}.ply\"\n{extra}[camera]\nwidth = 64\n\
+             height = 48\n[output]\nframes = 1\nvideo = false\nkeep_frames = true\n"
+        );
+        write(tmp.path(), &format!("{name}.toml"), &text)
+    };
+    let frame = |name: &str| std::fs::read(tmp.path().join(format!("out/{name}/frames/00000.png")));
+    ball_ply(tmp.path(), "clean.ply", None);
+    let out = physsplat(tmp.path(), &["run", spec("clean", "").to_str().unwrap()]);
+    assert_eq!(code(&out), 0, "{}", stderr(&out));
+    // A Gaussian at x = 1e30 stretched the camera fit until the ball was a dot; one whose log
+    // scale overflows has an infinite covariance. Each is dropped with a count, and the frame
+    // is the clean scene's.
+    for (name, bad) in [("far", ([1e30, 0.0, 0.0], [-3.0; 3])), ("huge", ([0.0; 3], [100.0; 3]))] {
+        ball_ply(tmp.path(), &format!("{name}.ply"), Some(bad));
+        let out = physsplat(tmp.path(), &["run", spec(name, "").to_str().unwrap()]);
+        assert_eq!(code(&out), 0, "{}", stderr(&out));
+        assert!(stderr(&out).contains("dropped 1 of 401 Gaussians"), "{}", stderr(&out));
+        assert_eq!(frame(name).unwrap(), frame("clean").unwrap(), "{name}");
+        // The strict policy refuses it, naming the file and the Gaussian.
+        let strict = spec(&format!("{name}_strict"), "invalid_gaussians = \"error\"\n");
+        std::fs::copy(
+            tmp.path().join(format!("{name}.ply")),
+            tmp.path().join(format!("{name}_strict.ply")),
+        )
+        .unwrap();
+        let out = physsplat(tmp.path(), &["run", strict.to_str().unwrap()]);
+        assert_eq!(code(&out), 3, "{}", stderr(&out));
+        assert!(stderr(&out).contains(&format!("{name}_strict.ply")), "{}", stderr(&out));
+        assert!(stderr(&out).contains("Gaussian 400"), "{}", stderr(&out));
+        assert!(frame(&format!("{name}_strict")).is_err());
+    }
+}
+
+#[test]
+fn a_ply_header_that_counts_too_few_vertices_is_warned_about() {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = ball_ply(tmp.path(), "short.ply", None);
+    let bytes = std::fs::read(&path).unwrap();
+    let header_end = bytes.windows(11).position(|w| w == b"end_header\n").unwrap();
+    let header = String::from_utf8(bytes[..header_end].to_vec()).unwrap();
+    let mut fewer = header.replacen("element vertex 400\n", "element vertex 300\n", 1).into_bytes();
+    fewer.extend_from_slice(&bytes[header_end..]);
+    std::fs::write(&path, fewer).unwrap();
+    let stride = (bytes.len() - header_end - 11) / 400;
+    let spec = write(
+        tmp.path(),
+        "short.toml",
+        "[job]\nname = \"short\"\n[scene]\npath = \"short.ply\"\n[output]\nframes = 1\nvideo = false\nkeep_frames = true\n",
+    );
+    let out = physsplat(tmp.path(), &["validate", spec.to_str().unwrap()]);
+    assert_eq!(code(&out), 0, "{}", stderr(&out));
+    let want =
+        format!("{} bytes after the 300 Gaussians the header counts are ignored", 100 * stride);
+    assert!(stderr(&out).contains(&want), "{}", stderr(&out));
+}

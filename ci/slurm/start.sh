@@ -119,8 +119,15 @@ export SLURM_CONF="$dir/slurm.conf"
 slurmctld -f "$SLURM_CONF" || fail "slurmctld did not start"
 slurmd -f "$SLURM_CONF" || fail "slurmd did not start"
 
-for _ in $(seq 1 300); do
-    state=$(sinfo -h -N -o %T 2>/dev/null | head -n 1 || true)
+# Bounded in wall time: without a controller each sinfo waits for its own message timeout, so a
+# count of tries could take hours. A controller that died (a port in use, say) fails at once.
+deadline=$((SECONDS + 30))
+state=
+while [ "$SECONDS" -lt "$deadline" ]; do
+    if ! kill -0 "$(cat "$dir/slurmctld.pid" 2>/dev/null || echo 0)" 2>/dev/null; then
+        fail "slurmctld exited (is port $ctld_port in use? set PHYSSPLAT_SLURMCTLD_PORT)"
+    fi
+    state=$(timeout 5 sinfo -h -N -o %T 2>/dev/null | head -n 1 || true)
     if [ "$state" = "idle" ]; then
         echo "slurm: node $host idle (SLURM_CONF=$SLURM_CONF)" >&2
         exit 0

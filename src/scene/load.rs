@@ -71,7 +71,17 @@ pub fn parse_scene(path: &Path, bytes: &[u8]) -> Result<GaussianScene, SceneErro
     let path_buf = || path.to_path_buf();
     let scene = match format_of(path)? {
         Format::Ply => {
-            ply::parse(bytes).map_err(|source| SceneError::Ply { path: path_buf(), source })?
+            let (scene, unread) = ply::parse_counting_unread(bytes)
+                .map_err(|source| SceneError::Ply { path: path_buf(), source })?;
+            if unread > 0 {
+                tracing::warn!(
+                    "{}: {unread} bytes after the {} Gaussians the header counts are ignored; if \
+                     the file holds more Gaussians, its `element vertex` count is wrong",
+                    path.display(),
+                    scene.len()
+                );
+            }
+            scene
         }
         Format::Splat => {
             splat::parse(bytes).map_err(|source| SceneError::Splat { path: path_buf(), source })?

@@ -559,17 +559,24 @@ fn vertex_layout(element: &Element) -> Result<Layout, PlyError> {
 
 /// Parses a binary little-endian 3DGS PLY.
 pub fn parse(bytes: &[u8]) -> Result<GaussianScene, PlyError> {
+    parse_counting_unread(bytes).map(|(scene, _)| scene)
+}
+
+/// Parses a binary little-endian 3DGS PLY, and counts the bytes at its end that no element of
+/// the header accounts for: a header that counts fewer vertices than the file holds drops the
+/// rest without an error, so the caller can warn.
+pub fn parse_counting_unread(bytes: &[u8]) -> Result<(GaussianScene, usize), PlyError> {
     let header = parse_header(bytes, Reader::Scene)?;
     let mut pos = header.data_start;
     let mut vertex = None;
-    for element in &header.elements {
+    for (i, element) in header.elements.iter().enumerate() {
         if element.name == "vertex" {
-            vertex = Some(element);
+            vertex = Some((i, element));
             break;
         }
         pos = skip_element(bytes, pos, element)?;
     }
-    let element = vertex.ok_or(PlyError::NoVertexElement)?;
+    let (index, element) = vertex.ok_or(PlyError::NoVertexElement)?;
     let layout = vertex_layout(element)?;
     let stride = layout.stride;
     let available = bytes.len().saturating_sub(pos);
@@ -587,7 +594,14 @@ pub fn parse(bytes: &[u8]) -> Result<GaussianScene, PlyError> {
         });
     }
     let data = &bytes[pos..pos + expected];
-    Ok(decode_vertices(data, count, &layout))
+    // Elements after the vertices are not read, but they account for their bytes; when one of
+    // them cannot be walked, nothing is said about the rest.
+    let mut end = Some(pos + expected);
+    for later in &header.elements[index + 1..] {
+        end = end.and_then(|at| skip_element(bytes, at, later).ok());
+    }
+    let unread = end.map_or(0, |end| bytes.len() - end);
+    Ok((decode_vertices(data, count, &layout), unread))
 }
 
 /// Gaussians decoded per parallel task.
@@ -1096,6 +1110,29 @@ mod tests {
         let bytes = fruit_like(5);
         let s = parse(&bytes).unwrap();
         assert_eq!(bits(&s), bits(&sample_scene(5, 3, true, 99)));
+    }
+
+    #[test]
+    fn bytes_past_the_counted_vertices_are_counted() {
+        let bytes = fruit_like(5);
+        assert_eq!(parse_counting_unread(&bytes).unwrap().1, 0);
+        // The header says 3 of the 5 records: 2 records' bytes are left unread.
+        let text = String::from_utf8_lossy(&bytes[..200]).into_owned();
+        let counted = text.replacen("element vertex 5\n", "element vertex 3\n", 1);
+        let cut = text.len();
+        let mut fewer = counted.into_bytes();
+        fewer.extend_from_slice(&bytes[cut..]);
+        let header_len =
+            bytes.windows(11).position(|w| w == b"end_header\n").unwrap() + "end_header\n".len();
+        let stride = (bytes.len() - header_len) / 5;
+        let (scene, unread) = parse_counting_unread(&fewer).unwrap();
+        assert_eq!((scene.len(), unread), (3, 2 * stride));
+        // An element after the vertices accounts for its bytes.
+        let mut with_face = fewer.clone();
+        let at = with_face.windows(11).position(|w| w == b"end_header\n").unwrap();
+        with_face.splice(at..at, b"element extra 2\nproperty float w\n".iter().copied());
+        let (_, unread) = parse_counting_unread(&with_face).unwrap();
+        assert_eq!(unread, 2 * stride - 8);
     }
 
     #[test]

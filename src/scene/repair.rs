@@ -2,9 +2,12 @@
 //!
 //! Policy: a Gaussian is invalid when any value the pipeline uses is NaN or infinite (position,
 //! any SH coefficient, opacity logit, log scale, quaternion component) or when its quaternion is
-//! zero (norm below [`MIN_QUATERNION_NORM`]), since it then has no orientation. Normals are
-//! ignored: they are carried for round trips only. Large but finite values are kept (a log
-//! scale of −20 is a valid, invisible Gaussian).
+//! zero (norm below [`MIN_QUATERNION_NORM`]), since it then has no orientation, and when a value
+//! is finite but too large to render: a position coordinate beyond [`MAX_COORDINATE`] (its
+//! squares in the projection overflow f32, and one such Gaussian would stretch the automatic
+//! camera fit until the scene is a dot) or a log scale above [`MAX_LOG_SCALE`] (its covariance
+//! overflows to infinity). Normals are ignored: they are carried for round trips only. Other
+//! large or small values are kept (a log scale of −20 is a valid, invisible Gaussian).
 //!
 //! [`drop_invalid`] removes invalid Gaussians and keeps the order of the rest; a Gaussian that
 //! is wrong in several ways is counted once, under the first problem in the order above.
@@ -21,6 +24,14 @@ use super::GaussianScene;
 /// Quaternions with a smaller norm count as zero.
 pub const MIN_QUATERNION_NORM: f64 = 1e-12;
 
+/// The largest position coordinate a Gaussian may have: its square, and sums of a few squares,
+/// stay finite in f32 (whose largest value is 3.4e38).
+pub const MAX_COORDINATE: f32 = 1e18;
+
+/// The largest log scale a Gaussian may have: the covariance holds exp(2 · log scale), which
+/// overflows f32 above 44.36.
+pub const MAX_LOG_SCALE: f32 = 44.0;
+
 /// What [`drop_invalid`] removed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct RepairReport {
@@ -30,12 +41,15 @@ pub struct RepairReport {
     pub non_finite: usize,
     /// Dropped for a zero quaternion (all values finite).
     pub zero_rotation: usize,
+    /// Dropped for a finite value too large to render (a position beyond [`MAX_COORDINATE`], a
+    /// log scale above [`MAX_LOG_SCALE`]).
+    pub too_large: usize,
 }
 
 impl RepairReport {
     /// Gaussians removed in all.
     pub fn dropped(&self) -> usize {
-        self.non_finite + self.zero_rotation
+        self.non_finite + self.zero_rotation + self.too_large
     }
 
     /// Gaussians left.
@@ -66,6 +80,13 @@ impl fmt::Display for RepairReport {
                 format!("{} with zero quaternions", self.zero_rotation)
             });
         }
+        if self.too_large > 0 {
+            parts.push(format!(
+                "{} with a position beyond {MAX_COORDINATE:e} or a log scale above \
+                 {MAX_LOG_SCALE} (too large to render)",
+                self.too_large
+            ));
+        }
         f.write_str(&parts.join(", "))
     }
 }
@@ -84,11 +105,20 @@ pub enum Problem {
     NonFiniteLogScale(Vec3),
     NonFiniteRotation([f32; 4]),
     ZeroRotation([f32; 4]),
+    /// Finite, with a coordinate beyond [`MAX_COORDINATE`].
+    FarPosition(Vec3),
+    /// Finite, with a component above [`MAX_LOG_SCALE`]: the covariance would be infinite.
+    OverflowingLogScale(Vec3),
 }
 
 impl Problem {
-    fn is_non_finite(&self) -> bool {
-        !matches!(self, Problem::ZeroRotation(_))
+    /// The [`RepairReport`] counter this problem goes to.
+    fn counter<'r>(&self, report: &'r mut RepairReport) -> &'r mut usize {
+        match self {
+            Problem::ZeroRotation(_) => &mut report.zero_rotation,
+            Problem::FarPosition(_) | Problem::OverflowingLogScale(_) => &mut report.too_large,
+            _ => &mut report.non_finite,
+        }
     }
 }
 
@@ -107,6 +137,14 @@ impl fmt::Display for Problem {
             Problem::NonFiniteLogScale(s) => write!(f, "a non-finite log scale {}", v3(s)),
             Problem::NonFiniteRotation(q) => write!(f, "a non-finite quaternion {}", q4(q)),
             Problem::ZeroRotation(q) => write!(f, "a zero quaternion {}", q4(q)),
+            Problem::FarPosition(p) => {
+                write!(f, "a position {} beyond ±{MAX_COORDINATE:e}, too far to render", v3(p))
+            }
+            Problem::OverflowingLogScale(s) => write!(
+                f,
+                "a log scale {} above {MAX_LOG_SCALE}, whose covariance is infinite",
+                v3(s)
+            ),
         }
     }
 }
@@ -125,6 +163,9 @@ fn problem_of(scene: &GaussianScene, i: usize) -> Option<Problem> {
     if !p.is_finite() {
         return Some(Problem::NonFinitePosition(p));
     }
+    if p.abs().max_element() > MAX_COORDINATE {
+        return Some(Problem::FarPosition(p));
+    }
     if let Some(j) = scene.sh_of(i).iter().position(|v| !v.is_finite()) {
         return Some(Problem::NonFiniteSh {
             coeff: j / 3,
@@ -139,6 +180,9 @@ fn problem_of(scene: &GaussianScene, i: usize) -> Option<Problem> {
     let s = scene.log_scales[i];
     if !s.is_finite() {
         return Some(Problem::NonFiniteLogScale(s));
+    }
+    if s.max_element() > MAX_LOG_SCALE {
+        return Some(Problem::OverflowingLogScale(s));
     }
     let q = scene.rotations[i];
     if !q.iter().all(|v| v.is_finite()) {
@@ -171,11 +215,7 @@ pub fn drop_invalid(scene: &mut GaussianScene) -> RepairReport {
         (0..scene.len()).into_par_iter().map(|i| problem_of(scene, i)).collect();
     let mut report = RepairReport { total: scene.len(), ..Default::default() };
     for p in problems.iter().flatten() {
-        if p.is_non_finite() {
-            report.non_finite += 1;
-        } else {
-            report.zero_rotation += 1;
-        }
+        *p.counter(&mut report) += 1;
     }
     if !report.is_clean() {
         scene.retain_indices(|i| problems[i].is_none());
@@ -212,7 +252,10 @@ mod tests {
         s.normals.as_mut().unwrap()[5] = Vec3::NAN;
         assert_eq!(find_invalid(&s).unwrap().index, 1);
         let report = drop_invalid(&mut s);
-        assert_eq!(report, RepairReport { total: 8, non_finite: 2, zero_rotation: 2 });
+        assert_eq!(
+            report,
+            RepairReport { total: 8, non_finite: 2, zero_rotation: 2, too_large: 0 }
+        );
         assert_eq!(report.kept(), 4);
         s.check_lengths().unwrap();
         let xs: Vec<f32> = s.positions.iter().map(|p| p.x).collect();
@@ -250,16 +293,42 @@ mod tests {
             find_invalid(&s).unwrap().to_string(),
             "Gaussian 17 has a non-finite position (NaN, 0.0, 1.0)"
         );
-        let r = RepairReport { total: 4721, non_finite: 2, zero_rotation: 1 };
+        let r = RepairReport { total: 4721, non_finite: 2, zero_rotation: 1, too_large: 0 };
         assert_eq!(
             r.to_string(),
             "dropped 3 of 4721 Gaussians: 2 with non-finite values, 1 with a zero quaternion"
         );
-        let r = RepairReport { total: 10, non_finite: 0, zero_rotation: 2 };
+        let r = RepairReport { total: 10, zero_rotation: 2, ..Default::default() };
         assert_eq!(r.to_string(), "dropped 2 of 10 Gaussians: 2 with zero quaternions");
         assert_eq!(
             RepairReport { total: 5, ..Default::default() }.to_string(),
             "all 5 Gaussians are valid"
         );
+    }
+
+    #[test]
+    fn values_too_large_to_render_are_invalid() {
+        let mut s = scene(6);
+        // Finite, but its squares overflow, and the camera fit would shrink the scene to a dot.
+        s.positions[1].x = 1e30;
+        s.positions[2].z = -2e18;
+        // exp(2 · 100) is infinite in f32: the covariance would be too.
+        s.log_scales[3] = Vec3::new(-3.0, 100.0, -3.0);
+        // Large but representable values stay.
+        s.positions[4].y = 1e17;
+        s.log_scales[5] = Vec3::splat(40.0);
+        let first = find_invalid(&s).unwrap();
+        assert_eq!(first.problem, Problem::FarPosition(Vec3::new(1e30, 0.0, 1.0)));
+        assert!(first.to_string().contains("too far to render"), "{first}");
+        let report = drop_invalid(&mut s);
+        assert_eq!(report, RepairReport { total: 6, too_large: 3, ..Default::default() });
+        assert!(report.to_string().contains("3 with a position beyond 1e18"), "{report}");
+        let xs: Vec<f32> = s.positions.iter().map(|p| p.x).collect();
+        assert_eq!(xs, vec![0.0, 4.0, 5.0]);
+        let mut s = scene(2);
+        s.log_scales[1].z = 44.5;
+        let e = find_invalid(&s).unwrap();
+        assert_eq!(e.index, 1);
+        assert!(e.to_string().contains("whose covariance is infinite"), "{e}");
     }
 }

@@ -71,7 +71,8 @@ fn default_output_dir() -> PathBuf {
     PathBuf::from("out")
 }
 
-/// What to do with Gaussians that have NaN/Inf values or a zero quaternion.
+/// What to do with Gaussians that have NaN/Inf values, a zero quaternion, or a value too large
+/// to render (a position coordinate beyond 1e18, a log scale above 44).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum InvalidGaussians {
@@ -99,8 +100,9 @@ pub struct SceneSection {
     pub sh_degree: u32,
     /// Seed of the built-in scene (default 0).
     pub seed: u64,
-    /// What to do with Gaussians that have NaN/Inf values or a zero quaternion: `drop`
-    /// (default, with a count) or `error`.
+    /// What to do with Gaussians that have NaN/Inf values, a zero quaternion, or a value too
+    /// large to render (a coordinate beyond 1e18, a log scale above 44): `drop` (default, with a
+    /// count) or `error`.
     pub invalid_gaussians: InvalidGaussians,
     /// Simulation only: Gaussians no more opaque than this are dropped before simulating (and
     /// not rendered), in [0, 0.999] (default 0.02).
