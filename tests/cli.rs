@@ -156,21 +156,25 @@ fn validate_reports_typos_types_and_ranges_with_exit_2() {
     let tmp = tempfile::tempdir().unwrap();
     let cases = [
         (
-            "[job]\nname = \"a\"\n[output]\nfrmes = 3\n",
+            "[job]\nname = \"a\"\n[scene]\nbuiltin = \"ball\"\n[output]\nfrmes = 3\n",
             "unknown key `frmes` in [output] at",
             "did you mean `frames`?",
         ),
         (
-            "[job]\nname = \"a\"\n[camera]\nheight = 2.5\n",
+            "[job]\nname = \"a\"\n[scene]\nbuiltin = \"ball\"\n[camera]\nheight = 2.5\n",
             "`camera.height` has the wrong type",
-            ":4:10",
+            ":6:10",
         ),
         (
-            "[job]\nname = \"a\"\n[output]\ncrf = 99\n",
+            "[job]\nname = \"a\"\n[scene]\nbuiltin = \"ball\"\n[output]\ncrf = 99\n",
             "`output.crf` = 99 is out of range (allowed 0..=51)",
-            ":4:7",
+            ":6:7",
         ),
-        ("[job]\nname = \"a b\"\n", "`job.name` = \"a b\" is not usable as a folder name", ":2:8"),
+        (
+            "[job]\nname = \"a b\"\n[scene]\nbuiltin = \"ball\"\n",
+            "`job.name` = \"a b\" is not usable as a folder name",
+            ":2:8",
+        ),
         (
             "[job]\nname = \"a\"\n[scene]\nbuiltin = \"sphere\"\n",
             "`scene.builtin` = \"sphere\" is not a known choice",
@@ -221,7 +225,10 @@ fn bad_input_files_exit_3_with_the_file_named() {
     let spec = write(
         tmp.path(),
         "cam.toml",
-        &format!("[job]\nname = \"c\"\n[camera.cameras_json]\npath = {:?}\nindex = 9\n", cams),
+        &format!(
+            "[job]\nname = \"c\"\n[scene]\nbuiltin = \"ball\"\n[camera.cameras_json]\npath = {:?}\nindex = 9\n",
+            cams
+        ),
     );
     let out = physsplat(tmp.path(), &["validate", spec.to_str().unwrap()]);
     assert_eq!(code(&out), 3, "{}", stderr(&out));
@@ -321,7 +328,7 @@ fn a_missing_ffmpeg_is_explained_before_rendering() {
     let spec = write(
         tmp.path(),
         "j.toml",
-        "[job]\nname = \"j\"\n[scene]\ncount = 100\n[output]\nframes = 2\n",
+        "[job]\nname = \"j\"\n[scene]\nbuiltin = \"ball\"\ncount = 100\n[output]\nframes = 2\n",
     );
     let out = Command::new(env!("CARGO_BIN_EXE_physsplat"))
         .args(["run", spec.to_str().unwrap()])
@@ -483,4 +490,25 @@ fn a_ply_header_that_counts_too_few_vertices_is_warned_about() {
     let want =
         format!("{} bytes after the 300 Gaussians the header counts are ignored", 100 * stride);
     assert!(stderr(&out).contains(&want), "{}", stderr(&out));
+}
+
+#[test]
+fn render_scene_and_train_check_their_outputs_before_working() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    for (args, want) in [
+        (&["render-scene", "--builtin", "ball", "-o", "x.jpg"][..], "give a name ending in .png"),
+        (&["render-scene", "--builtin", "ball", "-o", "."][..], "is a folder"),
+        (&["render-scene", "--builtin", "ball", "-o", "no/such/x.png"][..], "does not exist"),
+        (&["render-scene", "--builtin", "ball", "--radius=-1"][..], "must be a number > 0"),
+    ] {
+        let out = physsplat(d, args);
+        assert_eq!(code(&out), 2, "{args:?}: {}", stderr(&out));
+        assert!(stderr(&out).contains(want), "{args:?}: {}", stderr(&out));
+    }
+    assert_eq!(std::fs::read_dir(d).unwrap().count(), 0, "render-scene wrote something");
+    // A training run that fails leaves no empty folder behind.
+    let out = physsplat(d, &["train", "missing-dataset", "-o", "made/for/it/scene.ply"]);
+    assert_eq!(code(&out), 3, "{}", stderr(&out));
+    assert!(!d.join("made").exists());
 }

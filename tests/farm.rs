@@ -416,6 +416,35 @@ fn a_spec_that_fails_validation_is_refused_at_submit() {
 }
 
 #[test]
+fn submit_runs_the_checks_of_validate_and_status_lists_an_unreadable_record() {
+    let tmp = tempfile::tempdir().unwrap();
+    let queue = tmp.path().join("queue");
+    let q = queue.to_str().unwrap();
+    // Parses, but asks for a step above the CFL bound: every worker would fail on it.
+    let spec = tmp.path().join("fast.toml");
+    let fast = spec_text("fast", "sim")
+        .replace("grid_resolution = 16", "grid_resolution = 16\nsubstep_dt = 0.01");
+    std::fs::write(&spec, fast).unwrap();
+    let out = run(tmp.path(), &["submit", "fast.toml", "--queue", q]);
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out.stderr));
+    assert!(text(&out.stderr).contains("CFL"), "{}", text(&out.stderr));
+    // An output folder that is a file is refused too, as `validate` refuses it.
+    let ok = write_spec(tmp.path(), "ok", "static");
+    std::fs::write(tmp.path().join("blocked"), "").unwrap();
+    let out = run(tmp.path(), &["submit", ok.to_str().unwrap(), "--queue", q, "--out", "blocked"]);
+    assert_eq!(out.status.code(), Some(3), "{}", text(&out.stderr));
+    assert!(text(&out.stderr).contains("is a file"), "{}", text(&out.stderr));
+    assert!(Queue::at(&queue).map(|q| q.ids().unwrap_or_default()).unwrap().is_empty());
+    // A damaged record stays in the listing, as an error row.
+    let id = submit(tmp.path(), &queue, &ok, &[]);
+    std::fs::write(queue.join("jobs").join(&id).join("job.json"), "{ not json").unwrap();
+    let out = run(tmp.path(), &["status", "--queue", q]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    let listing = text(&out.stdout);
+    assert!(listing.contains(&id) && listing.contains("unreadable"), "{listing}");
+}
+
+#[test]
 fn status_json_shows_states_and_cancel_stops_queued_jobs() {
     let tmp = tempfile::tempdir().unwrap();
     let queue = tmp.path().join("queue");

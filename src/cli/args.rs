@@ -244,7 +244,7 @@ pub struct RenderSceneArgs {
     /// Gaussians in the built-in scene.
     #[arg(long, default_value_t = 20_000)]
     pub count: usize,
-    /// Output PNG.
+    /// Output PNG (a name ending in .png, in a folder that exists).
     #[arg(long, short, default_value = "view.png")]
     pub out: PathBuf,
     #[arg(long, default_value_t = 800)]
@@ -260,7 +260,7 @@ pub struct RenderSceneArgs {
     /// Camera elevation above the horizontal plane, in degrees.
     #[arg(long, default_value_t = 20.0, allow_negative_numbers = true)]
     pub elevation: f32,
-    /// Distance from the scene's centre (default: fit the scene's bounds).
+    /// Distance from the scene's centre, > 0 (default: fit the scene's bounds).
     #[arg(long)]
     pub radius: Option<f32>,
     /// World up axis: x, y, z, -x, -y or -z (3DGS captures are often -y).

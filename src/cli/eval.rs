@@ -8,7 +8,7 @@ use super::exit::{Exit, Failure, WithExit};
 use crate::atomic_file;
 use crate::render::{CpuRenderer, Image};
 use crate::scene::{load, repair};
-use crate::train::dataset::{Background, load_split};
+use crate::train::dataset::{Background, DatasetError, load_split};
 use crate::train::metrics::{Evaluation, evaluate_each};
 
 /// Arguments of `physsplat eval`.
@@ -45,7 +45,13 @@ pub fn eval(args: &EvalArgs) -> Result<(), Failure> {
             args.scene.display()
         )));
     }
-    let dataset = load_split(&args.dataset, &args.split, args.background).exit(Exit::BadInput)?;
+    let dataset = load_split(&args.dataset, &args.split, args.background).map_err(|e| {
+        let flag = match e {
+            DatasetError::NoTransforms { .. } => "; choose one with --split",
+            _ => "",
+        };
+        Failure::input(anyhow::anyhow!("{e}{flag}"))
+    })?;
     if let Some(dir) = &args.save_images {
         std::fs::create_dir_all(dir).map_err(|e| {
             Failure::transient(anyhow::anyhow!("cannot create `{}`: {e}", dir.display()))

@@ -10,7 +10,6 @@ use clap::{Args, Subcommand};
 
 use super::exit::{Exit, Failure, WithExit};
 use crate::farm::export::{self, ExportFile, OpenJdOptions, Plan, SlurmOptions};
-use crate::job;
 use crate::job::output::write_file;
 
 #[derive(Debug, Subcommand)]
@@ -121,7 +120,8 @@ fn absolute(path: &Path) -> Result<PathBuf, Failure> {
 }
 
 fn plan(args: &ExportArgs) -> Result<Plan, Failure> {
-    let spec = job::load_spec(&args.job)?;
+    // The farm would run what `validate` refuses and fail on every node: refuse it here.
+    let spec = super::validate::check_file(&args.job, args.job_out.as_deref())?.inputs.spec;
     let spec_path = absolute(&args.job)?;
     let job_out = match &args.job_out {
         Some(dir) => absolute(dir)?,

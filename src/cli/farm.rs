@@ -118,6 +118,8 @@ fn failure(e: FarmError) -> Failure {
 }
 
 pub fn submit(args: &SubmitArgs) -> Result<(), Failure> {
+    // What `validate` refuses would fail at once in a worker: refuse it here, with its message.
+    super::validate::check_file(&args.job, args.out.as_deref())?;
     let queue = Queue::create(&args.queue.dir()).map_err(failure)?;
     let now = farm::time::now_ms();
     let s = farm::submit(&queue, &args.job, args.out.as_deref(), args.priority, now)
@@ -178,16 +180,17 @@ pub fn worker(args: &WorkerArgs, global: &GlobalArgs) -> Result<(), Failure> {
 
 pub fn status(args: &StatusArgs) -> Result<(), Failure> {
     let queue = Queue::at(&args.queue.dir()).map_err(failure)?;
-    let jobs = farm::queue_status(&queue).map_err(failure)?;
+    let farm::QueueStatus { jobs, unreadable } = farm::queue_status(&queue).map_err(failure)?;
     let mut out = std::io::stdout().lock();
     if args.json {
-        let value = serde_json::json!({ "queue": queue.root(), "jobs": jobs });
+        let value =
+            serde_json::json!({ "queue": queue.root(), "jobs": jobs, "unreadable": unreadable });
         let text =
             serde_json::to_string_pretty(&value).map_err(|e| Failure::new(Exit::Transient, e))?;
         let _ = writeln!(out, "{text}");
         return Ok(());
     }
-    if jobs.is_empty() {
+    if jobs.is_empty() && unreadable.is_empty() {
         let _ = writeln!(out, "no jobs in {}", queue.root().display());
         return Ok(());
     }
@@ -218,6 +221,14 @@ pub fn status(args: &StatusArgs) -> Result<(), Failure> {
             out,
             "{:<20}  {:<16}  {:<9}  {:<8}  {:>5.1}%  {:<22}  {:>3}  {}",
             j.id, j.name, state, stage, p.percent, frames, j.attempts, error
+        );
+    }
+    for u in &unreadable {
+        // The record's columns are unknown; the row says why.
+        let _ = writeln!(
+            out,
+            "{:<20}  {:<16}  {:<9}  {:<8}  {:>6}  {:<22}  {:>3}  {}",
+            u.id, "?", "unreadable", "-", "-", "-", "-", u.error
         );
     }
     if jobs.iter().any(|j| j.cancel_requested) {

@@ -7,7 +7,14 @@ use std::path::{Path, PathBuf};
 use clap::Args;
 
 use super::exit::{Exit, Failure, WithExit};
-use crate::spec::physgaussian::{self, ModelListing};
+use crate::job::JobError;
+use crate::job::check::Checked;
+use crate::job::setup::SetupError;
+use crate::physics::clock::{CflBound, ClockError};
+use crate::spec::{
+    self,
+    physgaussian::{self, ModelListing},
+};
 
 /// Arguments of `physsplat import-physgaussian`.
 #[derive(Debug, Args)]
@@ -53,14 +60,64 @@ pub fn import_physgaussian(args: &ImportArgs) -> Result<(), Failure> {
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_else(|| args.config.display().to_string());
-    let text = physgaussian::convert(&config, &source, &listing)
-        .and_then(|imported| imported.to_toml())
-        .map_err(|e| {
-            // The error keeps its exit class; the message names the config it is about.
-            let mut failure = Failure::from(e);
-            failure.error = failure.error.context(args.config.display().to_string());
-            failure
-        })?;
+    // The error keeps its exit class; the message names the config it is about.
+    let in_config = |e: physgaussian::ImportError| {
+        let mut failure = Failure::from(e);
+        failure.error = failure.error.context(args.config.display().to_string());
+        failure
+    };
+    let mut imported = physgaussian::convert(&config, &source, &listing).map_err(in_config)?;
+    // Spec errors point into the text that would be written.
+    let name = match &args.out {
+        Some(out) => out.display().to_string(),
+        None => format!("{} (converted)", args.config.display()),
+    };
+    // Relative paths of the spec (only `job.output_dir`) resolve against where it is written;
+    // printed, it has no place yet, so its output folder is not checked.
+    let spec_path = args.out.clone().unwrap_or_else(|| PathBuf::from("job.toml"));
+    let mut text = imported.to_toml().map_err(in_config)?;
+    let checked = match check_text(&text, &name, &spec_path, args.out.is_some()) {
+        Err(JobError::Setup(SetupError::Clock(ClockError::AboveCfl {
+            cfl,
+            dx,
+            max_speed,
+            wave_speed,
+            ..
+        }))) => {
+            // The official configs name steps the official solver runs without a stability
+            // check; physsplat refuses them, so the spec takes the automatic step instead.
+            let bound = CflBound { dx, wave_speed, max_speed, cfl };
+            let requested = imported.use_automatic_step(&bound);
+            text = imported.to_toml().map_err(in_config)?;
+            let checked = check_text(&text, &name, &spec_path, args.out.is_some());
+            if let (Some(requested), Ok(c)) = (requested, &checked)
+                && let Some(setup) = &c.setup
+            {
+                let clock = &setup.simulation.clock;
+                tracing::warn!(
+                    "{}: substep_dt = {requested:e} s exceeds the CFL bound {:.3e} s, so the spec \
+                     says substep_dt = \"auto\": {} substeps of {:.3e} s per frame (see the \
+                     comment above it)",
+                    args.config.display(),
+                    bound.max_dt(),
+                    clock.substeps_per_frame,
+                    clock.substep_dt
+                );
+            }
+            checked
+        }
+        other => other,
+    };
+    if let Err(e) = checked {
+        let f = Failure::from(e);
+        super::print_error(&f.error);
+        eprintln!(
+            "error: {}: the converted spec does not pass `physsplat validate`, so nothing was \
+             written",
+            args.config.display()
+        );
+        return Err(Failure::new(f.exit, anyhow::anyhow!("import failed")).quiet());
+    }
     match &args.out {
         Some(out) => {
             crate::atomic_file::write(out, text.as_bytes())
@@ -71,6 +128,13 @@ pub fn import_physgaussian(args: &ImportArgs) -> Result<(), Failure> {
         None => print!("{text}"),
     }
     Ok(())
+}
+
+/// The checks of `physsplat validate` on the converted text, named `name` in its errors and
+/// placed at `spec_path`; `output` checks its output folder too.
+fn check_text(text: &str, name: &str, spec_path: &Path, output: bool) -> Result<Checked, JobError> {
+    let spec = spec::parse(text, name)?;
+    super::validate::check_spec(spec_path, spec, None, output)
 }
 
 #[cfg(test)]

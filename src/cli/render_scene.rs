@@ -1,5 +1,7 @@
 //! `physsplat render-scene`: one view of a scene file to a PNG.
 
+use std::path::Path;
+
 use glam::Vec3;
 
 use super::args::RenderSceneArgs;
@@ -20,6 +22,14 @@ pub fn render_scene(args: &RenderSceneArgs) -> Result<(), Failure> {
     if !(args.fov > 0.0 && args.fov < 180.0) {
         return Err(Failure::spec(anyhow::anyhow!("--fov must be between 0 and 180 degrees")));
     }
+    if let Some(r) = args.radius
+        && !(r > 0.0 && r.is_finite())
+    {
+        return Err(Failure::spec(anyhow::anyhow!(
+            "--radius {r}: the camera's distance from the scene's centre must be a number > 0"
+        )));
+    }
+    check_output(&args.out)?;
     let (mut scene, source) = match (&args.scene, args.builtin) {
         (Some(path), _) => {
             (load::load_scene(path).exit(Exit::BadInput)?, path.display().to_string())
@@ -73,6 +83,37 @@ pub fn render_scene(args: &RenderSceneArgs) -> Result<(), Failure> {
         Failure::transient(anyhow::anyhow!("cannot write `{}`: {e}", args.out.display()))
     })?;
     println!("{}", args.out.display());
+    Ok(())
+}
+
+/// Checks `-o` before rendering: a PNG file name in a folder that exists.
+fn check_output(out: &Path) -> Result<(), Failure> {
+    if out.is_dir() {
+        return Err(Failure::spec(anyhow::anyhow!(
+            "-o `{}` is a folder; give the PNG file to write, e.g. `{}`",
+            out.display(),
+            out.join("view.png").display()
+        )));
+    }
+    let png = out.extension().is_some_and(|e| e.eq_ignore_ascii_case("png"));
+    if !png {
+        return Err(Failure::spec(anyhow::anyhow!(
+            "-o `{}`: render-scene writes PNG images; give a name ending in .png, e.g. `{}`",
+            out.display(),
+            out.with_extension("png").display()
+        )));
+    }
+    let dir = match out.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    if !dir.is_dir() {
+        return Err(Failure::spec(anyhow::anyhow!(
+            "-o `{}`: the folder `{}` does not exist; create it first",
+            out.display(),
+            dir.display()
+        )));
+    }
     Ok(())
 }
 

@@ -15,7 +15,7 @@ use super::logging;
 use crate::atomic_file;
 use crate::render::{Camera, CpuRenderer};
 use crate::scene::{load, ply, repair};
-use crate::train::dataset::{self, Background, load_split};
+use crate::train::dataset::{self, Background, DatasetError, load_split};
 use crate::train::metrics;
 use crate::train::trainer::{self, Init, TrainOptions, TrainProgress};
 
@@ -30,12 +30,15 @@ pub struct TrainArgs {
     /// Training iterations; the SH, densification and opacity-reset schedule scales with them.
     #[arg(long, default_value_t = trainer::DEFAULT_ITERATIONS)]
     pub iterations: u32,
-    /// r of the anisotropy regulariser mean(max(max S / min S, r) − r) (PhysGaussian Eq. 12).
-    #[arg(long, default_value_t = trainer::DEFAULT_ANISO_RATIO)]
-    pub aniso_ratio: f32,
-    /// Weight of the anisotropy regulariser (0: off).
-    #[arg(long, default_value_t = 0.0)]
-    pub aniso_weight: f32,
+    /// r of the anisotropy regulariser mean(max(max S / min S, r) − r) (PhysGaussian Eq. 12),
+    /// ≥ 1 (default 3). Giving it turns the regulariser on with weight 1 unless --aniso-weight
+    /// says otherwise.
+    #[arg(long, value_name = "R")]
+    pub aniso_ratio: Option<f32>,
+    /// Weight of the anisotropy regulariser, ≥ 0 (0: off). Default: 1 with --aniso-ratio, else 0
+    /// (off).
+    #[arg(long, value_name = "W")]
+    pub aniso_weight: Option<f32>,
     /// Background the images are composited on and the scene rendered over.
     #[arg(long, value_enum, default_value_t = Background::Black)]
     pub background: Background,
@@ -63,20 +66,29 @@ pub struct TrainArgs {
     pub sh_degree: u32,
 }
 
+/// The regulariser's weight when only --aniso-ratio is given.
+const RECOMMENDED_ANISO_WEIGHT: f32 = 1.0;
+
 pub fn train(args: &TrainArgs, global: &GlobalArgs) -> Result<(), Failure> {
     if args.iterations == 0 {
         return Err(Failure::spec(anyhow::anyhow!("--iterations must be at least 1")));
     }
-    if !(args.aniso_ratio >= 1.0 && args.aniso_ratio.is_finite()) {
+    let aniso_ratio = args.aniso_ratio.unwrap_or(trainer::DEFAULT_ANISO_RATIO);
+    if !(aniso_ratio >= 1.0 && aniso_ratio.is_finite()) {
         return Err(Failure::spec(anyhow::anyhow!(
-            "--aniso-ratio must be a number ≥ 1 (max scale / min scale), got {}",
-            args.aniso_ratio
+            "--aniso-ratio must be a number ≥ 1 (max scale / min scale), got {aniso_ratio}"
         )));
     }
-    if !(args.aniso_weight >= 0.0 && args.aniso_weight.is_finite()) {
+    // A ratio given asks for the regulariser: with the weight at its default of 0 it would do
+    // nothing, so a ratio alone takes the weight PhysGaussian recommends, 1.
+    let aniso_weight = args.aniso_weight.unwrap_or(if args.aniso_ratio.is_some() {
+        RECOMMENDED_ANISO_WEIGHT
+    } else {
+        0.0
+    });
+    if !(aniso_weight >= 0.0 && aniso_weight.is_finite()) {
         return Err(Failure::spec(anyhow::anyhow!(
-            "--aniso-weight must be a number ≥ 0, got {}",
-            args.aniso_weight
+            "--aniso-weight must be a number ≥ 0, got {aniso_weight}"
         )));
     }
     if args.init_count == 0 || args.max_gaussians == 0 {
@@ -84,7 +96,24 @@ pub fn train(args: &TrainArgs, global: &GlobalArgs) -> Result<(), Failure> {
             "--init-count and --max-gaussians must be at least 1"
         )));
     }
-    prepare_output(&args.out)?;
+    let created = prepare_output(&args.out)?;
+    let result = train_into(args, global, aniso_ratio, aniso_weight);
+    if result.is_err() {
+        // A failed run leaves no empty folders behind; folders that hold anything are kept.
+        for dir in created.iter().rev() {
+            let _ = std::fs::remove_dir(dir);
+        }
+    }
+    result
+}
+
+/// Trains and writes `--out`, whose folder exists.
+fn train_into(
+    args: &TrainArgs,
+    global: &GlobalArgs,
+    aniso_ratio: f32,
+    aniso_weight: f32,
+) -> Result<(), Failure> {
     let train_set = load_split(&args.dataset, "train", args.background).exit(Exit::BadInput)?;
     let eval_split = match (&args.eval, args.no_eval) {
         (_, true) => None,
@@ -95,17 +124,21 @@ pub fn train(args: &TrainArgs, global: &GlobalArgs) -> Result<(), Failure> {
     };
     // Load the evaluation split first, so a broken one fails before minutes of training.
     let eval_set = match &eval_split {
-        Some(split) => {
-            Some(load_split(&args.dataset, split, args.background).exit(Exit::BadInput)?)
-        }
+        Some(split) => Some(load_split(&args.dataset, split, args.background).map_err(|e| {
+            let flag = match e {
+                DatasetError::NoTransforms { .. } => "; choose one with --eval, or --no-eval",
+                _ => "",
+            };
+            Failure::input(anyhow::anyhow!("{e}{flag}"))
+        })?),
         None => None,
     };
 
     let mut options = TrainOptions::for_iterations(args.iterations);
     options.seed = args.seed;
     options.background = args.background;
-    options.aniso_ratio = args.aniso_ratio;
-    options.aniso_weight = args.aniso_weight;
+    options.aniso_ratio = aniso_ratio;
+    options.aniso_weight = aniso_weight;
     options.sh_degree = args.sh_degree;
     options.densify.max_gaussians = args.max_gaussians;
     options.init = match &args.init_points {
@@ -168,8 +201,9 @@ pub fn train(args: &TrainArgs, global: &GlobalArgs) -> Result<(), Failure> {
 }
 
 /// Checks before minutes of training that the scene can be written: `--out` is not a folder, and
-/// its folder exists (created when missing) and takes files.
-fn prepare_output(out: &Path) -> Result<(), Failure> {
+/// its folder exists (created when missing) and takes files. Returns the folders it created,
+/// outermost first.
+fn prepare_output(out: &Path) -> Result<Vec<PathBuf>, Failure> {
     if out.is_dir() {
         return Err(Failure::spec(anyhow::anyhow!(
             "--out `{}` is a folder; give the scene file to write, e.g. `{}`",
@@ -181,15 +215,31 @@ fn prepare_output(out: &Path) -> Result<(), Failure> {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
     };
+    let created: Vec<PathBuf> = {
+        let mut missing: Vec<PathBuf> = dir
+            .ancestors()
+            .take_while(|d| !d.as_os_str().is_empty() && !d.exists())
+            .map(Path::to_path_buf)
+            .collect();
+        missing.reverse();
+        missing
+    };
+    let remove_created = || {
+        for d in created.iter().rev() {
+            let _ = std::fs::remove_dir(d);
+        }
+    };
     std::fs::create_dir_all(&dir).map_err(|e| {
+        remove_created();
         Failure::transient(anyhow::anyhow!("cannot create the folder `{}`: {e}", dir.display()))
     })?;
     let probe = dir.join(format!(".physsplat-write-test-{}", std::process::id()));
     std::fs::write(&probe, b"").map_err(|e| {
+        remove_created();
         Failure::transient(anyhow::anyhow!("cannot write into `{}`: {e}", dir.display()))
     })?;
     let _ = std::fs::remove_file(&probe);
-    Ok(())
+    Ok(created)
 }
 
 /// The initial point cloud: a plain PLY point cloud (`x y z`, optional `red green blue`, as

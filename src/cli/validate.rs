@@ -1,4 +1,5 @@
-//! `physsplat validate` and `physsplat schema`.
+//! `physsplat validate` and `physsplat schema`, and [`check`], the checks of `validate` that
+//! `submit`, `export` and `import-physgaussian` run too.
 
 use std::io::Write;
 
@@ -6,17 +7,18 @@ use std::path::Path;
 
 use super::args::ValidateArgs;
 use super::exit::{Exit, Failure};
-use crate::job::setup::{self, SimulationSetup};
-use crate::job::{JobError, JobInputs};
-use crate::spec;
+use crate::job::check::{self, Checked};
+use crate::job::setup::ImpulseStep;
+use crate::job::{JobError, OutputLayout, load_spec};
+use crate::spec::{self, JobSpec};
 
 /// Validates each spec and its input files; prints `ok` lines on stdout, problems on stderr. The exit
 /// code is that of the first failure.
 pub fn validate(args: &ValidateArgs) -> Result<(), Failure> {
     let mut first_failure: Option<Failure> = None;
     for path in &args.jobs {
-        match check(path) {
-            Ok((inputs, setup)) => {
+        match check_file(path, None) {
+            Ok(Checked { inputs, setup }) => {
                 let mut out = std::io::stdout().lock();
                 let _ = writeln!(
                     out,
@@ -36,12 +38,15 @@ pub fn validate(args: &ValidateArgs) -> Result<(), Failure> {
                         sim.clock.substeps_per_frame,
                         sim.clock.substep_dt
                     );
+                    if let Some(step) = &setup.impulse_step {
+                        let _ = writeln!(out, "   note: {}", impulse_note(step));
+                    }
                 }
                 if !inputs.repair.is_clean() {
                     let _ = writeln!(out, "   note: {}", inputs.repair);
                 }
                 if args.resolved {
-                    let text = toml::to_string(&inputs.spec).unwrap_or_default();
+                    let text = spec::resolved_toml(&inputs.spec).unwrap_or_default();
                     let _ = writeln!(out, "# spec hash {}\n{text}", inputs.spec_hash);
                 }
             }
@@ -58,16 +63,46 @@ pub fn validate(args: &ValidateArgs) -> Result<(), Failure> {
     }
 }
 
-/// Loads a spec and its inputs; a physics job is also set up (preparation, filling, CFL check)
-/// without running it, and the camera path is made.
-fn check(path: &Path) -> Result<(JobInputs, Option<SimulationSetup>), JobError> {
-    let inputs = JobInputs::load(path)?;
-    let setup = match &inputs.physics {
-        Some(physics) => Some(setup::build(&inputs.spec.scene, physics, &inputs.scene)?),
-        None => None,
+/// Why an impulse made the automatic substep shorter, and what to do about it.
+pub fn impulse_note(step: &ImpulseStep) -> String {
+    let shrink = step.without / step.with;
+    let why = if step.force {
+        "its `force` gives the lightest particle force / mass · substep · substeps"
+    } else {
+        "its `delta_v` adds that speed to every particle in its box"
     };
-    inputs.camera_path(setup.as_ref().map(|s| &s.map.transform))?;
-    Ok((inputs, setup))
+    let mut text = format!(
+        "the impulse `boundary[{}]` shrinks the automatic substep {shrink:.1}× (from {:.3e} s to \
+         {:.3e} s): {why}, up to {:.3} m/s, and the CFL bound makes room for that speed",
+        step.boundary, step.without, step.with, step.gain
+    );
+    if step.force {
+        text.push_str(
+            "; a force per particle is hard to size, so give the impulse as `delta_v`, the \
+             velocity change in m/s, instead",
+        );
+    }
+    text
+}
+
+/// The checks of `validate` on the spec file at `path`; `out` replaces its `job.output_dir`.
+pub fn check_file(path: &Path, out: Option<&Path>) -> Result<Checked, JobError> {
+    check_spec(path, load_spec(path)?, out, true)
+}
+
+/// The checks of `validate` on `spec`, read from (or to be written to) `spec_path`: its inputs,
+/// its simulation set-up and camera path and, with `output`, its output folder (under `out` when
+/// given).
+pub fn check_spec(
+    spec_path: &Path,
+    spec: JobSpec,
+    out: Option<&Path>,
+    output: bool,
+) -> Result<Checked, JobError> {
+    if output {
+        check::output_folder(&OutputLayout::for_spec(spec_path, &spec, out).job_dir)?;
+    }
+    check::check(spec_path, spec)
 }
 
 /// Prints the JSON Schema of the job spec.

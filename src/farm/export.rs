@@ -117,6 +117,28 @@ pub enum ExportError {
     NoFramesPerTask,
     #[error("--notify-period must be between 1 and 600 seconds (OpenJD's limits), not {0}")]
     NotifyPeriod(u32),
+    #[error(
+        "--time `{0}` is not a Slurm time limit; give minutes (`90`), `MM:SS`, `HH:MM:SS`, \
+         `D-HH`, `D-HH:MM` or `D-HH:MM:SS` (e.g. `2:00:00`), or `unlimited`"
+    )]
+    TimeLimit(String),
+}
+
+/// Whether `t` is a time limit sbatch accepts: `M`, `M:S`, `H:M:S`, `D-H`, `D-H:M`, `D-H:M:S` (each
+/// part digits), or `infinite`/`unlimited`. sbatch would refuse anything else only when the
+/// scripts are submitted, after the export looked fine.
+fn is_slurm_time(t: &str) -> bool {
+    if t.eq_ignore_ascii_case("infinite") || t.eq_ignore_ascii_case("unlimited") {
+        return true;
+    }
+    let digits = |p: &str| !p.is_empty() && p.len() <= 9 && p.bytes().all(|b| b.is_ascii_digit());
+    let (days, rest) = match t.split_once('-') {
+        Some((d, rest)) => (Some(d), rest),
+        None => (None, t),
+    };
+    // Without days the parts are M[:S] or H:M:S, with them H[:M[:S]]: three at most either way.
+    let parts: Vec<&str> = rest.split(':').collect();
+    days.is_none_or(digits) && parts.len() <= 3 && parts.iter().all(|p| digits(p))
 }
 
 /// A path as UTF-8 text, absolute.
@@ -234,6 +256,11 @@ pub fn slurm(
     let export_dir = path_text("the export folder", export_dir)?.to_string();
     check_no_control("the export folder", &export_dir, "submit.sh")?;
     check_sbatch_token("the job folder", &paths.job_dir)?;
+    if let Some(t) = &opts.time
+        && !is_slurm_time(t)
+    {
+        return Err(ExportError::TimeLimit(t.escape_debug().to_string()));
+    }
     for (what, v) in [
         ("--partition", &opts.partition),
         ("--gres", &opts.gres),
@@ -807,6 +834,20 @@ mod tests {
         p.keep_frames = false;
         let enc = slurm(&p, &opts, Path::new("/e")).unwrap();
         assert!(file(&enc, "encode.sbatch").contains("rm -rf -- '/shared/out/s/frames'\n"));
+    }
+
+    #[test]
+    fn only_slurm_time_limits_are_accepted() {
+        for good in ["90", "30:00", "2:00:00", "1-12", "1-12:30", "2-00:00:00", "UNLIMITED", "0"] {
+            assert!(is_slurm_time(good), "{good}");
+        }
+        for bad in ["forever", "", "1:2:3:4", "1h", "-5", "1-", "2:", "1-2:3:4:5", "1.5", "1 2"] {
+            assert!(!is_slurm_time(bad), "{bad}");
+        }
+        let bad = SlurmOptions { time: Some("forever".into()), ..SlurmOptions::default() };
+        let e = slurm(&plan(10, 4), &bad, Path::new("/e")).unwrap_err();
+        assert_eq!(e, ExportError::TimeLimit("forever".into()));
+        assert!(e.to_string().contains("HH:MM:SS"), "{e}");
     }
 
     #[test]

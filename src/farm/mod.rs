@@ -94,5 +94,5 @@ pub mod worker;
 
 pub use queue::{CancelOutcome, FarmError, Queue, Submitted, cancel, submit};
 pub use state::{JobRecord, JobState, Lease, RetryPolicy, RunRecord, Stage, StageExit};
-pub use status::{JobStatus, queue_status};
+pub use status::{JobStatus, QueueStatus, UnreadableJob, queue_status};
 pub use worker::{WorkerOptions, WorkerReport};

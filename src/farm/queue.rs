@@ -411,7 +411,7 @@ pub fn cancel(queue: &Queue, id: &str, now: u64) -> Result<(String, CancelOutcom
 mod tests {
     use super::*;
 
-    const SPEC: &str = "[job]\nname = \"j1\"\n[scene]\ncount = 300\n[camera]\nwidth = 32\nheight = 24\n\
+    const SPEC: &str = "[job]\nname = \"j1\"\n[scene]\nbuiltin = \"ball\"\ncount = 300\n[camera]\nwidth = 32\nheight = 24\n\
         [output]\nframes = 3\nfps = 3\n";
 
     #[test]

@@ -138,12 +138,36 @@ pub fn job_status(queue: &Queue, job: &JobRecord) -> JobStatus {
     }
 }
 
-/// Every job of the queue, oldest first.
-pub fn queue_status(queue: &Queue) -> Result<Vec<JobStatus>, FarmError> {
-    let mut jobs: Vec<JobRecord> =
-        queue.ids()?.iter().filter_map(|id| queue.read_job(id).ok()).collect();
+/// A job folder whose `job.json` cannot be read (damaged, or written by another version): listed
+/// so that the job does not silently vanish from `status`.
+#[derive(Debug, Clone, Serialize)]
+pub struct UnreadableJob {
+    pub id: String,
+    pub error: String,
+}
+
+/// The queue as `status` reports it.
+#[derive(Debug, Clone, Serialize)]
+pub struct QueueStatus {
+    /// Every job with a readable record, oldest first.
+    pub jobs: Vec<JobStatus>,
+    /// Jobs whose record cannot be read, in ID order.
+    pub unreadable: Vec<UnreadableJob>,
+}
+
+/// Every job of the queue, oldest first, and the jobs whose records cannot be read.
+pub fn queue_status(queue: &Queue) -> Result<QueueStatus, FarmError> {
+    let mut jobs: Vec<JobRecord> = Vec::new();
+    let mut unreadable = Vec::new();
+    for id in queue.ids()? {
+        match queue.read_job(&id) {
+            Ok(job) => jobs.push(job),
+            Err(e) => unreadable.push(UnreadableJob { id, error: e.to_string() }),
+        }
+    }
     jobs.sort_by(|a, b| a.submitted_ms.cmp(&b.submitted_ms).then_with(|| a.id.cmp(&b.id)));
-    Ok(jobs.iter().map(|j| job_status(queue, j)).collect())
+    let jobs = jobs.iter().map(|j| job_status(queue, j)).collect();
+    Ok(QueueStatus { jobs, unreadable })
 }
 
 #[cfg(test)]

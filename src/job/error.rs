@@ -53,6 +53,25 @@ pub enum JobError {
     Frame(#[from] FrameError),
     #[error(transparent)]
     Backend(#[from] crate::backend::BackendError),
+    #[error(
+        "the output folder `{}` cannot be made: `{}` is a file, not a folder; point \
+         `job.output_dir` (or `--out`) elsewhere, or move the file",
+        job_dir.display(),
+        file.display()
+    )]
+    OutputNotAFolder { job_dir: PathBuf, file: PathBuf },
+    #[error(
+        "the output folder `{}` cannot be written: making an entry in `{}` fails ({source}); point \
+         `job.output_dir` (or `--out`) at a folder you can write to",
+        job_dir.display(),
+        dir.display()
+    )]
+    OutputNotWritable {
+        job_dir: PathBuf,
+        dir: PathBuf,
+        #[source]
+        source: io::Error,
+    },
     #[error("cannot {action} `{}`: {source}", path.display())]
     Io {
         action: &'static str,
@@ -116,10 +135,41 @@ impl JobError {
     }
 }
 
+/// Whether an I/O error will recur on a retry without someone changing the file system: no
+/// permission, a read-only file system, a file where a folder should be or the other way round.
+pub fn permanent(kind: io::ErrorKind) -> bool {
+    use io::ErrorKind::*;
+    matches!(
+        kind,
+        PermissionDenied | ReadOnlyFilesystem | NotADirectory | IsADirectory | AlreadyExists
+    )
+}
+
+/// Whether an I/O error may pass by itself: a full disk or quota can be freed, a network file
+/// system can come back.
+fn passing(kind: io::ErrorKind) -> bool {
+    use io::ErrorKind::*;
+    matches!(
+        kind,
+        StorageFull
+            | QuotaExceeded
+            | TimedOut
+            | Interrupted
+            | WouldBlock
+            | ResourceBusy
+            | StaleNetworkFileHandle
+    )
+}
+
 impl ExitClass for JobError {
     fn exit(&self) -> Exit {
         use JobError::*;
         match self {
+            OutputNotAFolder { .. } => Exit::BadInput,
+            // The folder exists but takes no entries: whatever the reason, a retry finds the
+            // same, unless the error is one that passes.
+            OutputNotWritable { source, .. } if !passing(source.kind()) => Exit::BadInput,
+            Io { source, .. } if permanent(source.kind()) => Exit::BadInput,
             Spec(_)
             | Keyframes { .. }
             | SimOrbit { .. }
@@ -144,7 +194,11 @@ impl ExitClass for JobError {
             Frame(e) => e.exit(),
             Backend(e) => e.exit(),
             Interrupted { .. } => Exit::Interrupted,
-            Io { .. } | Checkpoint(_) | FramesMissing { .. } | Video(_) => Exit::Transient,
+            OutputNotWritable { .. }
+            | Io { .. }
+            | Checkpoint(_)
+            | FramesMissing { .. }
+            | Video(_) => Exit::Transient,
         }
     }
 }

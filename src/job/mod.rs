@@ -9,6 +9,7 @@
 //! With `cli`, `farm`, `video` and `checkpoint`, one of the modules that touch the output folder.
 
 pub mod backend;
+pub mod check;
 pub mod encode;
 pub mod error;
 pub mod inputs;
@@ -77,7 +78,7 @@ impl Job {
             inputs.scene.len(),
             inputs.scene.sh_degree
         );
-        let resolved = toml::to_string(&inputs.spec)
+        let resolved = crate::spec::resolved_toml(&inputs.spec)
             .map_err(|e| JobError::io("encode", &layout.resolved_spec, std::io::Error::other(e)))?;
         let manifest = {
             let _lock = ManifestFile::lock(&layout.manifest)?;

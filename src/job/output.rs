@@ -69,7 +69,7 @@ impl OutputLayout {
             }
         }
         for d in [&self.job_dir, &self.sim_dir, &self.frames_dir, &self.logs_dir] {
-            fs::create_dir_all(d).map_err(|e| JobError::io("create the folder", d, e))?;
+            fs::create_dir_all(d).map_err(|e| super::check::folder_error(d, e))?;
         }
         Ok(())
     }

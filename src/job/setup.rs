@@ -19,7 +19,7 @@ use crate::scene::fill::{self, AxisDirection, FillError, FillOptions, GridResolu
 use crate::scene::prepare::{self, Preparation, PrepareError, Prepared, SimTransform, Target};
 use crate::scene::{Aabb, GaussianScene};
 use crate::spec::physics::{Axis, SpaceFrame, TimeStep};
-use crate::spec::resolved::{BoundaryKind, Physics, RegionShape};
+use crate::spec::resolved::{BoundaryKind, Physics, Push, RegionShape};
 use crate::spec::{FillSection, SceneSection, physics as spec_physics};
 
 /// A simulation ready to run, and how its particles map back to the scene's Gaussians.
@@ -30,6 +30,27 @@ pub struct SimulationSetup {
     pub map: GaussianMap,
     /// Particle ids below this are the scene's simulated Gaussians; the rest were filled in.
     pub gaussian_particles: usize,
+    /// How an impulse shrank the automatic substep, when it did.
+    pub impulse_step: Option<ImpulseStep>,
+}
+
+/// An impulse that made the automatic substep shorter than the CFL bound alone: the bound knows
+/// the wave speed and the prescribed speeds, not the speed an impulse adds, so the clock is
+/// planned again with that speed added.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ImpulseStep {
+    /// The `[[boundary]]` entry whose impulse adds the most speed.
+    pub boundary: usize,
+    /// The largest velocity change it gives one particle, m/s.
+    pub gain: f32,
+    /// Whether it is given as `force`: its gain is then force / mass of the lightest particle ·
+    /// substep · substeps, and grows as particles get lighter (smaller cells, more particles per
+    /// cell, a lower density).
+    pub force: bool,
+    /// The substep without the impulse, s.
+    pub without: f32,
+    /// The substep with it, s.
+    pub with: f32,
 }
 
 impl SimulationSetup {
@@ -257,7 +278,7 @@ pub fn build(
         *p = PlasticState::initial(&materials[id as usize]);
     }
 
-    let (grid_boundaries, particle_boundaries) = boundaries(p, &frames)?;
+    let (grid_boundaries, mut particle_boundaries, impulses) = boundaries(p, &frames)?;
     let wave_speed = materials.iter().map(Material::wave_speed).fold(0.0f32, f32::max);
     let min_mass = particles.mass.iter().copied().fold(f32::INFINITY, f32::min);
     let prescribed = boundary::max_boundary_speed(&grid_boundaries, &particle_boundaries);
@@ -268,11 +289,46 @@ pub fn build(
         TimeStep::Auto => None,
     };
     let mut clock = clock::plan(frame_dt, requested, &cfl)?;
-    // An impulse adds speed the bound above does not know of: shrink the step until it fits.
-    let gain = boundary::impulse_speed_gain(&particle_boundaries, min_mass, clock.substep_dt);
-    if gain > 0.0 && requested.is_none() {
-        let cfl2 = CflBound { max_speed: prescribed + gain, ..cfl };
+    // An impulse adds speed the bound above does not know of: shrink the step until it fits. A
+    // force gives the lightest particle force / mass · dt · substeps, which shrinks with the
+    // step; a `delta_v` gives every particle in its box exactly |delta_v|, whatever the step.
+    let gain_of = |i: &ImpulseEntry, dt: f32| match i.delta_v {
+        Some(dv) => dv.length(),
+        None => boundary::impulse_speed_gain(
+            &particle_boundaries[i.particle..=i.particle],
+            min_mass,
+            dt,
+        ),
+    };
+    let gains: Vec<f32> = impulses.iter().map(|i| gain_of(i, clock.substep_dt)).collect();
+    let strongest = (0..gains.len()).max_by(|&a, &b| gains[a].total_cmp(&gains[b]));
+    let mut impulse_step = None;
+    if let Some(k) = strongest.filter(|&k| gains[k] > 0.0 && requested.is_none()) {
+        let without = clock.substep_dt;
+        let cfl2 = CflBound { max_speed: prescribed + gains[k], ..cfl };
         clock = clock::plan(frame_dt, None, &cfl2)?;
+        if clock.substep_dt < without {
+            let i = &impulses[k];
+            impulse_step = Some(ImpulseStep {
+                boundary: i.boundary,
+                gain: gains[k],
+                force: i.delta_v.is_none(),
+                without,
+                with: clock.substep_dt,
+            });
+        }
+    }
+    // A `delta_v` is spread over its substeps now that their length is known.
+    for i in &impulses {
+        let Some(dv) = i.delta_v else { continue };
+        if let ParticleBoundary::Kick { acceleration, substeps, .. } =
+            &mut particle_boundaries[i.particle]
+        {
+            *acceleration = dv / (clock.substep_dt * (*substeps).max(1) as f32);
+        }
+        if let Err(problem) = particle_boundaries[i.particle].validate() {
+            return Err(SetupError::Boundary { index: i.boundary, problem });
+        }
     }
 
     let mut grid_boundaries = grid_boundaries;
@@ -314,7 +370,17 @@ pub fn build(
         kinematics: kinematics(sim.kinematics),
         rest_covariances,
     };
-    Ok(SimulationSetup { simulation, map, gaussian_particles })
+    Ok(SimulationSetup { simulation, map, gaussian_particles, impulse_step })
+}
+
+/// An impulse among the particle boundaries, for the clock and for sizing a `delta_v`.
+struct ImpulseEntry {
+    /// Its index in `[[boundary]]`.
+    boundary: usize,
+    /// Its index among the particle boundaries.
+    particle: usize,
+    /// The velocity change in simulation space, for an impulse given as `delta_v`.
+    delta_v: Option<Vec3>,
 }
 
 fn bounds_of(points: &[Vec3]) -> Aabb {
@@ -335,12 +401,15 @@ fn particle_volumes(grid: &GridSpec, positions: &[Vec3]) -> Vec<f32> {
     positions.iter().map(|&x| cell_volume / counts[&cell(x)] as f32).collect()
 }
 
-fn boundaries(
-    p: &Physics,
-    frames: &Frames,
-) -> Result<(Vec<GridBoundary>, Vec<ParticleBoundary>), SetupError> {
+/// Grid boundaries, particle boundaries, and which of the particle boundaries are impulses.
+type Boundaries = (Vec<GridBoundary>, Vec<ParticleBoundary>, Vec<ImpulseEntry>);
+
+/// The grid and particle boundaries in simulation space, and which particle boundaries are
+/// impulses. An impulse given as `delta_v` has a zero force until the clock is known.
+fn boundaries(p: &Physics, frames: &Frames) -> Result<Boundaries, SetupError> {
     let mut grid = Vec::new();
     let mut particles = Vec::new();
+    let mut impulses = Vec::new();
     let has_walls = p.boundaries.iter().any(|b| matches!(b.kind, BoundaryKind::Walls { .. }));
     if p.simulation.walls > 0 && !has_walls {
         // The official `bounding_box` removes only outward velocity.
@@ -385,20 +454,27 @@ fn boundaries(
                 );
                 false
             }
-            BoundaryKind::Impulse { center, half_size, force, substeps } => {
-                let force = Vec3::from(force);
-                let force = if f == SpaceFrame::World {
-                    frames.transform.direction_to_sim(force)
-                } else {
-                    force
+            BoundaryKind::Impulse { center, half_size, push, substeps } => {
+                let (force, delta_v) = match push {
+                    Push::Force(force) => {
+                        let force = Vec3::from(force);
+                        let force = if f == SpaceFrame::World {
+                            frames.transform.direction_to_sim(force)
+                        } else {
+                            force
+                        };
+                        (force, None)
+                    }
+                    Push::DeltaV(dv) => (Vec3::ZERO, Some(vel(dv))),
                 };
-                particles.push(ParticleBoundary::impulse(
-                    at(center),
-                    ext(half_size),
-                    force,
-                    start,
-                    substeps,
-                ));
+                let (center, half_size) = (at(center), ext(half_size));
+                impulses.push(ImpulseEntry { boundary: index, particle: particles.len(), delta_v });
+                particles.push(match delta_v {
+                    Some(_) => {
+                        ParticleBoundary::kick(center, half_size, Vec3::ZERO, start, substeps)
+                    }
+                    None => ParticleBoundary::impulse(center, half_size, force, start, substeps),
+                });
                 true
             }
             BoundaryKind::Translate { center, half_size, velocity } => {
@@ -455,5 +531,81 @@ fn boundaries(
             return Err(SetupError::Boundary { index, problem });
         }
     }
-    Ok((grid, particles))
+    Ok((grid, particles, impulses))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::physics::fast::{self, Workspace};
+
+    /// A ball at rest without gravity and an impulse on all of it, on a grid of `cells`.
+    fn spec(push: &str, cells: u32) -> String {
+        format!(
+            "[job]\nname = \"a\"\n[scene]\nbuiltin = \"ball\"\ncount = 2000\n[material]\n\
+             model = \"elastic\"\n[simulation]\ngrid_resolution = {cells}\ngravity = [0, 0, 0]\n\
+             [[boundary]]\nkind = \"impulse\"\ncenter = [1, 1, 1]\nhalf_size = [1, 1, 1]\n\
+             frame = \"sim\"\n{push}\nsubsteps = 3\n"
+        )
+    }
+
+    fn set_up(text: &str) -> SimulationSetup {
+        let spec = crate::spec::parse(text, "job.toml").unwrap();
+        let inputs =
+            super::super::JobInputs::from_spec(std::path::Path::new("job.toml"), spec).unwrap();
+        build(&inputs.spec.scene, inputs.physics.as_ref().unwrap(), &inputs.scene).unwrap()
+    }
+
+    /// The mass-weighted mean velocity once the impulse's substeps are over.
+    fn velocity_after_the_impulse(setup: &SimulationSetup) -> Vec3 {
+        let sim = &setup.simulation;
+        let mut state = sim.state.clone();
+        let mut work = Workspace::new(&sim.params);
+        for _ in 0..3 {
+            fast::step(&mut state, &sim.params, &mut work);
+        }
+        let p = &state.particles;
+        let mass: f64 = p.mass.iter().map(|&m| m as f64).sum();
+        let momentum =
+            p.v.iter()
+                .zip(&p.mass)
+                .fold(glam::DVec3::ZERO, |s, (v, &m)| s + v.as_dvec3() * m as f64);
+        (momentum / mass).as_vec3()
+    }
+
+    #[test]
+    fn a_delta_v_impulse_gives_that_velocity_whatever_the_step() {
+        let want = Vec3::new(0.0, 0.0, 0.5);
+        let mut steps = Vec::new();
+        for cells in [24, 48] {
+            let setup = set_up(&spec("delta_v = [0, 0, 0.5]", cells));
+            let v = velocity_after_the_impulse(&setup);
+            assert!((v - want).length() < 1e-3 * want.length(), "{cells} cells: {v}");
+            steps.push(setup.simulation.clock.substep_dt);
+        }
+        // The two grids run different steps; the velocity change is the same.
+        assert!(steps[0] > 1.5 * steps[1], "{steps:?}");
+        // A force gives force / mass · step · substeps: what it does depends on the grid (the
+        // step, and the particles' masses, which shrink with the cells).
+        let forced: Vec<f32> = [24, 48]
+            .map(|cells| {
+                velocity_after_the_impulse(&set_up(&spec("force = [0, 0, 1e-6]", cells))).z
+            })
+            .to_vec();
+        assert!(forced[1] > 1.5 * forced[0], "{forced:?}");
+    }
+
+    #[test]
+    fn an_impulse_that_shrinks_the_step_is_reported() {
+        // Without the impulse the bound gives the step; a large velocity change shrinks it.
+        let calm = set_up(&spec("delta_v = [0, 0, 0.001]", 24));
+        assert_eq!(calm.impulse_step, None);
+        let strong = set_up(&spec("delta_v = [0, 0, 50]", 24));
+        let step = strong.impulse_step.expect("the step shrank");
+        assert_eq!(step.boundary, 0);
+        assert!(!step.force);
+        assert!(step.with < step.without, "{step:?}");
+        assert_eq!(step.gain, 50.0);
+        assert_eq!(strong.simulation.clock.substep_dt, step.with);
+    }
 }

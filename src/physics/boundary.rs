@@ -130,6 +130,11 @@ pub enum ParticleBoundary {
     /// v += force / m · dt during the `substeps` substeps that start at `start_time`. Selection
     /// is by current position at each of those substeps.
     Impulse { center: Vec3, half_size: Vec3, force: Vec3, start_time: f32, substeps: u32 },
+    /// An impulse given as a velocity change (the spec's `delta_v`): particles inside the box get
+    /// v += acceleration · dt during the `substeps` substeps that start at `start_time`, the same
+    /// change for every particle whatever its mass. The job sets `acceleration` to
+    /// delta_v / (dt · substeps) once the step is known.
+    Kick { center: Vec3, half_size: Vec3, acceleration: Vec3, start_time: f32, substeps: u32 },
     /// PhysGaussian's `enforce_particle_translation`: particles inside the box that moves with
     /// the velocity, |x − c(t)| < half_size with c(t) = center + velocity (t − start_time), get
     /// v = velocity and C = 0.
@@ -442,6 +447,18 @@ impl ParticleBoundary {
         ParticleBoundary::Impulse { center, half_size, force, start_time, substeps }
     }
 
+    /// A velocity change of `acceleration` · dt a substep for `substeps` substeps from
+    /// `start_time`.
+    pub fn kick(
+        center: Vec3,
+        half_size: Vec3,
+        acceleration: Vec3,
+        start_time: f32,
+        substeps: u32,
+    ) -> Self {
+        ParticleBoundary::Kick { center, half_size, acceleration, start_time, substeps }
+    }
+
     /// Particles in the (moving) box move at `velocity`, always active.
     pub fn translation(center: Vec3, half_size: Vec3, velocity: Vec3) -> Self {
         ParticleBoundary::EnforceTranslation {
@@ -503,7 +520,7 @@ impl ParticleBoundary {
                 *start_time = start;
                 *end_time = end;
             }
-            ParticleBoundary::Impulse { .. } => {}
+            ParticleBoundary::Impulse { .. } | ParticleBoundary::Kick { .. } => {}
         }
         self
     }
@@ -534,7 +551,8 @@ impl ParticleBoundary {
     /// Whether the condition acts in the substep that starts at `time` and lasts `dt`.
     pub fn is_active(&self, time: f32, dt: f32) -> bool {
         match *self {
-            ParticleBoundary::Impulse { start_time, substeps, .. } => {
+            ParticleBoundary::Impulse { start_time, substeps, .. }
+            | ParticleBoundary::Kick { start_time, substeps, .. } => {
                 impulse_active(start_time, substeps, time, dt)
             }
             ParticleBoundary::EnforceTranslation { start_time, end_time, .. }
@@ -549,7 +567,9 @@ impl ParticleBoundary {
     /// see [`impulse_speed_gain`]).
     pub fn max_speed(&self) -> f32 {
         match *self {
-            ParticleBoundary::Impulse { .. } | ParticleBoundary::SequentialRelease { .. } => 0.0,
+            ParticleBoundary::Impulse { .. }
+            | ParticleBoundary::Kick { .. }
+            | ParticleBoundary::SequentialRelease { .. } => 0.0,
             ParticleBoundary::EnforceTranslation { velocity, .. } => velocity.length(),
             ParticleBoundary::EnforceRotation {
                 radius, angular_speed, translation_speed, ..
@@ -564,6 +584,12 @@ impl ParticleBoundary {
                 check_finite("impulse center", center)?;
                 check_positive("impulse half size", half_size)?;
                 check_finite("impulse force", force)?;
+                check_window(start_time, start_time)
+            }
+            ParticleBoundary::Kick { center, half_size, acceleration, start_time, .. } => {
+                check_finite("impulse center", center)?;
+                check_positive("impulse half size", half_size)?;
+                check_finite("impulse acceleration", acceleration)?;
                 check_window(start_time, start_time)
             }
             ParticleBoundary::EnforceTranslation {
@@ -641,6 +667,9 @@ pub fn impulse_speed_gain(particles: &[ParticleBoundary], min_mass: f32, dt: f32
             ParticleBoundary::Impulse { force, substeps, .. } => {
                 force.length() / min_mass * dt * substeps as f32
             }
+            ParticleBoundary::Kick { acceleration, substeps, .. } => {
+                acceleration.length() * dt * substeps as f32
+            }
             _ => 0.0,
         })
         .fold(0.0, f32::max)
@@ -664,6 +693,13 @@ fn apply_particle(
                 && ((x - center).abs() - half_size).max_element() < 0.0
             {
                 *v += force / m * dt;
+            }
+        }
+        ParticleBoundary::Kick { center, half_size, acceleration, start_time, substeps } => {
+            if impulse_active(start_time, substeps, time, dt)
+                && ((x - center).abs() - half_size).max_element() < 0.0
+            {
+                *v += acceleration * dt;
             }
         }
         ParticleBoundary::EnforceTranslation {

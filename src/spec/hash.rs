@@ -33,9 +33,12 @@ mod tests {
 
     #[test]
     fn hash_ignores_formatting_order_and_spelled_out_defaults() {
-        let a = hash("[job]\nname = \"a\"\n[output]\nframes = 10\nfps = 24.0\n");
+        let a = hash(
+            "[job]\nname = \"a\"\n[scene]\nbuiltin = \"ball\"\n[output]\nframes = 10\nfps = 24.0\n",
+        );
         let b = hash(
-            "# comment\n[output]\nfps   = 24\nframes = 10\n\n[job]\nname='a'\noutput_dir = \"out\"\n",
+            "# comment\n[output]\nfps   = 24\nframes = 10\n\n[job]\nname='a'\noutput_dir = \"out\"\n\
+             [scene]\nbuiltin = \"ball\"\n",
         );
         assert_eq!(a, b);
         assert_eq!(a.len(), 64);
@@ -43,17 +46,24 @@ mod tests {
 
     #[test]
     fn hash_changes_with_any_value() {
-        let a = hash("[job]\nname = \"a\"\n");
-        assert_ne!(a, hash("[job]\nname = \"b\"\n"));
-        assert_ne!(a, hash("[job]\nname = \"a\"\n[render]\nbackground = [1.0, 0.0, 0.0]\n"));
-        assert_ne!(a, hash("[job]\nname = \"a\"\n[scene]\nseed = 1\n"));
+        let a = hash("[job]\nname = \"a\"\n[scene]\nbuiltin = \"ball\"\n");
+        assert_ne!(a, hash("[job]\nname = \"b\"\n[scene]\nbuiltin = \"ball\"\n"));
+        assert_ne!(
+            a,
+            hash(
+                "[job]\nname = \"a\"\n[scene]\nbuiltin = \"ball\"\n[render]\nbackground = [1.0, 0.0, 0.0]\n"
+            )
+        );
+        assert_ne!(a, hash("[job]\nname = \"a\"\n[scene]\nbuiltin = \"ball\"\nseed = 1\n"));
     }
 
     #[test]
     fn canonical_form_is_field_ordered_json() {
         // Changing the canonical form changes every job's identity: do it deliberately.
-        let json =
-            serde_json::to_string(&parse("[job]\nname = \"pinned\"\n", "x").unwrap()).unwrap();
+        let json = serde_json::to_string(
+            &parse("[job]\nname = \"pinned\"\n[scene]\nbuiltin = \"ball\"\n", "x").unwrap(),
+        )
+        .unwrap();
         assert!(
             json.starts_with("{\"job\":{\"name\":\"pinned\",\"output_dir\":\"out\"},\"scene\":{"),
             "{json}"

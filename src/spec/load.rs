@@ -8,13 +8,13 @@ use toml::Spanned;
 use toml::de::{DeTable, DeValue};
 
 use super::JobSpec;
-use super::errors::{SpecError, SpecErrorKind, SpecErrors, locate, nearest};
-use super::validate::{Issue, validate};
+use super::errors::{MESSAGE_WIDTH, SpecError, SpecErrorKind, SpecErrors, clip, locate, nearest};
+use super::validate::{Issue, SceneKeys, validate};
 
 /// Reads and parses a spec file.
 pub fn load_file(path: &Path) -> Result<JobSpec, SpecErrors> {
     let name = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|e| {
+    let bytes = std::fs::read(path).map_err(|e| {
         SpecErrors::single(SpecError {
             kind: SpecErrorKind::Io,
             file: name.clone(),
@@ -23,6 +23,25 @@ pub fn load_file(path: &Path) -> Result<JobSpec, SpecErrors> {
             hint: Some("check the path given on the command line".into()),
             snippet: None,
         })
+    })?;
+    let text = String::from_utf8(bytes).map_err(|e| {
+        // The file was read: what is wrong is its encoding, at the first byte that is not UTF-8.
+        let valid = e.utf8_error().valid_up_to();
+        let lossy = String::from_utf8_lossy(e.as_bytes()).into_owned();
+        let message = format!("the job spec is not UTF-8 text (byte {valid} is not UTF-8)");
+        let hint = Some(
+            "TOML files are UTF-8: save the file as UTF-8 in your editor, or convert it, e.g. \
+             `iconv -f latin1 -t utf-8`"
+                .into(),
+        );
+        SpecErrors::single(error_at(
+            &lossy,
+            &name,
+            SpecErrorKind::Syntax,
+            message,
+            hint,
+            Some(valid..valid + 1),
+        ))
     })?;
     parse(&text, &name)
 }
@@ -35,12 +54,26 @@ pub fn parse(text: &str, file: &str) -> Result<JobSpec, SpecErrors> {
     })?;
     let mut spec: JobSpec = toml::from_str(text)
         .map_err(|e| SpecErrors::single(from_serde(text, file, doc.get_ref(), &e)))?;
-    let issues = validate(&spec);
+    let issues = validate(&spec, scene_keys(doc.get_ref()));
     if issues.is_empty() {
         super::resolve::resolve(&mut spec);
         return Ok(spec);
     }
     Err(SpecErrors(issues.into_iter().map(|i| from_issue(text, file, doc.get_ref(), i)).collect()))
+}
+
+/// Which of the scene's keys the text writes: serde fills `builtin` with its default, so only the
+/// document tells whether the user chose it.
+fn scene_keys(doc: &DeTable) -> SceneKeys {
+    match doc.get("scene").map(|v| v.get_ref()) {
+        Some(DeValue::Table(t)) => SceneKeys {
+            table: true,
+            path: t.contains_key("path"),
+            builtin: t.contains_key("builtin"),
+        },
+        Some(_) => SceneKeys { table: true, ..SceneKeys::default() },
+        None => SceneKeys::default(),
+    }
 }
 
 fn error_at(
@@ -51,6 +84,8 @@ fn error_at(
     hint: Option<String>,
     span: Option<Range<usize>>,
 ) -> SpecError {
+    // A message may echo a value of the spec, which can be of any length.
+    let message = clip(&message, MESSAGE_WIDTH);
     let (location, snippet) = match span {
         Some(span) => {
             let (loc, snip) = locate(text, span);
@@ -90,6 +125,16 @@ fn from_serde(text: &str, file: &str, doc: &DeTable, e: &toml::de::Error) -> Spe
     }
     if let Some(rest) = msg.strip_prefix("missing field `") {
         let key = rest.split('`').next().unwrap_or_default();
+        if path.is_empty() && key == "job" {
+            // The one required table: `job = ...` would be the wrong advice.
+            let message = "missing the `[job]` table".to_string();
+            let hint = Some(
+                "start the spec with a `[job]` line and, below it, the job's name: \
+                 `name = \"my_job\"`"
+                    .into(),
+            );
+            return error_at(text, file, SpecErrorKind::MissingKey, message, hint, span);
+        }
         let full = if path.is_empty() { key.to_string() } else { format!("{path}.{key}") };
         let message = format!("missing key `{full}`");
         let hint = Some(format!("add `{key} = ...` to {}", table_name(&path)));
@@ -102,6 +147,12 @@ fn from_serde(text: &str, file: &str, doc: &DeTable, e: &toml::de::Error) -> Spe
             plain_type(expected)
         );
         return error_at(text, file, SpecErrorKind::WrongType, message, None, span);
+    }
+    if let Some(message) = msg.strip_prefix("invalid value: integer `").and_then(|rest| {
+        let (value, expected) = rest.split_once("`, expected ")?;
+        integer_out_of_range(&path, value, expected.trim())
+    }) {
+        return error_at(text, file, SpecErrorKind::OutOfRange, message, None, span);
     }
     if msg.starts_with("invalid value: ") || msg.starts_with("invalid length ") {
         let message = format!("`{path}`: {msg}");
@@ -130,6 +181,23 @@ fn split_backticked(rest: &str) -> (String, Vec<String>) {
 
 fn list(items: &[String]) -> String {
     items.iter().map(|s| format!("`{s}`")).collect::<Vec<_>>().join(", ")
+}
+
+/// An integer that does not fit the key's integer type, said without Rust's type names.
+fn integer_out_of_range(path: &str, value: &str, expected: &str) -> Option<String> {
+    let max: u64 = match expected {
+        "u8" => u8::MAX.into(),
+        "u16" => u16::MAX.into(),
+        "u32" => u32::MAX.into(),
+        "u64" | "usize" => u64::MAX,
+        _ => return None,
+    };
+    let allowed = if value.starts_with('-') {
+        "allowed a whole number of 0 or more".to_string()
+    } else {
+        format!("allowed a whole number up to {max}")
+    };
+    Some(format!("`{path}` = {value} is out of range ({allowed})"))
 }
 
 /// Serde's Rust type names in words a user knows.
@@ -235,7 +303,7 @@ mod tests {
 
     #[test]
     fn minimal_spec_takes_the_defaults() {
-        let spec = parse("[job]\nname = \"a\"\n", "job.toml").unwrap();
+        let spec = parse("[job]\nname = \"a\"\n[scene]\nbuiltin = \"ball\"\n", "job.toml").unwrap();
         assert_eq!(spec.output.frames, 60);
         assert_eq!(spec.render.near_plane, 0.2);
         assert_eq!(spec.job.output_dir, std::path::PathBuf::from("out"));
@@ -243,7 +311,9 @@ mod tests {
 
     #[test]
     fn unknown_key_names_line_column_and_the_nearest_key() {
-        let e = err("[job]\nname = \"a\"\n\n[output]\nfps = 24\nfram = 10\n");
+        let e = err(
+            "[job]\nname = \"a\"\n\n[output]\nfps = 24\nfram = 10\n[scene]\nbuiltin = \"ball\"\n",
+        );
         assert_eq!(e.kind, SpecErrorKind::UnknownKey);
         assert_eq!(e.location, Some(super::super::errors::Location { line: 6, column: 1 }));
         let text = e.to_string();
@@ -257,13 +327,14 @@ mod tests {
 
     #[test]
     fn unknown_key_in_a_nested_table_and_at_the_top() {
-        let e = err("[job]\nname = \"a\"\n[camera.orbit]\nradus = 3.0\n");
+        let e =
+            err("[job]\nname = \"a\"\n[camera.orbit]\nradus = 3.0\n[scene]\nbuiltin = \"ball\"\n");
         assert_eq!(e.kind, SpecErrorKind::UnknownKey);
         assert!(
             e.to_string().contains("in [camera.orbit] at job.toml:4:1; did you mean `radius`?"),
             "{e}"
         );
-        let e = err("[job]\nname = \"a\"\n[rendr]\n");
+        let e = err("[job]\nname = \"a\"\n[rendr]\n[scene]\nbuiltin = \"ball\"\n");
         assert!(e.to_string().contains("did you mean `render`?"), "{e}");
     }
 
@@ -278,7 +349,8 @@ mod tests {
 
     #[test]
     fn wrong_type_is_named_in_words() {
-        let e = err("[job]\nname = \"a\"\n[camera]\nwidth = \"wide\"\n");
+        let e =
+            err("[job]\nname = \"a\"\n[camera]\nwidth = \"wide\"\n[scene]\nbuiltin = \"ball\"\n");
         assert_eq!(e.kind, SpecErrorKind::WrongType);
         let text = e.to_string();
         assert!(
@@ -301,7 +373,7 @@ mod tests {
     #[test]
     fn out_of_range_values_are_located_and_give_the_range() {
         let errs =
-            parse("[job]\nname = \"a\"\n[camera]\nwidth = 0\n[output]\nfps = -1.0\n", "job.toml")
+            parse("[job]\nname = \"a\"\n[camera]\nwidth = 0\n[output]\nfps = -1.0\n[scene]\nbuiltin = \"ball\"\n", "job.toml")
                 .unwrap_err();
         assert_eq!(errs.0.len(), 2, "{errs}");
         let text = errs.to_string();
@@ -316,22 +388,107 @@ mod tests {
     #[test]
     fn array_item_paths() {
         let text = "[job]\nname = \"a\"\n[[camera.keyframes]]\ntime = 0.0\nposition = [0,0,5]\nlook_at = [0,0,0]\n\
-                    [[camera.keyframes]]\ntime = 0.0\nposition = [0,0,4]\nlook_at = [0,0,0]\nfov_y_deg = 500\n";
+                    [[camera.keyframes]]\ntime = 0.0\nposition = [0,0,4]\nlook_at = [0,0,0]\nfov_y_deg = 500\n[scene]\nbuiltin = \"ball\"\n";
         let errs = parse(text, "job.toml").unwrap_err();
         let all = errs.to_string();
         assert!(all.contains("`camera.keyframes[1].time`"), "{all}");
         assert!(all.contains("`camera.keyframes[1].fov_y_deg` = 500 is out of range"), "{all}");
         assert!(all.contains("job.toml:11:13"), "{all}");
         let e = err(
-            "[job]\nname = \"a\"\n[[camera.keyframes]]\ntime = 0.0\nposition = [0,0,5]\nlook_at = [0,0,0]\nfov = 3\n",
+            "[job]\nname = \"a\"\n[[camera.keyframes]]\ntime = 0.0\nposition = [0,0,5]\nlook_at = [0,0,0]\nfov = 3\n[scene]\nbuiltin = \"ball\"\n",
         );
         assert!(e.to_string().contains("unknown key `fov` in [camera.keyframes[0]]"), "{e}");
     }
 
     #[test]
+    fn a_negative_or_huge_integer_is_out_of_range_in_words() {
+        let e = err("[job]\nname = \"a\"\n[scene]\nbuiltin = \"ball\"\ncount = -10\n");
+        assert_eq!(e.kind, SpecErrorKind::OutOfRange);
+        let text = e.to_string();
+        assert!(
+            text.starts_with(
+                "`scene.count` = -10 is out of range (allowed a whole number of 0 or more) at \
+                 job.toml:5:9"
+            ),
+            "{text}"
+        );
+        assert!(!text.contains("usize"), "{text}");
+        let e = err(
+            "[job]\nname = \"a\"\n[scene]\nbuiltin = \"ball\"\n[output]\nframes = 5000000000\n",
+        );
+        let text = e.to_string();
+        assert!(
+            text.contains("= 5000000000 is out of range (allowed a whole number up to 4294967295)")
+        );
+        assert!(!text.contains("u32"), "{text}");
+    }
+
+    #[test]
+    fn a_spec_names_exactly_one_scene() {
+        // No `[scene]` at all used to render the default ball.
+        let e = err("[job]\nname = \"a\"\n[output]\nframes = 3\n");
+        assert_eq!(e.kind, SpecErrorKind::MissingKey);
+        assert!(e.to_string().contains("a job needs a scene"), "{e}");
+        assert!(e.to_string().contains("builtin = \"ball\""), "{e}");
+        // A table that names neither: its other keys do not choose a scene.
+        let e = err("[job]\nname = \"a\"\n[scene]\ncount = 300\n");
+        assert!(e.to_string().contains("neither `path` nor `builtin`"), "{e}");
+        // Both: `builtin` used to be ignored without a word.
+        let e = err("[job]\nname = \"a\"\n[scene]\npath = \"s.ply\"\nbuiltin = \"torus\"\n");
+        assert_eq!(e.kind, SpecErrorKind::Invalid);
+        assert!(e.to_string().contains("together with `scene.path`"), "{e}");
+        assert_eq!(e.location.map(|l| l.line), Some(5), "{e}");
+        // Either one alone is fine, the default built-in scene included.
+        parse("[job]\nname = \"a\"\n[scene]\nbuiltin = \"ball\"\n", "job.toml").unwrap();
+        parse("[job]\nname = \"a\"\n[scene]\npath = \"s.ply\"\n", "job.toml").unwrap();
+    }
+
+    #[test]
+    fn an_empty_spec_asks_for_the_job_table() {
+        let e = err("");
+        assert_eq!(e.kind, SpecErrorKind::MissingKey);
+        let text = e.to_string();
+        assert!(text.starts_with("missing the `[job]` table at job.toml"), "{text}");
+        assert!(text.contains("`[job]` line") && text.contains("name = \"my_job\""), "{text}");
+        assert!(!text.contains("job = ..."), "{text}");
+    }
+
+    #[test]
+    fn a_spec_file_that_is_not_utf8_says_so() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("latin1.toml");
+        std::fs::write(&path, b"[job]\nname = \"caf\xe9\"\n").unwrap();
+        let e = load_file(&path).unwrap_err().0.remove(0);
+        assert_eq!(e.kind, SpecErrorKind::Syntax);
+        assert_eq!(e.location, Some(super::super::errors::Location { line: 2, column: 12 }));
+        let text = e.to_string();
+        assert!(text.contains("is not UTF-8 text") && text.contains("save the file as UTF-8"));
+        assert!(!text.contains("check the path"), "{text}");
+        // A file that is not there still points at the path.
+        let e = load_file(&dir.path().join("missing.toml")).unwrap_err().0.remove(0);
+        assert!(e.to_string().contains("check the path"), "{e}");
+    }
+
+    #[test]
+    fn a_huge_value_gives_a_short_error() {
+        let value = "x".repeat(10_000_000);
+        for text in [
+            format!("[job]\nname = \"{value}\"\n[scene]\nbuiltin = \"ball\"\n"),
+            format!(
+                "[job]\nname = \"a\"\n[scene]\nbuiltin = \"ball\"\n[output]\nfps = \"{value}\"\n"
+            ),
+            format!("[job]\nname = \"a\"\n[scene]\nbuiltin = \"{value}\"\n"),
+            format!("[job]\nname = \"a\"\n[scene]\nbuiltin = \"ball\"\n{value} = 1\n"),
+        ] {
+            let e = parse(&text, "job.toml").unwrap_err().to_string();
+            assert!(e.len() < 2000, "{} bytes: {}", e.len(), &e[..300]);
+        }
+    }
+
+    #[test]
     fn physgaussian_aliases_are_accepted() {
         let spec = parse(
-            "[job]\nname = \"a\"\n[camera.orbit]\ninit_azimuthm = 30.0\ndelta_a = 1.5\ninit_radius = 2.0\n",
+            "[job]\nname = \"a\"\n[scene]\nbuiltin = \"ball\"\n[camera.orbit]\ninit_azimuthm = 30.0\ndelta_a = 1.5\ninit_radius = 2.0\n",
             "job.toml",
         )
         .unwrap();

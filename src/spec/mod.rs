@@ -505,6 +505,21 @@ pub fn aliases_of(key: &str) -> &'static [&'static str] {
     KEY_ALIASES.iter().find(|(k, _)| *k == key).map_or(&[], |(_, a)| a)
 }
 
+/// A resolved spec as TOML text that parses back to the same spec. `builtin` is left out beside a
+/// `path`: the struct always holds a built-in scene (its default, unused with a file), but a spec
+/// that writes both is refused.
+pub fn resolved_toml(spec: &JobSpec) -> Result<String, toml::ser::Error> {
+    let text = toml::to_string(spec)?;
+    if spec.scene.path.is_none() {
+        return Ok(text);
+    }
+    let Ok(mut doc) = text.parse::<toml_edit::DocumentMut>() else { return Ok(text) };
+    if let Some(scene) = doc.get_mut("scene").and_then(toml_edit::Item::as_table_mut) {
+        scene.remove("builtin");
+    }
+    Ok(doc.to_string())
+}
+
 /// The JSON Schema of the job spec, for editors.
 pub fn json_schema() -> serde_json::Value {
     serde_json::to_value(schemars::schema_for!(JobSpec)).unwrap_or_default()
@@ -575,7 +590,7 @@ mod tests {
     #[test]
     fn every_listed_alias_is_accepted_by_serde() {
         // Each alias must deserialise (deny_unknown_fields would refuse a stale entry).
-        let text = "[job]\nname = \"a\"\n[camera.orbit]\ninit_radius = 2.0\ninit_azimuthm = 1.0\n\
+        let text = "[job]\nname = \"a\"\n[scene]\nbuiltin = \"ball\"\n[camera.orbit]\ninit_radius = 2.0\ninit_azimuthm = 1.0\n\
                     init_elevation = 1.0\ndelta_a = 1.0\ndelta_e = 0.0\ndelta_r = 0.0\n\
                     [scene.fill]\nn_grid = 32\nmax_partciels_per_cell = 1\nvisualize = true\n\
                     [material]\nmodel = \"metal\"\nE = 1e5\nnu = 0.3\nxi = 0.1\n\
@@ -618,9 +633,19 @@ mod tests {
 
     #[test]
     fn resolved_spec_round_trips_through_toml() {
-        let spec =
-            parse("[job]\nname = \"a\"\n[camera.orbit]\nradius = 2.0\n", "job.toml").unwrap();
-        let text = toml::to_string(&spec).unwrap();
+        let spec = parse(
+            "[job]\nname = \"a\"\n[scene]\nbuiltin = \"torus\"\n[camera.orbit]\nradius = 2.0\n",
+            "job.toml",
+        )
+        .unwrap();
+        let text = resolved_toml(&spec).unwrap();
         assert_eq!(parse(&text, "resolved.toml").unwrap(), spec);
+        // With a scene file the resolved text has no `builtin`, which would conflict with it.
+        let spec = parse("[job]\nname = \"a\"\n[scene]\npath = \"s.ply\"\n", "job.toml").unwrap();
+        let text = resolved_toml(&spec).unwrap();
+        assert!(!text.contains("builtin"), "{text}");
+        let again = parse(&text, "resolved.toml").unwrap();
+        assert_eq!(again, spec);
+        assert_eq!(hash::content_hash(&again), hash::content_hash(&spec));
     }
 }

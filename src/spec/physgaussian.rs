@@ -756,6 +756,7 @@ fn boundary_of(kind: BoundaryKind) -> BoundarySpec {
         half_height: None,
         velocity: None,
         force: None,
+        delta_v: None,
         substeps: None,
         angular_speed: None,
         translation_speed: None,
@@ -810,7 +811,11 @@ fn boundaries(c: &Obj, notes: &mut Notes) -> Result<Vec<BoundarySpec>, ImportErr
                 }
             }
             "particle_impulse" => {
-                note(notes, "force", "per particle: Δv = force / m · dt");
+                note(
+                    notes,
+                    "force",
+                    "N per particle: Δv = force / m · dt (`delta_v` would give Δv in m/s)",
+                );
                 BoundarySpec {
                     center: Some(b.vec3("point")?.unwrap_or([1.0; 3])),
                     half_size: Some(b.vec3("size")?.unwrap_or([1.0; 3])),
@@ -1014,6 +1019,37 @@ fn first_camera_intrinsics(text: &str) -> Result<(u32, u32, f64), ImportError> {
 }
 
 impl Imported {
+    /// Replaces a `substep_dt` that exceeds physsplat's CFL bound, `bound` (what setting the
+    /// converted job up against its scene found), by `"auto"`, with a comment saying why. The
+    /// official solver runs whatever step its config names, with no stability check; physsplat
+    /// refuses a step above c·dx / (max speed + wave speed) with c = `simulation.cfl` (0.4), so an
+    /// official config would not run as it is. The automatic step is the largest within the bound
+    /// that divides the frame time; it also makes room for the speed an impulse adds, which an
+    /// explicit step would not. Returns the step the config asked for, or `None` (and changes
+    /// nothing) when it asked for none.
+    pub fn use_automatic_step(&mut self, bound: &crate::physics::clock::CflBound) -> Option<f64> {
+        let sim = self.spec.simulation.as_mut()?;
+        let TimeStep::Seconds(requested) = sim.substep_dt else { return None };
+        sim.substep_dt = TimeStep::Auto;
+        let max_dt = bound.max_dt();
+        // The Courant number the official step runs at: its step over the bound, times c.
+        let courant = requested / max_dt * bound.cfl as f64;
+        let text = format!(
+            "The config's substep_dt = {requested:e} s exceeds the CFL bound {max_dt:.3e} s \
+             (= {} · dx {} / (max speed {} + wave speed {:.1}) m/s) for this config and model: \
+             the official solver would run at a\nCourant number of {courant:.2} unchecked. \
+             \"auto\" takes the largest step within the bound that divides frame_dt; to run at \
+             a\nhigher Courant number, raise `cfl` (at most 1) rather than the step.",
+            bound.cfl, bound.dx, bound.max_speed, bound.wave_speed
+        );
+        self.comments.push(Comment {
+            path: vec![K("simulation"), K("substep_dt")],
+            placement: Placement::Above,
+            text,
+        });
+        Some(requested)
+    }
+
     /// The spec as TOML text with the comments in place.
     pub fn to_toml(&self) -> Result<String, ImportError> {
         let text = toml::to_string(&self.spec).map_err(ImportError::Serialize)?;

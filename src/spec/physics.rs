@@ -353,7 +353,8 @@ pub enum BoundaryKind {
     Sphere,
     /// Grid nodes in a moving box take its velocity (`cuboid`): `center`, `half_size`, `velocity`.
     Cuboid,
-    /// A force on the particles in a box (`particle_impulse`): `center`, `half_size`, `force`, `substeps`.
+    /// A push on the particles in a box (`particle_impulse`): `center`, `half_size`, `force` or
+    /// `delta_v`, `substeps`.
     Impulse,
     /// Particles in a box move at a set velocity (`enforce_particle_translation`).
     Translate,
@@ -387,7 +388,8 @@ impl BoundaryKind {
             Self::Surface => (&["center", "normal"], &["surface", "friction", "velocity"]),
             Self::Sphere => (&["center", "radius"], &["surface", "friction", "velocity"]),
             Self::Cuboid => (&["center", "half_size"], &["velocity", "reset"]),
-            Self::Impulse => (&["center", "half_size", "force"], &["substeps"]),
+            // Exactly one of `force` and `delta_v`; `validate` checks the pair.
+            Self::Impulse => (&["center", "half_size"], &["force", "delta_v", "substeps"]),
             Self::Translate => (&["center", "half_size", "velocity"], &[]),
             Self::Rotate => (
                 &["center", "normal", "radius", "half_height"],
@@ -464,9 +466,17 @@ pub struct BoundarySpec {
     /// `translate` imposes on its particles (required there).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub velocity: Option<[f32; 3]>,
-    /// `impulse`: force on each particle in the box, N, as a vector (required).
+    /// `impulse`: force on each particle in the box, N, as a vector (PhysGaussian's `force`; the
+    /// velocity it gives a particle, force / mass · substep_dt · substeps, depends on the
+    /// particle's mass and on the step). Give this or `delta_v` (no default).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub force: Option<[f32; 3]>,
+    /// `impulse`: the velocity change the impulse gives each particle in the box, m/s in
+    /// simulation space (`frame = "world"`: world units per second), as a vector, spread over
+    /// `substeps` substeps: every particle gains the same velocity, whatever its mass and the
+    /// step. Give this or `force` (no default).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub delta_v: Option<[f32; 3]>,
     /// `impulse`: substeps the force lasts from `start_time` (PhysGaussian's `num_dt`),
     /// 1..=100000000 (default 1).
     #[serde(alias = "num_dt", skip_serializing_if = "Option::is_none")]
@@ -514,6 +524,7 @@ impl BoundarySpec {
         note("half_height", self.half_height.is_some());
         note("velocity", self.velocity.is_some());
         note("force", self.force.is_some());
+        note("delta_v", self.delta_v.is_some());
         note("substeps", self.substeps.is_some());
         note("angular_speed", self.angular_speed.is_some());
         note("translation_speed", self.translation_speed.is_some());

@@ -283,7 +283,10 @@ fn boundary_of(b: &BoundarySpec) -> resolved::Boundary {
         BoundaryKind::Impulse => K::Impulse {
             center: v3(b.center),
             half_size: v3(b.half_size),
-            force: v3(b.force),
+            push: match b.delta_v {
+                Some(dv) => resolved::Push::DeltaV(dv),
+                None => resolved::Push::Force(v3(b.force)),
+            },
             substeps: b.substeps.unwrap_or(1),
         },
         BoundaryKind::Translate => K::Translate {
@@ -321,7 +324,7 @@ mod tests {
 
     #[test]
     fn resolution_fills_model_defaults_and_region_inheritance() {
-        let text = "[job]\nname = \"a\"\n[output]\nfps = 25\n[material]\nmodel = \"metal\"\nE = 2e5\n\
+        let text = "[job]\nname = \"a\"\n[scene]\nbuiltin = \"ball\"\n[output]\nfps = 25\n[material]\nmodel = \"metal\"\nE = 2e5\n\
                     [[material.region]]\ncenter = [1, 1, 1]\nradius = 0.2\nyield_stress = 5.0\n\
                     [[material.region]]\ncenter = [1, 1, 1]\nradius = 0.2\nmodel = \"sand\"\n\
                     [[boundary]]\nkind = \"sphere\"\ncenter = [1, 1, 0]\nradius = 0.3\n";
@@ -350,8 +353,13 @@ mod tests {
     #[test]
     fn the_ground_defaults_to_the_whole_floor_on_top_of_the_floor_wall() {
         let ground = |text: &str| {
-            let spec =
-                parse(&format!("[job]\nname = \"a\"\n[render.ground]\n{text}"), "j").unwrap();
+            let spec = parse(
+                &format!(
+                    "[job]\nname = \"a\"\n[scene]\nbuiltin = \"ball\"\n[render.ground]\n{text}"
+                ),
+                "j",
+            )
+            .unwrap();
             spec.render.ground.unwrap()
         };
         // No physics: the default domain [0, 2]³ with 64 nodes per axis and walls 3 thick.
@@ -381,7 +389,7 @@ mod tests {
             (Some(0.1), Some([0.5, 1.5, 0.5, 1.5]), Some(0.3))
         );
         // Without the table nothing is added, so such a spec resolves and hashes as before.
-        let spec = parse("[job]\nname = \"a\"\n", "j").unwrap();
+        let spec = parse("[job]\nname = \"a\"\n[scene]\nbuiltin = \"ball\"\n", "j").unwrap();
         assert!(spec.render.ground.is_none());
         assert!(!serde_json::to_string(&spec).unwrap().contains("\"ground\""));
     }

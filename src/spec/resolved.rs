@@ -67,6 +67,15 @@ pub struct Boundary {
     pub kind: BoundaryKind,
 }
 
+/// How an impulse is sized.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Push {
+    /// PhysGaussian's force on each particle, N.
+    Force([f32; 3]),
+    /// The velocity change of the box's particles, m/s; the job turns it into a force at set-up.
+    DeltaV([f32; 3]),
+}
+
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum BoundaryKind {
     Walls {
@@ -94,7 +103,7 @@ pub enum BoundaryKind {
     Impulse {
         center: [f32; 3],
         half_size: [f32; 3],
-        force: [f32; 3],
+        push: Push,
         substeps: u32,
     },
     Translate {

@@ -84,10 +84,22 @@ impl Findings {
     }
 }
 
-/// Every range and consistency problem of `spec`, in document order.
-pub fn validate(spec: &JobSpec) -> Vec<Issue> {
+/// Which keys of `[scene]` the spec's text writes. Serde fills `builtin` with its default, so the
+/// deserialised spec alone cannot tell a chosen built-in scene from none.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct SceneKeys {
+    /// The spec has a `[scene]` table (possibly only through `[scene.fill]`).
+    pub table: bool,
+    pub path: bool,
+    pub builtin: bool,
+}
+
+/// Every range and consistency problem of `spec`, whose text writes the scene keys `scene`, in
+/// document order.
+pub fn validate(spec: &JobSpec, scene: SceneKeys) -> Vec<Issue> {
     let mut f = Findings::default();
     validate_job(spec, &mut f);
+    validate_scene_source(scene, &mut f);
     validate_scene(spec, &mut f);
     validate_camera(spec, &mut f);
     validate_physics(spec, &mut f);
@@ -138,6 +150,34 @@ fn validate_job(spec: &JobSpec, f: &mut Findings) {
     }
     if spec.job.output_dir.as_os_str().is_empty() {
         f.push(SpecErrorKind::Invalid, "job.output_dir", "must not be empty".into(), None);
+    }
+}
+
+/// A job renders the scene it names: a file or a built-in scene, exactly one. Without either it
+/// would silently render the default ball; with both it would silently ignore `builtin`.
+fn validate_scene_source(keys: SceneKeys, f: &mut Findings) {
+    const CHOICES: &str = "`path = \"scene.ply\"` (a 3DGS .ply or .splat file, relative to the \
+        spec) or `builtin = \"ball\"` (ball, cube, torus or lattice)";
+    match keys {
+        SceneKeys { table: false, .. } => f.push(
+            SpecErrorKind::MissingKey,
+            "scene",
+            "is missing: a job needs a scene".into(),
+            Some(format!("add a `[scene]` table with {CHOICES}")),
+        ),
+        SceneKeys { path: false, builtin: false, .. } => f.push(
+            SpecErrorKind::MissingKey,
+            "scene",
+            "names no scene: it has neither `path` nor `builtin`".into(),
+            Some(format!("add {CHOICES}")),
+        ),
+        SceneKeys { path: true, builtin: true, .. } => f.push(
+            SpecErrorKind::Invalid,
+            "scene.builtin",
+            "is given together with `scene.path`; a job has one scene".into(),
+            Some("remove `builtin` to use the file, or `path` to use the built-in scene".into()),
+        ),
+        _ => {}
     }
 }
 
@@ -400,8 +440,14 @@ fn validate_material(
         && !(0.0..0.5).contains(&nu)
     {
         let hint = Some(
-            "ν = 0.5 is incompressible, which an explicit solver cannot take; use 0.49 at most"
-                .into(),
+            if nu >= 0.5 {
+                "ν = 0.5 is incompressible, which an explicit solver cannot take; use 0.49 at most"
+            } else {
+                // Negative (auxetic) ratios are physical, but the models here assume ν ≥ 0.
+                "a negative ν (an auxetic material) is not supported; use 0 for a material that \
+                 does not bulge sideways, up to 0.49 for a nearly incompressible one"
+            }
+            .into(),
         );
         f.push(
             SpecErrorKind::OutOfRange,
@@ -642,7 +688,29 @@ fn validate_boundary(f: &mut Findings, path: &str, b: &BoundarySpec) {
     if let Some(n) = b.normal {
         f.nonzero3(at("normal"), n);
     }
-    for (key, v) in [("center", b.center), ("velocity", b.velocity), ("force", b.force)] {
+    if b.kind == BoundaryKind::Impulse {
+        match (b.force, b.delta_v) {
+            (None, None) => {
+                let hint = Some(
+                    "give `delta_v = [vx, vy, vz]`, the velocity change in m/s, or PhysGaussian's \
+                     `force`, in N per particle"
+                        .into(),
+                );
+                let msg = "needs `delta_v` or `force` for kind `impulse`".into();
+                f.push(SpecErrorKind::MissingKey, path, msg, hint);
+            }
+            (Some(_), Some(_)) => {
+                let hint =
+                    Some("keep `delta_v` (m/s) or `force` (N per particle), not both".into());
+                let msg = "is given together with `force`; an impulse has one size".into();
+                f.push(SpecErrorKind::Invalid, at("delta_v"), msg, hint);
+            }
+            _ => {}
+        }
+    }
+    for (key, v) in
+        [("center", b.center), ("velocity", b.velocity), ("force", b.force), ("delta_v", b.delta_v)]
+    {
         if let Some(v) = v {
             f.finite3(at(key), v);
         }
@@ -694,7 +762,7 @@ mod tests {
     use crate::spec::parse;
     use crate::spec::physics::TimeStep;
 
-    const HEAD: &str = "[job]\nname = \"a\"\n";
+    const HEAD: &str = "[job]\nname = \"a\"\n[scene]\nbuiltin = \"ball\"\n";
 
     fn errors(body: &str) -> String {
         parse(&format!("{HEAD}{body}"), "job.toml").unwrap_err().to_string()
@@ -705,10 +773,10 @@ mod tests {
         let e = errors("[material]\nmodel = \"elastic\"\nE = -1.0\nnu = 0.5\n");
         assert!(
             e.contains("`material.youngs_modulus` = -1 is out of range")
-                && e.contains("job.toml:5:5"),
+                && e.contains("job.toml:7:5"),
             "{e}"
         );
-        assert!(e.contains("`material.poisson_ratio` = 0.5 is out of range (allowed 0 ≤ ν < 0.5) at job.toml:6:6"), "{e}");
+        assert!(e.contains("`material.poisson_ratio` = 0.5 is out of range (allowed 0 ≤ ν < 0.5) at job.toml:8:6"), "{e}");
         assert!(e.contains("use 0.49 at most"), "{e}");
     }
 
@@ -768,12 +836,12 @@ mod tests {
         let e = errors("[render.ground]\ncolors = [[0.5, 0.5, 0.5], [0.0, 1.5, 0.0]]\n");
         assert!(
             e.contains("`render.ground.colors[1]` = [0.0, 1.5, 0.0] is out of range")
-                && e.contains("job.toml:4:"),
+                && e.contains("job.toml:6:"),
             "{e}"
         );
         let e = errors("[render.ground]\ntile_size = 0.0\nsplats_per_tile = 0\n");
         assert!(e.contains("`render.ground.tile_size` = 0 is out of range"), "{e}");
-        assert!(e.contains("greater than 0) at job.toml:4:13"), "{e}");
+        assert!(e.contains("greater than 0) at job.toml:6:13"), "{e}");
         assert!(e.contains("`render.ground.splats_per_tile` = 0 is out of range (allowed 1..=32)"));
         let e = errors("[render.ground]\nextent = [1.0, 0.5, 0.0, 2.0]\n");
         assert!(e.contains("`render.ground.extent` = [1.0, 0.5, 0.0, 2.0] is not a rectangle"));
@@ -825,7 +893,7 @@ mod tests {
     #[test]
     fn physics_spec_round_trips_through_toml() {
         let text = format!(
-            "{HEAD}[scene]\nup_axis = \"-y\"\nrotations = [{{axis = 0, degrees = 90.0}}]\nsim_region = [0,1,0,1,0,1]\n\
+            "{HEAD}up_axis = \"-y\"\nrotations = [{{axis = 0, degrees = 90.0}}]\nsim_region = [0,1,0,1,0,1]\n\
              [material]\nmodel = \"metal\"\nyield_stress = 1e4\n[[material.region]]\ncenter = [1,1,1]\nradius = 0.2\nmodel = \"elastic\"\n\
              [simulation]\nsubstep_dt = 1e-4\n[[boundary]]\nkind = \"sphere\"\ncenter = [1,1,0.3]\nradius = 0.2\nsurface = \"sticky\"\n"
         );

@@ -155,7 +155,8 @@ fn splits_text(available: &[String]) -> String {
     if available.is_empty() {
         "the folder has no transforms_<split>.json at all (is it a NeRF-synthetic dataset?)".into()
     } else {
-        format!("the splits here are {} (choose one with --split)", available.join(", "))
+        // Which flag picks the split is the command's to say (`eval --split`, `train --eval`).
+        format!("the splits here are {}", available.join(", "))
     }
 }
 

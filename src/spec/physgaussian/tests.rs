@@ -454,11 +454,8 @@ fn the_text_reads_back_as_the_spec_with_its_comments_in_place() {
 
 #[test]
 fn the_official_configs_import_and_validate() {
-    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/physgaussian-configs");
-    let Ok(entries) = std::fs::read_dir(dir) else {
-        println!("skipped: {dir} is absent");
-        return;
-    };
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/physgaussian-configs");
+    let entries = std::fs::read_dir(dir).unwrap();
     let mut names: Vec<PathBuf> = entries
         .flatten()
         .map(|e| e.path())
