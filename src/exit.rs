@@ -17,6 +17,9 @@ pub enum Exit {
     BadInput = 3,
     /// The simulation went unstable: never retry as is.
     Unstable = 4,
+    /// Ran, and found a regression against a baseline (`bench lattice --baseline`): a result, not
+    /// a failure to retry.
+    Regression = 5,
     /// Interrupted by a signal after writing a checkpoint: requeue.
     Interrupted = 75,
     /// GPU error: retry on another host.

@@ -6,6 +6,7 @@
 
 pub mod atomic_file;
 pub mod backend;
+pub mod bench;
 pub mod checkpoint;
 pub mod cli;
 pub mod exit;

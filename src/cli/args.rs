@@ -10,7 +10,8 @@ use crate::scene::procedural::Builtin;
 ///
 /// A job is a TOML spec (scene, camera path, render settings, outputs). Exit codes: 0 done,
 /// 1 failed but worth retrying, 2 invalid spec or command line, 3 bad input data, 4 simulation
-/// unstable, 75 interrupted after a checkpoint, 76 GPU error.
+/// unstable, 5 ran and found a regression (`bench lattice --baseline`), 75 interrupted after a
+/// checkpoint, 76 GPU error.
 #[derive(Debug, Parser)]
 #[command(name = "physsplat", version, about, long_about, max_term_width = 100)]
 pub struct Cli {
@@ -109,6 +110,82 @@ pub enum BenchCommand {
     /// median of the timed windows, after warm-up), threads, memory per particle and the end state
     /// the peers print.
     Sim(BenchSimArgs),
+    /// Reproduce the paper's lattice deformation table (Table 1) on Blender lattice datasets.
+    ///
+    /// Per dataset: train a 3DGS scene on its undeformed views (or reuse the one trained before
+    /// from the same inputs, or score `--scene`), score `test_rest`, then deform the Gaussians with
+    /// each `lattice_<op>.json` the way each method of the table does and score every
+    /// `test_<op>` view. Writes REPORT_DIR/table.md, results.json, results.csv, per_view.csv,
+    /// strips/<object>_<op>.png (ground truth | each row | error of Ours) and
+    /// plots/<object>_<op>.svg (PSNR per view); trained scenes stay in REPORT_DIR/scenes/.
+    /// Exit code 5 when --baseline is given and a cell dropped by more than --tolerance.
+    Lattice(BenchLatticeArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct BenchLatticeArgs {
+    /// Dataset folders: NeRF-synthetic splits (transforms_train.json, transforms_test_<op>.json)
+    /// with lattice_<op>.json, as in `../shared/data/lattice/` (see the README).
+    #[arg(required_unless_present = "scene", value_name = "DATASET")]
+    pub datasets: Vec<PathBuf>,
+    /// The report folder (created when missing).
+    #[arg(long, value_name = "REPORT_DIR")]
+    pub out: PathBuf,
+    /// Training iterations.
+    #[arg(long, default_value_t = crate::train::trainer::DEFAULT_ITERATIONS)]
+    pub iterations: u32,
+    /// Weight of the anisotropy regulariser in training (0: off), as `physsplat train`.
+    #[arg(long, default_value_t = 0.0)]
+    pub aniso_weight: f32,
+    /// r of the anisotropy regulariser, as `physsplat train`.
+    #[arg(long, default_value_t = crate::train::trainer::DEFAULT_ANISO_RATIO)]
+    pub aniso_ratio: f32,
+    /// Seed of training (initial points, view order), as `physsplat train`.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Random initial points of training.
+    #[arg(long, default_value_t = crate::train::trainer::DEFAULT_INIT_POINTS, value_name = "N")]
+    pub init_count: usize,
+    /// Densification never takes the Gaussian count above this.
+    #[arg(long, default_value_t = crate::train::trainer::DEFAULT_MAX_GAUSSIANS, value_name = "N")]
+    pub max_gaussians: usize,
+    /// Score a scene trained elsewhere instead of training: a 3DGS PLY in the dataset's world
+    /// frame. DATASET is a dataset folder as given or its name; repeatable.
+    #[arg(long, value_name = "DATASET=PLY", value_parser = parse_scene_for)]
+    pub scene: Vec<(String, PathBuf)>,
+    /// Score only these operators (default: every lattice_<op>.json with its test split).
+    #[arg(long, value_delimiter = ',', value_name = "OP,...")]
+    pub ops: Option<Vec<String>>,
+    /// Score only the first N views of each test split (default: all).
+    #[arg(long, value_name = "N")]
+    pub views: Option<usize>,
+    /// Lattice steps of the incremental row (Eq. 10) from rest to the deformed lattice.
+    #[arg(long, default_value_t = crate::bench::rows::DEFAULT_INCREMENTAL_STEPS, value_name = "N")]
+    pub incremental_steps: u32,
+    /// The test view (index in the split) shown in the strips.
+    #[arg(long, default_value_t = 0, value_name = "INDEX")]
+    pub strip_view: usize,
+    /// Train again even when a scene trained from the same inputs is in REPORT_DIR/scenes/.
+    #[arg(long)]
+    pub retrain: bool,
+    /// A previous run's results.json: report every cell whose PSNR dropped by more than
+    /// --tolerance and exit 5 when there is one; new and missing cells are listed, not fatal.
+    #[arg(long, value_name = "PREVIOUS/results.json")]
+    pub baseline: Option<PathBuf>,
+    /// The PSNR drop, in dB, that --baseline counts as a regression.
+    #[arg(long, default_value_t = 0.3, value_name = "DB")]
+    pub tolerance: f64,
+}
+
+/// Parses `DATASET=PLY`.
+fn parse_scene_for(s: &str) -> Result<(String, PathBuf), String> {
+    match s.split_once('=') {
+        Some((d, p)) if !d.is_empty() && !p.is_empty() => Ok((d.to_string(), PathBuf::from(p))),
+        _ => Err(format!(
+            "`{s}` is not DATASET=PLY: give a dataset (folder or name) and a 3DGS PLY, e.g. \
+             suzanne=out/suzanne.ply"
+        )),
+    }
 }
 
 #[derive(Debug, Args)]

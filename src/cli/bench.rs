@@ -1,17 +1,26 @@
-//! `physsplat bench`: performance figures printed as a table.
+//! `physsplat bench`: performance figures printed as a table, and the lattice deformation
+//! benchmark of the paper's Table 1 (`bench lattice`).
 
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use super::args::{BenchRenderArgs, BenchSimArgs};
+use super::args::{BenchLatticeArgs, BenchRenderArgs, BenchSimArgs, GlobalArgs};
 use super::exit::{Exit, Failure, WithExit};
+use super::progress::Progress;
 use super::render_scene::parse_axis;
+use crate::atomic_file;
+use crate::bench::rows::Row;
+use crate::bench::score::{ScoreOptions, score_operator};
+use crate::bench::{inputs, lattice, report, strip};
 use crate::job::inputs::fitting_radius;
 use crate::physics::fast::falling_cube;
 use crate::physics::solver::{Workspace, step};
 use crate::physics::{Particles, PlasticState};
 use crate::render::camera_path::{Orbit, OrbitBasis};
 use crate::render::{CpuRenderer, RenderOptions, Renderer, SceneSplats};
-use crate::scene::{load, procedural, repair};
+use crate::scene::{GaussianScene, load, procedural, repair};
+use crate::train::dataset::{Background, load_split, transforms_path};
+use crate::train::trainer::{self, Init, TrainOptions};
 
 pub fn bench_render(args: &BenchRenderArgs) -> Result<(), Failure> {
     let up = parse_axis(&args.up).ok_or_else(|| {
@@ -194,4 +203,463 @@ fn particle_bytes(p: &Particles) -> usize {
         + p.plastic.capacity() * size_of::<PlasticState>()
         + (p.volume0.capacity() + p.mass.capacity()) * size_of::<f32>()
         + (p.material.capacity() + p.id.capacity()) * size_of::<u32>()
+}
+
+/// Where a benchmark object's scene comes from.
+enum SceneSource {
+    /// `--scene`: a scene trained elsewhere.
+    Given(PathBuf),
+    /// A scene trained before from the same inputs, in REPORT_DIR/scenes/.
+    Reuse,
+    /// Train now.
+    Train,
+}
+
+/// One dataset of `bench lattice`, resolved before any work starts.
+struct Planned {
+    root: PathBuf,
+    name: String,
+    ops: Vec<String>,
+    /// Views scored per split (after --views).
+    rest_views: Option<usize>,
+    op_views: Vec<usize>,
+    source: SceneSource,
+    /// The hash of the training inputs and its parts (for REPORT_DIR/scenes/<name>/inputs.json).
+    inputs: serde_json::Value,
+    hash: String,
+}
+
+/// The crate version and a build identifier: `PHYSSPLAT_BUILD_ID` at run time, else at build
+/// time (CI sets it to the git commit), else the SHA-256 of the running executable, which changes
+/// with any change to the code it was built from.
+fn build_version() -> String {
+    let version = env!("CARGO_PKG_VERSION");
+    let id = std::env::var("PHYSSPLAT_BUILD_ID")
+        .ok()
+        .filter(|s| !s.trim().is_empty())
+        .or_else(|| option_env!("PHYSSPLAT_BUILD_ID").map(str::to_string))
+        .unwrap_or_else(|| match std::env::current_exe().and_then(std::fs::read) {
+            Ok(bytes) => {
+                use sha2::Digest;
+                format!("exe-sha256:{}", inputs::hex(&sha2::Sha256::digest(&bytes)))
+            }
+            Err(_) => "unknown".into(),
+        });
+    format!("{version}+{id}")
+}
+
+fn train_options(args: &BenchLatticeArgs) -> TrainOptions {
+    let mut options = TrainOptions::for_iterations(args.iterations);
+    options.seed = args.seed;
+    options.background = Background::Black;
+    options.aniso_ratio = args.aniso_ratio;
+    options.aniso_weight = args.aniso_weight;
+    options.densify.max_gaussians = args.max_gaussians;
+    options.init = Init::Random { count: args.init_count };
+    options
+}
+
+fn check_lattice_args(args: &BenchLatticeArgs) -> Result<(), Failure> {
+    let spec = |m: String| Err(Failure::spec(anyhow::anyhow!(m)));
+    if args.iterations == 0 {
+        return spec("--iterations must be at least 1".into());
+    }
+    if !(args.aniso_ratio >= 1.0 && args.aniso_ratio.is_finite()) {
+        return spec(format!("--aniso-ratio must be a number ≥ 1, got {}", args.aniso_ratio));
+    }
+    if !(args.aniso_weight >= 0.0 && args.aniso_weight.is_finite()) {
+        return spec(format!("--aniso-weight must be a number ≥ 0, got {}", args.aniso_weight));
+    }
+    if args.init_count == 0 || args.max_gaussians == 0 || args.incremental_steps == 0 {
+        return spec(
+            "--init-count, --max-gaussians and --incremental-steps must be at least 1".into(),
+        );
+    }
+    if args.views == Some(0) {
+        return spec("--views must be at least 1".into());
+    }
+    if !(args.tolerance >= 0.0 && args.tolerance.is_finite()) {
+        return spec(format!("--tolerance must be a number of dB ≥ 0, got {}", args.tolerance));
+    }
+    Ok(())
+}
+
+/// The folder's name: the object's name in the report.
+fn object_name(root: &Path) -> String {
+    let name = match root.file_name() {
+        Some(n) => Some(n.to_owned()),
+        // `.` or `..`: the name of the folder it stands for.
+        None => root.canonicalize().ok().and_then(|p| p.file_name().map(|n| n.to_owned())),
+    };
+    name.map_or_else(|| "object".into(), |n| n.to_string_lossy().into_owned())
+}
+
+/// Resolves the datasets and `--scene`s, lists each one's operators and views, and decides which
+/// scenes to train, before anything long starts.
+fn plan(args: &BenchLatticeArgs, version: &str) -> Result<Vec<Planned>, Failure> {
+    let mut roots: Vec<PathBuf> = args.datasets.clone();
+    let mut given: Vec<Option<PathBuf>> = vec![None; roots.len()];
+    for (key, ply) in &args.scene {
+        let found =
+            roots.iter().position(|r| r.as_os_str() == key.as_str() || object_name(r) == *key);
+        match found {
+            Some(i) => given[i] = Some(ply.clone()),
+            None if Path::new(key).is_dir() => {
+                roots.push(PathBuf::from(key));
+                given.push(Some(ply.clone()));
+            }
+            None => {
+                return Err(Failure::spec(anyhow::anyhow!(
+                    "--scene {key}=…: `{key}` is neither one of the datasets given nor a dataset \
+                     folder"
+                )));
+            }
+        }
+    }
+    let options_text = format!("{:?}", train_options(args));
+    let scenes_dir = args.out.join("scenes");
+    let mut planned: Vec<Planned> = Vec::new();
+    for (root, given) in roots.into_iter().zip(given) {
+        let name = object_name(&root);
+        if planned.iter().any(|p| p.name == name) {
+            return Err(Failure::spec(anyhow::anyhow!(
+                "two datasets are named `{name}`; the report names objects by folder name, so \
+                 give folders of different names"
+            )));
+        }
+        let (available, unpaired) = inputs::operators(&root)?;
+        for file in unpaired {
+            tracing::warn!("{}: {file} has no test split; it is left out", root.display());
+        }
+        let ops = inputs::select_operators(&root, &available, args.ops.as_deref())?;
+        let limit = |n: usize| args.views.map_or(n, |v| v.min(n));
+        let rest_views = if transforms_path(&root, "test_rest").is_file() {
+            Some(limit(inputs::frame_count(&root, "test_rest")?))
+        } else {
+            tracing::warn!(
+                "{}: no transforms_test_rest.json; the rest row is left out",
+                root.display()
+            );
+            None
+        };
+        let op_views = ops
+            .iter()
+            .map(|op| inputs::frame_count(&root, &format!("test_{op}")).map(limit))
+            .collect::<Result<Vec<_>, _>>()?;
+        let digest = inputs::training_digest(&root)?;
+        let hash = inputs::scene_hash(&digest, &options_text, version);
+        let inputs = serde_json::json!({
+            "hash": hash,
+            "training_files_sha256": digest,
+            "options": options_text,
+            "version": version,
+        });
+        let source = match given {
+            Some(ply) => SceneSource::Given(ply),
+            None if !args.retrain
+                && cached_hash(&scenes_dir.join(&name)).as_deref() == Some(&hash) =>
+            {
+                SceneSource::Reuse
+            }
+            None => SceneSource::Train,
+        };
+        planned.push(Planned { root, name, ops, rest_views, op_views, source, inputs, hash });
+    }
+    Ok(planned)
+}
+
+/// The hash recorded beside a cached scene, when both are there.
+fn cached_hash(dir: &Path) -> Option<String> {
+    if !dir.join("scene.ply").is_file() {
+        return None;
+    }
+    let text = std::fs::read_to_string(dir.join("inputs.json")).ok()?;
+    let value: serde_json::Value = serde_json::from_str(&text).ok()?;
+    value.get("hash")?.as_str().map(str::to_string)
+}
+
+fn write_file(path: &Path, bytes: &[u8]) -> Result<(), Failure> {
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).map_err(|e| {
+            Failure::transient(anyhow::anyhow!("cannot create `{}`: {e}", dir.display()))
+        })?;
+    }
+    atomic_file::write(path, bytes)
+        .map_err(|e| Failure::transient(anyhow::anyhow!("cannot write `{}`: {e}", path.display())))
+}
+
+fn load_scene_file(path: &Path) -> Result<GaussianScene, Failure> {
+    let mut scene = load::load_scene(path).exit(Exit::BadInput)?;
+    let report = repair::drop_invalid(&mut scene);
+    if !report.is_clean() {
+        tracing::warn!("{}: {report}", path.display());
+    }
+    if scene.is_empty() {
+        return Err(Failure::input(anyhow::anyhow!("{} has no usable Gaussians", path.display())));
+    }
+    Ok(scene)
+}
+
+pub fn bench_lattice(args: &BenchLatticeArgs, global: &GlobalArgs) -> Result<(), Failure> {
+    check_lattice_args(args)?;
+    let started = Instant::now();
+    let version = build_version();
+    let planned = plan(args, &version)?;
+    // The baseline is read first, so a wrong path fails before the run rather than after it.
+    let baseline = match &args.baseline {
+        Some(path) => {
+            let text = std::fs::read_to_string(path).map_err(|e| {
+                Failure::input(anyhow::anyhow!(
+                    "cannot read the baseline `{}`: {e}",
+                    path.display()
+                ))
+            })?;
+            Some(report::parse_results(&text).map_err(|e| {
+                Failure::input(anyhow::anyhow!("the baseline `{}`: {e}", path.display()))
+            })?)
+        }
+        None => None,
+    };
+    let rows = Row::ALL;
+    let total: u64 = planned
+        .iter()
+        .map(|p| {
+            let training =
+                if matches!(p.source, SceneSource::Train) { args.iterations as u64 } else { 0 };
+            let scoring: usize =
+                p.rest_views.unwrap_or(0) + p.op_views.iter().sum::<usize>() * rows.len();
+            training + scoring as u64
+        })
+        .sum();
+    let mut progress = Progress::new(global.progress, "bench", total);
+    let mut done = 0u64;
+    let mut results = report::Results::default();
+    let mut scenes_meta = Vec::new();
+    let mut renderer = CpuRenderer;
+    let options = train_options(args);
+
+    for p in &planned {
+        let scene_dir = args.out.join("scenes").join(&p.name);
+        let (scene, source, train_seconds) = match &p.source {
+            SceneSource::Given(ply) => {
+                (load_scene_file(ply)?, format!("given: {}", ply.display()), None)
+            }
+            SceneSource::Reuse => {
+                let path = scene_dir.join("scene.ply");
+                tracing::info!("{}: reusing {} (same training inputs)", p.name, path.display());
+                (load_scene_file(&path)?, format!("reused: {}", path.display()), None)
+            }
+            SceneSource::Train => {
+                progress.set_message(format!("{}: loading the training views", p.name));
+                let train_set =
+                    load_split(&p.root, "train", Background::Black).exit(Exit::BadInput)?;
+                let start = Instant::now();
+                let base = done;
+                let name = p.name.clone();
+                let output = trainer::train(&train_set, &options, &mut |t| {
+                    progress.set_message(format!(
+                        "{name}: training, loss {:.4}, {} Gaussians",
+                        t.loss, t.gaussians
+                    ));
+                    progress.set(base + t.iteration as u64);
+                })
+                .map_err(|e| {
+                    let exit = match e {
+                        trainer::TrainError::Diverged { .. } => Exit::Unstable,
+                        _ => Exit::BadInput,
+                    };
+                    Failure::new(exit, e)
+                })?;
+                done = base + args.iterations as u64;
+                let seconds = start.elapsed().as_secs_f64();
+                let scene = output.params.to_scene();
+                let path = scene_dir.join("scene.ply");
+                std::fs::create_dir_all(&scene_dir).map_err(|e| {
+                    Failure::transient(anyhow::anyhow!(
+                        "cannot create `{}`: {e}",
+                        scene_dir.display()
+                    ))
+                })?;
+                load::save_ply(&path, &scene).exit(Exit::Transient)?;
+                // The record goes last: a scene without its record is trained again.
+                let record = serde_json::to_string_pretty(&p.inputs).unwrap_or_default();
+                write_file(&scene_dir.join("inputs.json"), record.as_bytes())?;
+                tracing::info!(
+                    "{}: trained {} Gaussians in {seconds:.1} s, wrote {}",
+                    p.name,
+                    scene.len(),
+                    path.display()
+                );
+                (scene, format!("trained: {}", path.display()), Some(seconds))
+            }
+        };
+
+        let mut object = report::ObjectResult {
+            name: p.name.clone(),
+            ops: Vec::new(),
+            gaussians: scene.len(),
+            scene: source.clone(),
+        };
+        let splits: Vec<(String, Option<usize>)> =
+            std::iter::once((report::REST.to_string(), p.rest_views))
+                .chain(p.ops.iter().cloned().zip(p.op_views.iter().map(|&n| Some(n))))
+                .collect();
+        for (op, views) in splits {
+            let Some(views) = views else { continue };
+            let is_rest = op == report::REST;
+            let mut dataset = load_split(&p.root, &format!("test_{op}"), Background::Black)
+                .exit(Exit::BadInput)?;
+            dataset.views.truncate(views);
+            let lattice = if is_rest {
+                None
+            } else {
+                Some(lattice::load(&p.root.join(format!("lattice_{op}.json")))?)
+            };
+            let op_rows: &[Row] = if is_rest { &[Row::Ours] } else { &rows };
+            let score_options = ScoreOptions {
+                rows: op_rows,
+                incremental_steps: args.incremental_steps,
+                strip_view: args.strip_view.min(dataset.views.len().saturating_sub(1)),
+            };
+            let base = done;
+            let name = p.name.clone();
+            let outcomes = score_operator(
+                &mut renderer,
+                &scene,
+                lattice.as_ref(),
+                &dataset,
+                &score_options,
+                &mut |s| {
+                    progress.set_message(format!("{name} {op}: {}", s.row.key()));
+                    progress.set(base + s.done as u64);
+                },
+            )?;
+            done = base + (outcomes.len() * dataset.views.len()) as u64;
+            let op_result = report::OpResult {
+                op: op.clone(),
+                rows: outcomes
+                    .iter()
+                    .map(|o| report::RowResult {
+                        row: o.row.key().to_string(),
+                        psnr: o.evaluation.mean_psnr,
+                        ssim: o.evaluation.mean_ssim,
+                        views: o.evaluation.images.clone(),
+                    })
+                    .collect(),
+            };
+            if let Some(view) = dataset.views.get(score_options.strip_view) {
+                let ours =
+                    outcomes.iter().find(|o| o.row == Row::Ours).map(|o| o.strip_render.as_slice());
+                let error = ours.map(|r| strip::error_map(r, &view.rgb));
+                let mut panels: Vec<&[f32]> = vec![&view.rgb];
+                panels.extend(outcomes.iter().map(|o| o.strip_render.as_slice()));
+                if let Some(e) = &error {
+                    panels.push(e);
+                }
+                let image = strip::strip(&panels, view.camera.width, view.camera.height);
+                write_file(
+                    &args.out.join("strips").join(format!("{}_{op}.png", p.name)),
+                    &image.encode_png(false),
+                )?;
+            }
+            object.ops.push(op_result);
+        }
+        let rest = object.cell(report::REST, Row::Ours.key()).cloned();
+        for op in object.deformations() {
+            let svg = report::per_view_plot(&p.name, op, rest.as_ref());
+            write_file(
+                &args.out.join("plots").join(format!("{}_{}.svg", p.name, op.op)),
+                svg.as_bytes(),
+            )?;
+        }
+        scenes_meta.push(serde_json::json!({
+            "object": p.name,
+            "dataset": p.root.display().to_string(),
+            "scene": source,
+            "gaussians": scene.len(),
+            "training_seconds": train_seconds,
+            "inputs_hash": p.hash,
+        }));
+        results.objects.push(object);
+    }
+    progress.set(total);
+    drop(progress);
+
+    let seconds = started.elapsed().as_secs_f64();
+    let run = serde_json::json!({
+        "version": version,
+        "iterations": args.iterations,
+        "aniso_weight": args.aniso_weight,
+        "aniso_ratio": args.aniso_ratio,
+        "seed": args.seed,
+        "init_count": args.init_count,
+        "max_gaussians": args.max_gaussians,
+        "views": args.views,
+        "incremental_steps": args.incremental_steps,
+        "background": "black",
+        "strip_view": args.strip_view,
+        "strip_panels": std::iter::once("ground truth".to_string())
+            .chain(rows.iter().map(|r| r.key().to_string()))
+            .chain(std::iter::once(format!("error of ours (x{})", strip::ERROR_GAIN)))
+            .collect::<Vec<_>>(),
+        "scenes": scenes_meta,
+        "seconds": (seconds * 10.0).round() / 10.0,
+    });
+    let notes = format!(
+        "physsplat {version}; training: {} iterations, anisotropy weight {} (r = {}), seed {}, \
+         {} initial points, at most {} Gaussians; {} lattice steps for the incremental row; {} \
+         test views per split; {:.0} s in all.",
+        args.iterations,
+        args.aniso_weight,
+        args.aniso_ratio,
+        args.seed,
+        args.init_count,
+        args.max_gaussians,
+        args.incremental_steps,
+        args.views.map_or("all".to_string(), |v| format!("at most {v}")),
+        seconds
+    );
+    let out = &args.out;
+    write_file(&out.join("results.json"), report::results_json(&results, run).as_bytes())?;
+    write_file(&out.join("results.csv"), report::results_csv(&results).as_bytes())?;
+    write_file(&out.join("per_view.csv"), report::per_view_csv(&results).as_bytes())?;
+    let table = report::table_md(&results, &notes);
+    write_file(&out.join("table.md"), table.as_bytes())?;
+    for o in &results.objects {
+        for op in &o.ops {
+            let cells: Vec<String> =
+                op.rows.iter().map(|r| format!("{} {:.2}", r.row, r.psnr)).collect();
+            println!("{} {}: {}", o.name, op.op, cells.join("  "));
+        }
+    }
+    println!("wrote {} in {seconds:.1} s", out.join("table.md").display());
+
+    if let Some(baseline) = baseline {
+        let c = report::compare(&baseline, &report::cells(&results), args.tolerance);
+        let name = |(o, op, row): &report::CellKey| format!("{o}/{op}/{row}");
+        for key in &c.new {
+            println!("new cell (not in the baseline): {}", name(key));
+        }
+        for key in &c.missing {
+            println!("missing cell (in the baseline only): {}", name(key));
+        }
+        for (key, then, now) in &c.regressions {
+            println!("REGRESSION {}: {then:.2} → {now:.2} dB", name(key));
+        }
+        if !c.regressions.is_empty() {
+            let list: Vec<String> = c.regressions.iter().map(|(k, _, _)| name(k)).collect();
+            return Err(Failure::new(
+                Exit::Regression,
+                anyhow::anyhow!(
+                    "{} of {} cells dropped by more than {} dB against the baseline: {}",
+                    c.regressions.len(),
+                    c.compared,
+                    args.tolerance,
+                    list.join(", ")
+                ),
+            ));
+        }
+        println!("no regression against the baseline ({} cells compared)", c.compared);
+    }
+    Ok(())
 }

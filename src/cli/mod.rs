@@ -75,6 +75,7 @@ pub fn main() -> ExitCode {
         Command::Train(a) => train::train(a, &cli.global),
         Command::Bench(args::BenchCommand::Render(a)) => bench::bench_render(a),
         Command::Bench(args::BenchCommand::Sim(a)) => bench::bench_sim(a),
+        Command::Bench(args::BenchCommand::Lattice(a)) => bench::bench_lattice(a, &cli.global),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,224 @@
+//! A benchmark dataset's operators and the hash of what training reads from it.
+//!
+//! These functions read the dataset folder (its file names, the training split's files); the rest
+//! of the module is pure.
+
+use std::path::{Path, PathBuf};
+
+use sha2::{Digest, Sha256};
+
+use super::lattice::op_of_file_name;
+use super::report::REST;
+use crate::exit::{Exit, ExitClass};
+use crate::train::dataset::{self, DatasetError, parse_frame_paths, transforms_path};
+
+/// What is wrong with a benchmark dataset.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum InputsError {
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+    #[error(
+        "`{}` has no lattice deformation to score: it needs lattice_<op>.json with \
+         transforms_test_<op>.json for at least one op (e.g. bend){}",
+        root.display(),
+        if found.is_empty() { String::new() } else { format!("; it has {}", found.join(", ")) }
+    )]
+    NoOperators { root: PathBuf, found: Vec<String> },
+    #[error(
+        "`{}` has no operator `{op}`; it has {}",
+        root.display(),
+        available.join(", ")
+    )]
+    UnknownOperator { root: PathBuf, op: String, available: Vec<String> },
+    #[error("cannot read `{}`: {message}", path.display())]
+    Unreadable { path: PathBuf, message: String },
+}
+
+impl ExitClass for InputsError {
+    fn exit(&self) -> Exit {
+        match self {
+            // A file that exists but cannot be read now may be readable on a retry.
+            InputsError::Unreadable { .. } => Exit::Transient,
+            _ => Exit::BadInput,
+        }
+    }
+}
+
+/// The deformation operators of a dataset: every `<op>` with both `lattice_<op>.json` and
+/// `transforms_test_<op>.json`, except `rest`; `bend` and `twist` first, the others by name.
+/// Also the names of lattice files left out for want of a test split, so the caller can say so.
+pub fn operators(root: &Path) -> Result<(Vec<String>, Vec<String>), InputsError> {
+    let entries = std::fs::read_dir(root).map_err(|e| {
+        if root.exists() {
+            InputsError::Unreadable { path: root.into(), message: e.to_string() }
+        } else {
+            DatasetError::FolderMissing { root: root.into() }.into()
+        }
+    })?;
+    let mut names: Vec<String> =
+        entries.filter_map(|e| e.ok()?.file_name().into_string().ok()).collect();
+    names.sort();
+    let mut ops = Vec::new();
+    let mut unpaired = Vec::new();
+    for name in &names {
+        let Some(op) = op_of_file_name(name) else { continue };
+        if op == REST {
+            continue;
+        }
+        if transforms_path(root, &format!("test_{op}")).is_file() {
+            ops.push(op.to_string());
+        } else {
+            unpaired.push(name.clone());
+        }
+    }
+    ops.sort_by_key(|op| (op != "bend", op != "twist", op.clone()));
+    if ops.is_empty() {
+        return Err(InputsError::NoOperators { root: root.into(), found: unpaired });
+    }
+    Ok((ops, unpaired))
+}
+
+/// `wanted` (when given) checked against the dataset's operators, in the dataset's order.
+pub fn select_operators(
+    root: &Path,
+    available: &[String],
+    wanted: Option<&[String]>,
+) -> Result<Vec<String>, InputsError> {
+    let Some(wanted) = wanted else { return Ok(available.to_vec()) };
+    for op in wanted {
+        if !available.contains(op) {
+            return Err(InputsError::UnknownOperator {
+                root: root.into(),
+                op: op.clone(),
+                available: available.to_vec(),
+            });
+        }
+    }
+    Ok(available.iter().filter(|op| wanted.contains(op)).cloned().collect())
+}
+
+/// Frames in a split's transforms file (the views a split will score), read without the images.
+pub fn frame_count(root: &Path, split: &str) -> Result<usize, InputsError> {
+    let path = transforms_path(root, split);
+    let text = std::fs::read_to_string(&path).map_err(|e| {
+        if path.exists() {
+            InputsError::Unreadable { path: path.clone(), message: e.to_string() }
+        } else {
+            DatasetError::NoTransforms { path: path.clone(), available: Vec::new() }.into()
+        }
+    })?;
+    Ok(parse_frame_paths(&path, &text)?.len())
+}
+
+/// SHA-256 of what training reads from the dataset: `transforms_train.json` and every image it
+/// names, each as its name relative to the root, its length and its bytes, in the file's order.
+pub fn training_digest(root: &Path) -> Result<String, InputsError> {
+    let path = transforms_path(root, "train");
+    let text = std::fs::read(&path).map_err(|e| {
+        if path.exists() {
+            InputsError::Unreadable { path: path.clone(), message: e.to_string() }
+        } else {
+            DatasetError::NoTransforms { path: path.clone(), available: Vec::new() }.into()
+        }
+    })?;
+    let mut hash = Sha256::new();
+    let mut add = |name: &str, bytes: &[u8]| {
+        hash.update((name.len() as u64).to_le_bytes());
+        hash.update(name.as_bytes());
+        hash.update((bytes.len() as u64).to_le_bytes());
+        hash.update(bytes);
+    };
+    add("transforms_train.json", &text);
+    let json = String::from_utf8_lossy(&text);
+    for (index, file_path) in parse_frame_paths(&path, &json)?.iter().enumerate() {
+        let image = dataset::frame_image_path(root, file_path);
+        let bytes = std::fs::read(&image).map_err(|_| DatasetError::MissingImage {
+            transforms: path.clone(),
+            index,
+            file_path: file_path.clone(),
+            image: image.clone(),
+        })?;
+        add(file_path, &bytes);
+    }
+    Ok(hex(&hash.finalize()))
+}
+
+/// The hash of everything a trained scene depends on: the training files' digest, the training
+/// options as text (every field), and the trainer's version.
+pub fn scene_hash(training_digest: &str, options: &str, version: &str) -> String {
+    let mut hash = Sha256::new();
+    for part in [training_digest, options, version] {
+        hash.update((part.len() as u64).to_le_bytes());
+        hash.update(part.as_bytes());
+    }
+    hex(&hash.finalize())
+}
+
+pub fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn operators_pair_lattices_with_test_splits() {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path();
+        for name in [
+            "lattice_rest.json",
+            "lattice_twist.json",
+            "lattice_bend.json",
+            "lattice_squash.json",
+            "lattice_alone.json",
+            "transforms_test_rest.json",
+            "transforms_test_twist.json",
+            "transforms_test_bend.json",
+            "transforms_test_squash.json",
+        ] {
+            std::fs::write(root.join(name), "{}").unwrap();
+        }
+        let (ops, unpaired) = operators(root).unwrap();
+        assert_eq!(ops, ["bend", "twist", "squash"]);
+        assert_eq!(unpaired, ["lattice_alone.json"]);
+        let picked = select_operators(root, &ops, Some(&["twist".into()])).unwrap();
+        assert_eq!(picked, ["twist"]);
+        let e = select_operators(root, &ops, Some(&["shear".into()])).unwrap_err().to_string();
+        assert!(e.contains("`shear`") && e.contains("bend, twist, squash"), "{e}");
+
+        let empty = tempfile::tempdir().unwrap();
+        std::fs::write(empty.path().join("lattice_bend.json"), "{}").unwrap();
+        let e = operators(empty.path()).unwrap_err().to_string();
+        assert!(e.contains("no lattice deformation") && e.contains("lattice_bend.json"), "{e}");
+    }
+
+    #[test]
+    fn the_training_digest_follows_every_training_file_and_nothing_else() {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path();
+        std::fs::create_dir(root.join("train")).unwrap();
+        let transforms = r#"{"camera_angle_x": 0.7, "frames": [
+            {"file_path": "./train/r_0", "transform_matrix": [[1,0,0,0],[0,1,0,0],[0,0,1,4],[0,0,0,1]]},
+            {"file_path": "./train/r_1", "transform_matrix": [[1,0,0,0],[0,1,0,0],[0,0,1,4],[0,0,0,1]]}]}"#;
+        std::fs::write(root.join("transforms_train.json"), transforms).unwrap();
+        std::fs::write(root.join("train/r_0.png"), b"zero").unwrap();
+        std::fs::write(root.join("train/r_1.png"), b"one").unwrap();
+        let first = training_digest(root).unwrap();
+        assert_eq!(first, training_digest(root).unwrap());
+        // A test split does not change what training reads.
+        std::fs::write(root.join("transforms_test_bend.json"), "{}").unwrap();
+        assert_eq!(first, training_digest(root).unwrap());
+        std::fs::write(root.join("train/r_1.png"), b"One").unwrap();
+        let second = training_digest(root).unwrap();
+        assert_ne!(first, second);
+        std::fs::remove_file(root.join("train/r_0.png")).unwrap();
+        let e = training_digest(root).unwrap_err().to_string();
+        assert!(e.contains("r_0.png"), "{e}");
+
+        let h = scene_hash(&second, "options", "0.1.0+abc");
+        assert_ne!(h, scene_hash(&second, "options", "0.1.0+abd"));
+        assert_ne!(h, scene_hash(&second, "options2", "0.1.0+abc"));
+        assert_eq!(h.len(), 64);
+    }
+}

@@ -1,0 +1,137 @@
+//! Rendering and scoring one operator of a dataset: every row's Gaussians from every test camera,
+//! PSNR and SSIM against the ground truth (`train::metrics`, 3DGS conventions), images composited
+//! on the split's background.
+
+use glam::Vec3;
+
+use super::lattice::Lattice;
+use super::rows::{LatticeAtGaussians, Row};
+use crate::render::renderer::BackendError;
+use crate::render::{Camera, RenderOptions, Renderer, SceneSplats, SplatInput};
+use crate::scene::GaussianScene;
+use crate::train::dataset::{Background, Dataset};
+use crate::train::metrics::{Evaluation, ImageScore, psnr, ssim};
+
+/// Renders `input` from `camera` on `background`: `width · height · 3` values clamped to [0, 1],
+/// as `train::metrics::render_rgb` does for an undeformed scene.
+pub fn render_rgb(
+    renderer: &mut dyn Renderer,
+    input: &SplatInput,
+    camera: &Camera,
+    background: Background,
+) -> Result<Vec<f32>, BackendError> {
+    let options =
+        RenderOptions { background: Vec3::from(background.rgb()), ..RenderOptions::default() };
+    let (image, _) = renderer.render(input, camera, &options)?;
+    Ok(image
+        .rgba
+        .chunks_exact(4)
+        .flat_map(|p| [p[0], p[1], p[2]])
+        .map(|v| v.clamp(0.0, 1.0))
+        .collect())
+}
+
+/// Renders every view of `dataset` and scores it; `visit(view index, render, score)` sees each.
+pub fn score_views(
+    renderer: &mut dyn Renderer,
+    input: &SplatInput,
+    dataset: &Dataset,
+    mut visit: impl FnMut(usize, &[f32], &ImageScore),
+) -> Result<Evaluation, BackendError> {
+    let mut images = Vec::with_capacity(dataset.views.len());
+    for (i, view) in dataset.views.iter().enumerate() {
+        let rendered = render_rgb(renderer, input, &view.camera, dataset.background)?;
+        let (w, h) = (view.camera.width, view.camera.height);
+        let score = ImageScore {
+            name: view.name.clone(),
+            psnr: psnr(&rendered, &view.rgb),
+            ssim: ssim(&rendered, &view.rgb, w, h),
+        };
+        visit(i, &rendered, &score);
+        images.push(score);
+    }
+    let mean = |f: fn(&ImageScore) -> f32| {
+        if images.is_empty() {
+            return f32::NAN;
+        }
+        (images.iter().map(|s| f(s) as f64).sum::<f64>() / images.len() as f64) as f32
+    };
+    let (mean_psnr, mean_ssim) = (mean(|s| s.psnr), mean(|s| s.ssim));
+    Ok(Evaluation {
+        split: dataset.split.clone(),
+        background: dataset.background,
+        images,
+        mean_psnr,
+        mean_ssim,
+    })
+}
+
+/// One row's scores on an operator, and its render of the strip's view.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RowOutcome {
+    pub row: Row,
+    pub evaluation: Evaluation,
+    /// The render of view `strip_view` (empty when the split has no such view).
+    pub strip_render: Vec<f32>,
+}
+
+/// What [`score_operator`] reports after each view.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct OperatorProgress {
+    pub row: Row,
+    /// Views scored so far over all rows of this operator.
+    pub done: usize,
+}
+
+/// Which rows to score and what to keep.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ScoreOptions<'a> {
+    pub rows: &'a [Row],
+    /// Lattice steps of [`Row::OursIncremental`].
+    pub incremental_steps: u32,
+    /// The view whose renders go into the strip.
+    pub strip_view: usize,
+}
+
+/// Scores the rows of `scene` deformed by `lattice` (the undeformed scene when `None`, as for
+/// `rest`) on `dataset`, keeping each row's render of the strip's view.
+///
+/// The scene's covariances are its world covariances; the rows deform them from there.
+pub fn score_operator(
+    renderer: &mut dyn Renderer,
+    scene: &GaussianScene,
+    lattice: Option<&Lattice>,
+    dataset: &Dataset,
+    options: &ScoreOptions,
+    progress: &mut dyn FnMut(OperatorProgress),
+) -> Result<Vec<RowOutcome>, BackendError> {
+    let ScoreOptions { rows, incremental_steps, strip_view } = *options;
+    let splats = SceneSplats::new(scene);
+    let rest = splats.input();
+    let at = lattice.map(|l| LatticeAtGaussians::new(l, &scene.positions));
+    let covariances = scene.covariances();
+    let mut outcomes = Vec::with_capacity(rows.len());
+    let mut done = 0;
+    for &row in rows {
+        let deformed = at.as_ref().map(|at| at.deform(row, &covariances, incremental_steps));
+        let input = match &deformed {
+            Some(d) => SplatInput {
+                positions: &d.positions,
+                covariances: &d.covariances,
+                view_rotations: d.view_rotations.as_deref(),
+                ..rest
+            },
+            None => rest,
+        };
+        let mut strip_render = Vec::new();
+        let evaluation = score_views(renderer, &input, dataset, |i, rendered, _| {
+            if i == strip_view {
+                strip_render = rendered.to_vec();
+            }
+            done += 1;
+            progress(OperatorProgress { row, done });
+        })?;
+        outcomes.push(RowOutcome { row, evaluation, strip_render });
+    }
+    Ok(outcomes)
+}

@@ -1,0 +1,274 @@
+//! The lattice benchmark: the lattice map against Blender's own deformation (the shipped datasets'
+//! meshes and the fixtures of `tests/fixtures/lattice_blender/make.py`), and a CI-sized run of
+//! `physsplat bench lattice` that writes every report file and reuses its trained scene.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use glam::DVec3;
+use physsplat::bench::lattice::{self, Interpolation};
+use physsplat::scene::ply::parse_points;
+
+fn data_dir() -> Option<PathBuf> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/lattice");
+    if dir.is_dir() {
+        Some(dir)
+    } else {
+        eprintln!("skipped: {} is absent (the shared lattice datasets)", dir.display());
+        None
+    }
+}
+
+fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/lattice_blender").join(name)
+}
+
+fn vertices(path: &Path) -> Vec<DVec3> {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let cloud = parse_points(&bytes).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    cloud.positions.iter().map(|p| p.as_dvec3()).collect()
+}
+
+/// Largest distance between Blender's deformed points and ours, and the largest displacement.
+fn compare(lat: &lattice::Lattice, rest: &[DVec3], deformed: &[DVec3]) -> (f64, f64) {
+    assert_eq!(rest.len(), deformed.len());
+    let mut err = 0.0f64;
+    let mut moved = 0.0f64;
+    for (x, y) in rest.iter().zip(deformed) {
+        err = err.max((lat.map_f64(*x) - *y).abs().max_element());
+        moved = moved.max((*y - *x).abs().max_element());
+    }
+    (err, moved)
+}
+
+/// Blender computes in f32: agreement to a few float ulps of the object's size.
+const FLOAT_TOLERANCE: f64 = 2e-6;
+
+#[test]
+fn lattice_map_equals_blenders_meshes_for_both_ops_and_two_objects() {
+    let Some(dir) = data_dir() else { return };
+    for object in ["suzanne", "knot"] {
+        let root = dir.join(object);
+        let rest = vertices(&root.join("mesh_rest.ply"));
+        assert!(rest.len() > 1000, "{object}: {} vertices", rest.len());
+        for op in ["bend", "twist"] {
+            let lat = lattice::load(&root.join(format!("lattice_{op}.json"))).unwrap();
+            assert_eq!(lat.interpolation, [Interpolation::Linear; 3]);
+            let deformed = vertices(&root.join(format!("mesh_{op}.ply")));
+            let (err, moved) = compare(&lat, &rest, &deformed);
+            eprintln!("{object} {op}: max |ours − Blender| {err:.2e}, max displacement {moved:.3}");
+            assert!(moved > 0.1, "{object} {op}: the mesh hardly moves ({moved})");
+            assert!(err < FLOAT_TOLERANCE, "{object} {op}: {err:.3e} from Blender's mesh");
+        }
+        // The rest lattice leaves the mesh where it is.
+        let lat = lattice::load(&root.join("lattice_rest.json")).unwrap();
+        assert!(lat.is_identity(), "{object}: lattice_rest moves nodes");
+        let (err, _) = compare(&lat, &rest, &rest);
+        assert_eq!(err, 0.0);
+    }
+}
+
+#[test]
+fn gradient_equals_central_differences_on_the_shipped_lattices() {
+    let Some(dir) = data_dir() else { return };
+    let root = dir.join("suzanne");
+    let rest = vertices(&root.join("mesh_rest.ply"));
+    for op in ["bend", "twist"] {
+        let lat = lattice::load(&root.join(format!("lattice_{op}.json"))).unwrap();
+        let h = 1e-6;
+        let mut checked = 0;
+        for x in rest.iter().step_by(37) {
+            let f = lat.gradient_f64(*x);
+            let mut worst = 0.0f64;
+            for axis in 0..3 {
+                let mut e = DVec3::ZERO;
+                e[axis] = h;
+                let column = (lat.map_f64(*x + e) - lat.map_f64(*x - e)) / (2.0 * h);
+                worst = worst.max((column - f.col(axis)).abs().max_element());
+            }
+            // F jumps across cell faces; a difference straddling one is not a derivative. Inside a
+            // cell F changes by O(h) over the stencil, across a face by O(1).
+            let straddles = (0..3).any(|axis| {
+                let mut e = DVec3::ZERO;
+                e[axis] = h;
+                let jump = lat.gradient_f64(*x + e) - lat.gradient_f64(*x - e);
+                jump.to_cols_array().iter().any(|v| v.abs() > 1e-4)
+            });
+            if straddles {
+                continue;
+            }
+            assert!(worst < 1e-6, "{op} at {x:?}: F differs from central differences by {worst}");
+            checked += 1;
+        }
+        assert!(checked > 300, "{op}: only {checked} points checked");
+    }
+}
+
+#[test]
+fn b_spline_and_other_interpolations_equal_blenders_modifier() {
+    // Made by tests/fixtures/lattice_blender/make.py with Blender 4.5: a rotated, non-uniformly
+    // scaled 4×3×6 lattice, an object with its own transform, and points outside the lattice.
+    for (name, want) in [
+        ("bspline", [Interpolation::BSpline; 3]),
+        ("mixed", [Interpolation::Cardinal, Interpolation::CatmullRom, Interpolation::BSpline]),
+        ("linear", [Interpolation::Linear; 3]),
+    ] {
+        let lat = lattice::load(&fixture(&format!("lattice_{name}.json"))).unwrap();
+        assert_eq!(lat.interpolation, want, "{name}");
+        let text = std::fs::read_to_string(fixture(&format!("mesh_{name}.json"))).unwrap();
+        let mesh: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let points = |key: &str| -> Vec<DVec3> {
+            mesh[key]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|p| {
+                    let p = p.as_array().unwrap();
+                    DVec3::new(
+                        p[0].as_f64().unwrap(),
+                        p[1].as_f64().unwrap(),
+                        p[2].as_f64().unwrap(),
+                    )
+                })
+                .collect()
+        };
+        let (err, moved) = compare(&lat, &points("rest_world"), &points("deformed_world"));
+        eprintln!("{name}: max |ours − Blender| {err:.2e}, max displacement {moved:.3}");
+        assert!(moved > 0.3, "{name}: {moved}");
+        assert!(err < FLOAT_TOLERANCE, "{name}: {err:.3e} from Blender");
+    }
+}
+
+fn physsplat(dir: &Path, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_physsplat"))
+        .args(args)
+        .current_dir(dir)
+        .env("RUST_LOG", "physsplat=info")
+        .env_remove("PHYSSPLAT_BUILD_ID")
+        .output()
+        .expect("the physsplat binary runs")
+}
+
+#[test]
+fn a_small_run_writes_every_report_file_and_a_rerun_reuses_the_scene() {
+    let Some(dir) = data_dir() else { return };
+    let tmp = tempfile::tempdir().unwrap();
+    let dataset = dir.join("suzanne");
+    let dataset = dataset.to_str().unwrap();
+    let report = tmp.path().join("report");
+    let report_arg = report.to_str().unwrap();
+    let args = [
+        "--progress",
+        "plain",
+        "bench",
+        "lattice",
+        dataset,
+        "--out",
+        report_arg,
+        "--iterations",
+        "10",
+        "--init-count",
+        "2000",
+        "--ops",
+        "bend",
+        "--views",
+        "3",
+    ];
+    let first = physsplat(tmp.path(), &args);
+    let stderr = String::from_utf8_lossy(&first.stderr);
+    assert!(first.status.success(), "{stderr}");
+    assert!(stderr.contains("suzanne: trained"), "{stderr}");
+    for file in [
+        "table.md",
+        "results.json",
+        "results.csv",
+        "per_view.csv",
+        "strips/suzanne_rest.png",
+        "strips/suzanne_bend.png",
+        "plots/suzanne_bend.svg",
+        "scenes/suzanne/scene.ply",
+        "scenes/suzanne/inputs.json",
+    ] {
+        assert!(report.join(file).is_file(), "{file} is missing");
+    }
+    let results: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(report.join("results.json")).unwrap())
+            .unwrap();
+    let suzanne = &results["objects"]["suzanne"];
+    assert_eq!(suzanne.as_object().unwrap().len(), 2, "{suzanne}");
+    assert_eq!(suzanne["rest"].as_object().unwrap().len(), 1);
+    for row in
+        ["fixed_covariance", "rigid_covariance", "fixed_harmonics", "ours", "ours_incremental"]
+    {
+        let psnr = suzanne["bend"][row]["psnr"].as_f64().unwrap();
+        let ssim = suzanne["bend"][row]["ssim"].as_f64().unwrap();
+        assert!(psnr > 5.0 && psnr < 60.0 && ssim > 0.0 && ssim <= 1.0, "{row}: {psnr} {ssim}");
+    }
+    let csv = std::fs::read_to_string(report.join("results.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 1 + 5, "{csv}");
+    let views = std::fs::read_to_string(report.join("per_view.csv")).unwrap();
+    assert_eq!(views.lines().count(), 1 + 6 * 3, "{views}");
+    let strip = image::open(report.join("strips/suzanne_bend.png")).unwrap();
+    // Ground truth, five rows and the error map, 200 pixels wide with 4-pixel gaps.
+    assert_eq!((strip.width(), strip.height()), (7 * 200 + 6 * 4, 200));
+    let table = std::fs::read_to_string(report.join("table.md")).unwrap();
+    assert!(table.contains("suzanne · Bend") && table.contains("(paper)"), "{table}");
+    let scene_before = std::fs::read(report.join("scenes/suzanne/scene.ply")).unwrap();
+
+    // The same inputs again: the scene is reused, and the scores are the same.
+    let second = physsplat(tmp.path(), &args);
+    let stderr = String::from_utf8_lossy(&second.stderr);
+    assert!(second.status.success(), "{stderr}");
+    assert!(stderr.contains("reusing") && !stderr.contains("suzanne: trained"), "{stderr}");
+    assert_eq!(std::fs::read(report.join("scenes/suzanne/scene.ply")).unwrap(), scene_before);
+    let again: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(report.join("results.json")).unwrap())
+            .unwrap();
+    assert_eq!(again["objects"], results["objects"]);
+
+    // A baseline with the same numbers passes; one with a higher number fails with exit 5 and
+    // names the cell.
+    let baseline = tmp.path().join("baseline.json");
+    std::fs::copy(report.join("results.json"), &baseline).unwrap();
+    let mut with_baseline: Vec<&str> = args.to_vec();
+    with_baseline.extend(["--baseline", baseline.to_str().unwrap()]);
+    let ok = physsplat(tmp.path(), &with_baseline);
+    assert!(ok.status.success(), "{}", String::from_utf8_lossy(&ok.stderr));
+    let mut planted = results.clone();
+    let ours = planted["objects"]["suzanne"]["bend"]["ours"]["psnr"].as_f64().unwrap();
+    planted["objects"]["suzanne"]["bend"]["ours"]["psnr"] = serde_json::json!(ours + 1.0);
+    std::fs::write(&baseline, planted.to_string()).unwrap();
+    let regressed = physsplat(tmp.path(), &with_baseline);
+    assert_eq!(regressed.status.code(), Some(5), "{}", String::from_utf8_lossy(&regressed.stderr));
+    let stdout = String::from_utf8_lossy(&regressed.stdout);
+    assert!(stdout.contains("REGRESSION suzanne/bend/ours"), "{stdout}");
+
+    // Another training option means other inputs: trained again.
+    let mut other: Vec<&str> = args.to_vec();
+    let iterations = other.iter().position(|a| *a == "--iterations").unwrap() + 1;
+    other[iterations] = "11";
+    let third = physsplat(tmp.path(), &other);
+    let stderr = String::from_utf8_lossy(&third.stderr);
+    assert!(third.status.success(), "{stderr}");
+    assert!(stderr.contains("suzanne: trained"), "{stderr}");
+}
+
+#[test]
+fn mistakes_in_the_command_name_what_is_wrong() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = physsplat(tmp.path(), &["bench", "lattice", "nowhere", "--out", "r"]);
+    assert_eq!(out.status.code(), Some(3), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("nowhere"));
+    let out = physsplat(tmp.path(), &["bench", "lattice", "x", "--out", "r", "--scene", "y"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("DATASET=PLY"));
+    let Some(dir) = data_dir() else { return };
+    let dataset = dir.join("knot");
+    let out = physsplat(
+        tmp.path(),
+        &["bench", "lattice", dataset.to_str().unwrap(), "--out", "r", "--ops", "squash"],
+    );
+    assert_eq!(out.status.code(), Some(3));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("`squash`") && stderr.contains("bend, twist"), "{stderr}");
+}
