@@ -8,9 +8,12 @@
 # DATA_DIR defaults to ../shared/data/lattice; a dataset is a folder there with
 # transforms_train.json and lattice_<op>.json files. NIGHTLY_DIR (default ./nightly) holds
 #   work/                the report folder of the latest run, with work/scenes/ (trained scenes,
-#                        reused while the training inputs and the build are unchanged)
+#                        reused while the training inputs and the build are unchanged) and
+#                        work/cells/ (each operator's scores, reused while its scene, split,
+#                        lattice and build are unchanged)
 #   history/YYYY-MM-DD/  results.json and table.md of each night
-# A night killed halfway keeps the scenes it finished training: the next run reuses them.
+# A night killed halfway keeps every scene it finished training and every operator it finished
+# scoring: run the script again and it continues with the rest.
 #
 # From cron (03:00 every night, from a checkout):
 #   0 3 * * * cd /path/to/physsplat && ci/nightly.sh >> nightly/cron.log 2>&1

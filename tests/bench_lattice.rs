@@ -188,6 +188,8 @@ fn a_small_run_writes_every_report_file_and_a_rerun_reuses_the_scene() {
         "plots/suzanne_bend.svg",
         "scenes/suzanne/scene.ply",
         "scenes/suzanne/inputs.json",
+        "cells/suzanne/rest.json",
+        "cells/suzanne/bend.json",
     ] {
         assert!(report.join(file).is_file(), "{file} is missing");
     }
@@ -220,6 +222,7 @@ fn a_small_run_writes_every_report_file_and_a_rerun_reuses_the_scene() {
     let stderr = String::from_utf8_lossy(&second.stderr);
     assert!(second.status.success(), "{stderr}");
     assert!(stderr.contains("reusing") && !stderr.contains("suzanne: trained"), "{stderr}");
+    assert!(stderr.contains("suzanne bend: reusing the scores"), "{stderr}");
     assert_eq!(std::fs::read(report.join("scenes/suzanne/scene.ply")).unwrap(), scene_before);
     let again: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(report.join("results.json")).unwrap())
@@ -251,6 +254,8 @@ fn a_small_run_writes_every_report_file_and_a_rerun_reuses_the_scene() {
     let stderr = String::from_utf8_lossy(&third.stderr);
     assert!(third.status.success(), "{stderr}");
     assert!(stderr.contains("suzanne: trained"), "{stderr}");
+    // A new scene is scored anew.
+    assert!(!stderr.contains("reusing the scores"), "{stderr}");
 }
 
 #[test]

@@ -113,7 +113,13 @@ pub fn frame_count(root: &Path, split: &str) -> Result<usize, InputsError> {
 /// SHA-256 of what training reads from the dataset: `transforms_train.json` and every image it
 /// names, each as its name relative to the root, its length and its bytes, in the file's order.
 pub fn training_digest(root: &Path) -> Result<String, InputsError> {
-    let path = transforms_path(root, "train");
+    split_digest(root, "train")
+}
+
+/// SHA-256 of a split: `transforms_<split>.json` and every image it names (see
+/// [`training_digest`]).
+pub fn split_digest(root: &Path, split: &str) -> Result<String, InputsError> {
+    let path = transforms_path(root, split);
     let text = std::fs::read(&path).map_err(|e| {
         if path.exists() {
             InputsError::Unreadable { path: path.clone(), message: e.to_string() }
@@ -128,7 +134,8 @@ pub fn training_digest(root: &Path) -> Result<String, InputsError> {
         hash.update((bytes.len() as u64).to_le_bytes());
         hash.update(bytes);
     };
-    add("transforms_train.json", &text);
+    let file_name = format!("transforms_{split}.json");
+    add(&file_name, &text);
     let json = String::from_utf8_lossy(&text);
     for (index, file_path) in parse_frame_paths(&path, &json)?.iter().enumerate() {
         let image = dataset::frame_image_path(root, file_path);
@@ -143,11 +150,23 @@ pub fn training_digest(root: &Path) -> Result<String, InputsError> {
     Ok(hex(&hash.finalize()))
 }
 
+/// SHA-256 of a file's bytes.
+pub fn file_digest(path: &Path) -> Result<String, InputsError> {
+    let bytes = std::fs::read(path)
+        .map_err(|e| InputsError::Unreadable { path: path.into(), message: e.to_string() })?;
+    Ok(hex(&Sha256::digest(&bytes)))
+}
+
 /// The hash of everything a trained scene depends on: the training files' digest, the training
 /// options as text (every field), and the trainer's version.
 pub fn scene_hash(training_digest: &str, options: &str, version: &str) -> String {
+    hash_parts(&[training_digest, options, version])
+}
+
+/// SHA-256 of a sequence of strings, each length-prefixed so no two sequences collide.
+pub fn hash_parts(parts: &[&str]) -> String {
     let mut hash = Sha256::new();
-    for part in [training_digest, options, version] {
+    for part in parts {
         hash.update((part.len() as u64).to_le_bytes());
         hash.update(part.as_bytes());
     }

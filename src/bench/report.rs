@@ -360,6 +360,66 @@ pub fn per_view_plot(object: &str, op: &OpResult, rest: Option<&RowResult>) -> S
     svg
 }
 
+/// One operator's scores as a cell file: the rows with their per-view scores, under `key` (the
+/// hash of everything they depend on), so a run killed later keeps them.
+pub fn op_result_json(op: &OpResult, key: &str) -> String {
+    let rows: Vec<Value> = op
+        .rows
+        .iter()
+        .map(|r| {
+            let views: Vec<Value> = r
+                .views
+                .iter()
+                .map(|v| json!({"name": v.name, "psnr": number(v.psnr), "ssim": number(v.ssim)}))
+                .collect();
+            json!({"row": r.row, "psnr": number(r.psnr), "ssim": number(r.ssim), "views": views})
+        })
+        .collect();
+    json!({"key": key, "op": op.op, "rows": rows}).to_string()
+}
+
+/// The operator of a cell file written by [`op_result_json`] under the same `key`; `None` when
+/// the key differs or the file is not one.
+pub fn parse_op_result(text: &str, key: &str) -> Option<OpResult> {
+    let v: Value = serde_json::from_str(text).ok()?;
+    if v.get("key")?.as_str()? != key {
+        return None;
+    }
+    // Written as null: an infinite PSNR.
+    let value = |v: &Value, k: &str| -> Option<f32> {
+        match v.get(k)? {
+            Value::Null => Some(f32::INFINITY),
+            n => n.as_f64().map(|x| x as f32),
+        }
+    };
+    let rows = v
+        .get("rows")?
+        .as_array()?
+        .iter()
+        .map(|r| {
+            let views = r
+                .get("views")?
+                .as_array()?
+                .iter()
+                .map(|s| {
+                    Some(ImageScore {
+                        name: s.get("name")?.as_str()?.to_string(),
+                        psnr: value(s, "psnr")?,
+                        ssim: value(s, "ssim")?,
+                    })
+                })
+                .collect::<Option<Vec<_>>>()?;
+            Some(RowResult {
+                row: r.get("row")?.as_str()?.to_string(),
+                psnr: value(r, "psnr")?,
+                ssim: value(r, "ssim")?,
+                views,
+            })
+        })
+        .collect::<Option<Vec<_>>>()?;
+    Some(OpResult { op: v.get("op")?.as_str()?.to_string(), rows })
+}
+
 /// A cell of `results.json`: (object, op, row).
 pub type CellKey = (String, String, String);
 
@@ -524,6 +584,20 @@ mod tests {
         let rest = t.lines().find(|l| l.starts_with("| Undeformed")).unwrap();
         assert!(rest.contains("40.00"), "{rest}");
         assert!(t.contains("quoted from the paper") && t.contains("made by a test"));
+    }
+
+    #[test]
+    fn a_cell_file_reads_back_under_its_key_only() {
+        let mut op = results().objects[0].ops[1].clone();
+        op.rows[0].views[0].psnr = f32::INFINITY;
+        let text = op_result_json(&op, "k1");
+        let back = parse_op_result(&text, "k1").unwrap();
+        assert_eq!(back.op, "bend");
+        assert_eq!(back.rows.len(), op.rows.len());
+        assert_eq!(back.rows[0].views[0].psnr, f32::INFINITY);
+        assert!((back.rows[3].psnr - op.rows[3].psnr).abs() < 1e-4);
+        assert_eq!(parse_op_result(&text, "k2"), None);
+        assert_eq!(parse_op_result("{", "k1"), None);
     }
 
     #[test]

@@ -117,7 +117,8 @@ pub enum BenchCommand {
     /// each `lattice_<op>.json` the way each method of the table does and score every
     /// `test_<op>` view. Writes REPORT_DIR/table.md, results.json, results.csv, per_view.csv,
     /// strips/<object>_<op>.png (ground truth | each row | error of Ours) and
-    /// plots/<object>_<op>.svg (PSNR per view); trained scenes stay in REPORT_DIR/scenes/.
+    /// plots/<object>_<op>.svg (PSNR per view); trained scenes stay in REPORT_DIR/scenes/ and each
+    /// operator's scores in REPORT_DIR/cells/, so a rerun (or a run killed halfway) keeps them.
     /// Exit code 5 when --baseline is given and a cell dropped by more than --tolerance.
     Lattice(BenchLatticeArgs),
 }
@@ -165,7 +166,8 @@ pub struct BenchLatticeArgs {
     /// The test view (index in the split) shown in the strips.
     #[arg(long, default_value_t = 0, value_name = "INDEX")]
     pub strip_view: usize,
-    /// Train again even when a scene trained from the same inputs is in REPORT_DIR/scenes/.
+    /// Train and score again even when REPORT_DIR/scenes/ holds a scene trained from the same
+    /// inputs and REPORT_DIR/cells/ the scores of the same scene, split, lattice and build.
     #[arg(long)]
     pub retrain: bool,
     /// A previous run's results.json: report every cell whose PSNR dropped by more than

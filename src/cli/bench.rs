@@ -494,6 +494,10 @@ pub fn bench_lattice(args: &BenchLatticeArgs, global: &GlobalArgs) -> Result<(),
             }
         };
 
+        let scene_id = match &p.source {
+            SceneSource::Given(ply) => inputs::file_digest(ply)?,
+            _ => p.hash.clone(),
+        };
         let mut object = report::ObjectResult {
             name: p.name.clone(),
             ops: Vec::new(),
@@ -507,6 +511,36 @@ pub fn bench_lattice(args: &BenchLatticeArgs, global: &GlobalArgs) -> Result<(),
         for (op, views) in splits {
             let Some(views) = views else { continue };
             let is_rest = op == report::REST;
+            let op_rows: &[Row] = if is_rest { &[Row::Ours] } else { &rows };
+            // The scores of an earlier run from the same scene, split, lattice and build are
+            // kept, so a run killed halfway continues where it stopped.
+            let lattice_digest = if is_rest {
+                String::new()
+            } else {
+                inputs::file_digest(&p.root.join(format!("lattice_{op}.json")))?
+            };
+            let row_keys: Vec<&str> = op_rows.iter().map(|r| r.key()).collect();
+            let key = inputs::hash_parts(&[
+                &scene_id,
+                &inputs::split_digest(&p.root, &format!("test_{op}"))?,
+                &lattice_digest,
+                &views.to_string(),
+                &args.incremental_steps.to_string(),
+                &row_keys.join(","),
+                &version,
+            ]);
+            let cell_path = args.out.join("cells").join(&p.name).join(format!("{op}.json"));
+            let cached = (!args.retrain)
+                .then(|| std::fs::read_to_string(&cell_path).ok())
+                .flatten()
+                .and_then(|text| report::parse_op_result(&text, &key));
+            if let Some(op_result) = cached {
+                tracing::info!("{} {op}: reusing the scores of an earlier run", p.name);
+                done += (op_rows.len() * views) as u64;
+                progress.set(done);
+                object.ops.push(op_result);
+                continue;
+            }
             let mut dataset = load_split(&p.root, &format!("test_{op}"), Background::Black)
                 .exit(Exit::BadInput)?;
             dataset.views.truncate(views);
@@ -515,7 +549,6 @@ pub fn bench_lattice(args: &BenchLatticeArgs, global: &GlobalArgs) -> Result<(),
             } else {
                 Some(lattice::load(&p.root.join(format!("lattice_{op}.json")))?)
             };
-            let op_rows: &[Row] = if is_rest { &[Row::Ours] } else { &rows };
             let score_options = ScoreOptions {
                 rows: op_rows,
                 incremental_steps: args.incremental_steps,
@@ -562,6 +595,7 @@ pub fn bench_lattice(args: &BenchLatticeArgs, global: &GlobalArgs) -> Result<(),
                     &image.encode_png(false),
                 )?;
             }
+            write_file(&cell_path, report::op_result_json(&op_result, &key).as_bytes())?;
             object.ops.push(op_result);
         }
         let rest = object.cell(report::REST, Row::Ours.key()).cloned();
