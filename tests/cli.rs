@@ -72,16 +72,19 @@ fn quickstart_runs_end_to_end_into_an_mp4() {
     assert_eq!(stdout(&out).trim(), Path::new("out/quickstart/video.mp4").display().to_string());
     assert!(video.exists());
     let (codec, w, h, frames, pix, fps) = probe(&video);
-    assert_eq!((codec.as_str(), w, h, frames), ("h264", 640, 480, 60));
+    assert_eq!((codec.as_str(), w, h, frames), ("h264", 640, 480, 45));
     assert_eq!((pix.as_str(), fps.as_str()), ("yuv420p", "30/1"));
     let job = tmp.path().join("out/quickstart");
     assert!(job.join("job.resolved.toml").exists());
     assert!(job.join("logs/run.jsonl").exists());
     let manifest: serde_json::Value =
         serde_json::from_slice(&std::fs::read(job.join("manifest.json")).unwrap()).unwrap();
+    // The quickstart is a simulation: all three stages ran.
+    assert_eq!(manifest["stages"]["simulate"]["status"], "done");
     assert_eq!(manifest["stages"]["encode"]["status"], "done");
     assert_eq!(manifest["stages"]["render"]["status"], "done");
-    assert_eq!(manifest["frames"], 60);
+    assert_eq!(manifest["frames"], 45);
+    assert!(job.join("sim/gaussians.mcap").exists());
     // Frames are not kept by default, and nothing half-written is left.
     assert!(!job.join("frames").exists());
     let leftovers: Vec<_> = std::fs::read_dir(&job)
@@ -120,6 +123,13 @@ fn odd_sizes_are_padded_frames_kept_and_reused() {
     assert!(job.join("video.mp4").exists());
     let after = std::fs::metadata(job.join("frames/00003.png")).unwrap().modified().unwrap();
     assert_eq!(before, after);
+    // A video cut short is not "already done": it is encoded again, whole.
+    let video = std::fs::read(job.join("video.mp4")).unwrap();
+    std::fs::write(job.join("video.mp4"), &video[..video.len() / 2]).unwrap();
+    let again = physsplat(tmp.path(), &["run", spec.to_str().unwrap()]);
+    assert_eq!(code(&again), 0, "{}", stderr(&again));
+    assert!(!stderr(&again).contains("job already done"), "{}", stderr(&again));
+    assert_eq!(std::fs::read(job.join("video.mp4")).unwrap(), video);
 }
 
 #[test]
@@ -376,5 +386,21 @@ fn a_runaway_simulation_stops_with_exit_4_naming_the_frame() {
     let out = physsplat(tmp.path(), &["run", spec.to_str().unwrap()]);
     assert_eq!(code(&out), 4, "{}", stderr(&out));
     assert!(stderr(&out).contains("at frame 1, substep"), "{}", stderr(&out));
+    assert!(!tmp.path().join("out/drop/video.mp4").exists());
+}
+
+#[test]
+fn particles_that_keep_leaving_the_grid_stop_the_job_with_exit_4() {
+    // Without walls the ball falls through the floor of the grid; clamping it back frame after
+    // frame is not a simulation to deliver.
+    let tmp = tempfile::tempdir().unwrap();
+    let text = PHYSICS_JOB
+        .replace("grid_resolution = 24\n", "grid_resolution = 24\nwalls = 0\n")
+        .replace("frames = 6\n", "frames = 16\n");
+    let spec = write(tmp.path(), "nowalls.toml", &text);
+    let out = physsplat(tmp.path(), &["run", spec.to_str().unwrap()]);
+    assert_eq!(code(&out), 4, "{}", stderr(&out));
+    assert!(stderr(&out).contains("particles keep leaving the grid"), "{}", stderr(&out));
+    assert!(stderr(&out).contains("simulation.walls"), "{}", stderr(&out));
     assert!(!tmp.path().join("out/drop/video.mp4").exists());
 }

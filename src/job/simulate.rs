@@ -22,8 +22,11 @@ use super::output::{OutputLayout, stamp_folder};
 use super::progress::Progress;
 use super::setup::{self, SimulationSetup};
 use crate::backend::BackendInfo;
-use crate::checkpoint::{self, FrameState, GaussianMap, RunInfo, SegmentWriter, SolverCheckpoint};
-use crate::physics::DeformedGaussians;
+use crate::checkpoint::{
+    self, FrameState, GaussianMap, Owner, RunInfo, SegmentWriter, SolverCheckpoint,
+};
+use crate::physics::simulation::ClampWatch;
+use crate::physics::{DeformedGaussians, FrameError};
 use crate::spec::Backend;
 use crate::spec::resolved::Physics;
 
@@ -62,6 +65,7 @@ pub fn simulate_stage(
     let keep = physics.simulation.keep_checkpoints as usize;
     prepare_sim_dir(inputs, layout, fresh)?;
     let dir = &layout.sim_dir;
+    let owner = Owner::job(&inputs.inputs_hash);
 
     let setup = setup::build(&inputs.spec.scene, physics, &inputs.scene)?;
     log_simulation(&setup);
@@ -70,7 +74,7 @@ pub fn simulate_stage(
     let mut sim = backend::simulation_backend(choice, setup.simulation);
     let info = sim.info();
     let mut next_frame = 0;
-    match checkpoint::latest_valid_checkpoint(dir).map(|r| r.checkpoint.map(|(_, c)| c)) {
+    match checkpoint::latest_valid_checkpoint(dir, owner).map(|r| r.checkpoint.map(|(_, c)| c)) {
         Ok(Some(c)) if c.frame + 1 < frames => {
             tracing::info!(
                 "resuming from the checkpoint of frame {} (substep {})",
@@ -91,7 +95,7 @@ pub fn simulate_stage(
     if next_frame == 0 {
         prepare_sim_dir(inputs, layout, true)?;
     } else {
-        checkpoint::remove_after(dir, next_frame - 1)?;
+        checkpoint::remove_after(dir, next_frame - 1, owner)?;
     }
 
     let run = RunInfo {
@@ -110,6 +114,7 @@ pub fn simulate_stage(
     progress.begin("simulate", frames as u64, next_frame as u64);
     let started = Instant::now();
     let (mut clamped, mut substeps) = (0usize, 0u64);
+    let mut clamp_watch = ClampWatch::default();
     let mut frame = next_frame;
     while frame < frames {
         let mut segment = SegmentWriter::create(dir, frame, &run)?;
@@ -119,6 +124,7 @@ pub fn simulate_stage(
             let mut stats = json!({});
             if frame > 0 {
                 let s = sim.advance_frame(frame)?;
+                clamp_watch.observe(frame, &s).map_err(FrameError::from)?;
                 clamped += s.clamped;
                 substeps += s.substeps as u64;
                 stats = json!({ "substeps": s.substeps, "max_speed": s.max_speed, "clamped": s.clamped });
@@ -143,7 +149,7 @@ pub fn simulate_stage(
         let ckpt = SolverCheckpoint { frame: done, state, incremental };
         checkpoint::write_checkpoint(dir, &ckpt, &run)?;
         drop(ckpt);
-        checkpoint::prune_states(dir, keep)?;
+        checkpoint::prune_states(dir, keep, owner)?;
         if interrupted || (stop.load(Ordering::Relaxed) && frame < frames) {
             progress.end();
             return Ok(SimulateOutcome::Interrupted { frame: done, info });
