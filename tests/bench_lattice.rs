@@ -105,6 +105,28 @@ fn gradient_equals_central_differences_on_the_shipped_lattices() {
 }
 
 #[test]
+fn b_spline_dataset_of_the_tool_equals_blenders_meshes() {
+    // Made by tools/lattice_dataset.py with Blender 4.5 (the issue's §6 tool): `suzanne
+    // --subdivide 0 --interp KEY_BSPLINE --lattice 3,4,5 --bend-deg 60 --twist-deg 120
+    // --no-render`, Blender's default interpolation on a lattice of unequal node counts.
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/lattice_tool_bspline");
+    let rest = vertices(&dir.join("mesh_rest.ply"));
+    assert_eq!(rest.len(), 507, "Blender's monkey");
+    for op in ["bend", "twist"] {
+        let lat = lattice::load(&dir.join(format!("lattice_{op}.json"))).unwrap();
+        assert_eq!(lat.interpolation, [Interpolation::BSpline; 3], "{op}");
+        let deformed = vertices(&dir.join(format!("mesh_{op}.ply")));
+        let (err, moved) = compare(&lat, &rest, &deformed);
+        eprintln!("tool {op}: max |ours − Blender| {err:.2e}, max displacement {moved:.3}");
+        assert!(moved > 0.1, "{op}: the mesh hardly moves ({moved})");
+        assert!(err < FLOAT_TOLERANCE, "{op}: {err:.3e} from Blender's mesh");
+    }
+    let lat = lattice::load(&dir.join("lattice_rest.json")).unwrap();
+    assert!(lat.is_identity());
+    assert_eq!(compare(&lat, &rest, &vertices(&dir.join("mesh_rest.ply"))).0, 0.0);
+}
+
+#[test]
 fn b_spline_and_other_interpolations_equal_blenders_modifier() {
     // Made by tests/fixtures/lattice_blender/make.py with Blender 4.5: a rotated, non-uniformly
     // scaled 4×3×6 lattice, an object with its own transform, and points outside the lattice.
@@ -276,4 +298,96 @@ fn mistakes_in_the_command_name_what_is_wrong() {
     assert_eq!(out.status.code(), Some(3));
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("`squash`") && stderr.contains("bend, twist"), "{stderr}");
+}
+
+/// `ci/nightly.sh` on a folder holding one dataset: a dated history, the previous night as the
+/// baseline (exit 5 naming the cell on a planted drop), what a first night finished reused by the
+/// next, and a second night refused while one holds the lock.
+#[test]
+fn the_nightly_script_keeps_a_history_compares_with_the_previous_night_and_resumes() {
+    let Some(dir) = data_dir() else { return };
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    std::fs::create_dir(&data).unwrap();
+    std::os::unix::fs::symlink(dir.join("suzanne"), data.join("suzanne")).unwrap();
+    // Not a dataset: skipped.
+    std::fs::create_dir(data.join("notes")).unwrap();
+    let nightly = tmp.path().join("nightly");
+    let night = || {
+        Command::new(Path::new(env!("CARGO_MANIFEST_DIR")).join("ci/nightly.sh"))
+            .arg(&data)
+            .args(["--", "--iterations", "10", "--init-count", "2000", "--ops", "bend"])
+            .args(["--views", "2"])
+            .env("PHYSSPLAT", env!("CARGO_BIN_EXE_physsplat"))
+            .env("NIGHTLY_DIR", &nightly)
+            .env("RUST_LOG", "physsplat=info")
+            .env_remove("PHYSSPLAT_BUILD_ID")
+            .output()
+            .expect("ci/nightly.sh runs")
+    };
+    let text = |o: &Output| {
+        format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+    };
+    let today = Command::new("date").arg("+%F").output().unwrap();
+    let today = String::from_utf8_lossy(&today.stdout).trim().to_string();
+
+    let first = night();
+    assert!(first.status.success(), "{}", text(&first));
+    assert!(text(&first).contains("suzanne: trained"), "{}", text(&first));
+    assert!(!text(&first).contains("compared with"), "{}", text(&first));
+    let history = nightly.join("history").join(&today);
+    for file in ["results.json", "table.md"] {
+        assert!(history.join(file).is_file(), "history/{today}/{file} is missing");
+    }
+    assert!(nightly.join("work/scenes/suzanne/scene.ply").is_file());
+    // The build id is the hash of the code that trains and scores (or the executable's, without
+    // git).
+    let results: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(history.join("results.json")).unwrap())
+            .unwrap();
+    let version = results["run"]["version"].as_str().unwrap();
+    let in_git = Command::new("git")
+        .args(["-C", env!("CARGO_MANIFEST_DIR"), "rev-parse", "HEAD"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    let id = if in_git { "+code-" } else { "+exe-sha256:" };
+    assert!(version.contains(id), "{version}");
+
+    // An earlier night with a better Ours: the baseline, and this night is a regression (5) that
+    // still lands in the history. What the first night finished is reused.
+    let mut better = results.clone();
+    let ours = better["objects"]["suzanne"]["bend"]["ours"]["psnr"].as_f64().unwrap();
+    better["objects"]["suzanne"]["bend"]["ours"]["psnr"] = serde_json::json!(ours + 1.0);
+    let earlier = nightly.join("history/2000-01-01");
+    std::fs::create_dir_all(&earlier).unwrap();
+    std::fs::write(earlier.join("results.json"), better.to_string()).unwrap();
+    std::fs::remove_file(history.join("table.md")).unwrap();
+    let second = night();
+    let out = text(&second);
+    assert_eq!(second.status.code(), Some(5), "{out}");
+    assert!(out.contains("REGRESSION suzanne/bend/ours"), "{out}");
+    assert!(out.contains("2000-01-01/results.json"), "{out}");
+    assert!(out.contains("reusing") && !out.contains("suzanne: trained"), "{out}");
+    assert!(out.contains("suzanne bend: reusing the scores"), "{out}");
+    assert!(history.join("table.md").is_file(), "a regression's night is kept");
+
+    // A night still running holds the lock: another exits 1 at once and says why.
+    let lock = nightly.join("lock");
+    // The holder is the process that keeps the lock's descriptor: killing it frees the lock.
+    let mut holder = Command::new("bash")
+        .args(["-c", "exec 9> \"$0\" && flock 9 && exec sleep 60"])
+        .arg(&lock)
+        .spawn()
+        .expect("bash runs");
+    let held = (0..100).any(|_| {
+        std::thread::sleep(std::time::Duration::from_millis(50));
+        !Command::new("flock").arg("-n").arg(&lock).arg("true").status().unwrap().success()
+    });
+    let third = held.then(night);
+    holder.kill().unwrap();
+    holder.wait().unwrap();
+    assert!(held, "flock did not take the lock");
+    let third = third.unwrap();
+    assert_eq!(third.status.code(), Some(1), "{}", text(&third));
+    assert!(text(&third).contains("another night is still running"), "{}", text(&third));
 }

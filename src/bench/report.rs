@@ -426,25 +426,44 @@ pub type CellKey = (String, String, String);
 /// PSNR and SSIM per cell; `None` for an infinite PSNR (`null` in the file) or a missing SSIM.
 pub type Cells = BTreeMap<CellKey, (Option<f64>, Option<f64>)>;
 
+/// What is wrong with a `results.json` text, naming the key.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum ResultsError {
+    #[error("it is not valid JSON: {0}")]
+    Json(String),
+    #[error("it has no `objects` map (is it a results.json of `bench lattice`?)")]
+    NoObjects,
+    #[error("`{key}` is not {expected}")]
+    Shape { key: String, expected: &'static str },
+}
+
 /// The PSNR and SSIM of every cell of a `results.json` text.
-pub fn parse_results(text: &str) -> Result<Cells, String> {
-    let root: Value = serde_json::from_str(text).map_err(|e| format!("not valid JSON: {e}"))?;
-    let objects = root
-        .get("objects")
-        .and_then(Value::as_object)
-        .ok_or("it has no `objects` map (is it a results.json of `bench lattice`?)")?;
+pub fn parse_results(text: &str) -> Result<Cells, ResultsError> {
+    let root: Value = serde_json::from_str(text).map_err(|e| ResultsError::Json(e.to_string()))?;
+    let objects = root.get("objects").and_then(Value::as_object).ok_or(ResultsError::NoObjects)?;
+    let shape = |key: String, expected| ResultsError::Shape { key, expected };
     let mut cells = BTreeMap::new();
     for (object, ops) in objects {
-        let ops = ops.as_object().ok_or(format!("`objects.{object}` is not a map of operators"))?;
+        let key = format!("objects.{object}");
+        let ops = ops.as_object().ok_or_else(|| shape(key, "a map of operators"))?;
         for (op, rows) in ops {
-            let rows =
-                rows.as_object().ok_or(format!("`objects.{object}.{op}` is not a map of rows"))?;
+            let key = format!("objects.{object}.{op}");
+            let rows = rows.as_object().ok_or_else(|| shape(key, "a map of rows"))?;
             for (row, cell) in rows {
-                let get = |k: &str| cell.get(k).and_then(Value::as_f64);
-                if cell.get("psnr").is_none() {
-                    return Err(format!("`objects.{object}.{op}.{row}` has no `psnr`"));
-                }
-                cells.insert((object.clone(), op.clone(), row.clone()), (get("psnr"), get("ssim")));
+                let key = format!("objects.{object}.{op}.{row}");
+                // `null` is an infinite PSNR (a perfect match); anything else but a number is a
+                // mistake, never a cell that can pass every comparison.
+                let psnr = match cell.get("psnr") {
+                    Some(Value::Null) => None,
+                    Some(Value::Number(n)) => n.as_f64(),
+                    _ => return Err(shape(format!("{key}.psnr"), "a number or null")),
+                };
+                let ssim = match cell.get("ssim") {
+                    None | Some(Value::Null) => None,
+                    Some(Value::Number(n)) => n.as_f64(),
+                    Some(_) => return Err(shape(format!("{key}.ssim"), "a number or null")),
+                };
+                cells.insert((object.clone(), op.clone(), row.clone()), (psnr, ssim));
             }
         }
     }
@@ -560,7 +579,19 @@ mod tests {
                 })
                 .collect()
         );
-        assert!(parse_results("{}").unwrap_err().contains("objects"));
+        assert_eq!(parse_results("{}").unwrap_err(), ResultsError::NoObjects);
+        let bad = |cell: &str| {
+            parse_results(&format!(r#"{{"objects": {{"a": {{"bend": {{"ours": {cell}}}}}}}}}"#))
+                .unwrap_err()
+                .to_string()
+        };
+        assert_eq!(bad(r#"{"ssim": 0.9}"#), "`objects.a.bend.ours.psnr` is not a number or null");
+        assert_eq!(bad(r#"{"psnr": "40"}"#), "`objects.a.bend.ours.psnr` is not a number or null");
+        assert_eq!(
+            bad(r#"{"psnr": 40, "ssim": "x"}"#),
+            "`objects.a.bend.ours.ssim` is not a number or null"
+        );
+        assert!(parse_results("[").unwrap_err().to_string().starts_with("it is not valid JSON"));
     }
 
     #[test]

@@ -480,10 +480,22 @@ pub fn bench_lattice(args: &BenchLatticeArgs, global: &GlobalArgs) -> Result<(),
                         scene_dir.display()
                     ))
                 })?;
+                // An older record goes first, so a run killed between the two writes never
+                // pairs this scene with another scene's inputs.
+                let record_path = scene_dir.join("inputs.json");
+                match std::fs::remove_file(&record_path) {
+                    Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                        return Err(Failure::transient(anyhow::anyhow!(
+                            "cannot remove `{}`: {e}",
+                            record_path.display()
+                        )));
+                    }
+                    _ => {}
+                }
                 load::save_ply(&path, &scene).exit(Exit::Transient)?;
                 // The record goes last: a scene without its record is trained again.
                 let record = serde_json::to_string_pretty(&p.inputs).unwrap_or_default();
-                write_file(&scene_dir.join("inputs.json"), record.as_bytes())?;
+                write_file(&record_path, record.as_bytes())?;
                 tracing::info!(
                     "{}: trained {} Gaussians in {seconds:.1} s, wrote {}",
                     p.name,
