@@ -63,7 +63,13 @@ def parse_args(argv):
     p.add_argument(
         "--subdivide", type=int, help="subdivision levels applied to the mesh (suzanne: 2, else 0)"
     )
-    p.add_argument("--up-axis", default="z", choices=["x", "y", "z"], help="the mesh's long axis")
+    p.add_argument(
+        "--up-axis",
+        default="z",
+        choices=["x", "y", "z"],
+        help="the mesh's long axis as Blender imports it (OBJ and glTF are Y-up files: Blender "
+        "turns their y into z and their z into -y)",
+    )
     p.add_argument("--margin", type=float, default=0.04, help="lattice margin around the mesh")
     p.add_argument("--shading", default="emission", choices=["emission", "lit"])
     p.add_argument("--edge", type=float, default=0.025, help="width of the texture's dark borders")
@@ -74,12 +80,13 @@ def parse_args(argv):
     fail = lambda m: p.error(m)  # exits 2 with the usage line
     if a.interp not in INTERPOLATIONS:
         fail(f"--interp {a.interp}: use one of {', '.join(INTERPOLATIONS)}")
+    raw = a.lattice
     try:
-        a.lattice = [int(n) for n in a.lattice.split(",")]
+        a.lattice = [int(n) for n in raw.split(",")]
     except ValueError:
-        fail(f"--lattice {a.lattice}: give three node counts, e.g. 4,4,10")
+        fail(f"--lattice {raw}: give three node counts, e.g. 4,4,10")
     if len(a.lattice) != 3 or min(a.lattice) < 2 or max(a.lattice) > 64:
-        fail(f"--lattice {a.lattice}: three node counts from 2 to 64, e.g. 4,4,10")
+        fail(f"--lattice {raw}: three node counts from 2 to 64, e.g. 4,4,10")
     a.ops = [op for op in a.ops.split(",") if op]
     for op in a.ops:
         if op not in OPS:
