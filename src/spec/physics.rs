@@ -311,7 +311,10 @@ pub struct SimulationSection {
     pub cfl: f32,
     /// Walls this many nodes thick at every face of the domain, 0..=grid_resolution / 4
     /// (default 3; 0: none). They remove outward velocity only; a `walls` boundary replaces
-    /// them with its own thickness and surface.
+    /// them with its own thickness and surface. Grid nodes sit at i·dx for i < grid_resolution
+    /// (dx = domain_size / grid_resolution), as in PhysGaussian's code, so the walls are centred
+    /// at (domain_size − dx) / 2 on each axis, half a cell below the domain's centre where
+    /// `scale`/`margin` place the object: at 64 nodes on 2 m, 1.6 cm.
     pub walls: u32,
     /// Write a full solver checkpoint every this many frames, 1..=100000 (default 10); the
     /// simulate stage resumes from the newest one, and frames in between go to one segment file.
@@ -434,7 +437,9 @@ pub struct BoundarySpec {
     /// `walls`: thickness in grid nodes at every face, 1..=64 (default 3).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub thickness: Option<u32>,
-    /// `walls`, `surface`, `sphere`: `sticky`, `slip`, `separate` or `friction` (default `slip`).
+    /// `walls`, `surface`, `sphere`: `sticky`, `slip`, `separate` or `friction` (default
+    /// `separate` for `walls`, as `simulation.walls` gives them: only motion into a wall is
+    /// removed; `slip` for the others).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub surface: Option<SurfaceKind>,
     /// Coulomb friction coefficient μ ≥ 0, dimensionless; required with `surface = "friction"`

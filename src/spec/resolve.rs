@@ -142,11 +142,14 @@ pub fn resolve(spec: &mut JobSpec) {
     for b in &mut spec.boundary {
         let (required, optional) = b.kind.keys();
         let accepts = |k: &str| required.contains(&k) || optional.contains(&k);
-        if accepts("surface") {
-            b.surface.get_or_insert(SurfaceKind::Slip);
-        }
         if b.kind == BoundaryKind::Walls {
             b.thickness.get_or_insert(DEFAULT_WALL_THICKNESS);
+            // The same walls as `simulation.walls` gives: PhysGaussian's `bounding_box`, which
+            // removes only motion into a wall.
+            b.surface.get_or_insert(SurfaceKind::Separate);
+        }
+        if accepts("surface") {
+            b.surface.get_or_insert(SurfaceKind::Slip);
         }
         if b.kind == BoundaryKind::Impulse {
             b.substeps.get_or_insert(1);
@@ -392,5 +395,25 @@ mod tests {
         let spec = parse("[job]\nname = \"a\"\n[scene]\nbuiltin = \"ball\"\n", "j").unwrap();
         assert!(spec.render.ground.is_none());
         assert!(!serde_json::to_string(&spec).unwrap().contains("\"ground\""));
+    }
+
+    #[test]
+    fn explicit_walls_default_to_the_implicit_walls_surface() {
+        use crate::physics::boundary::Surface;
+        let walls = |text: &str| {
+            let spec =
+                parse(&format!("[job]\nname = \"a\"\n[scene]\nbuiltin = \"ball\"\n{text}"), "j")
+                    .unwrap();
+            super::physics(&spec).unwrap().boundaries.iter().find_map(|b| match b.kind {
+                crate::spec::resolved::BoundaryKind::Walls { surface, .. } => Some(surface),
+                _ => None,
+            })
+        };
+        let explicit = walls("[material]\nmodel = \"elastic\"\n[[boundary]]\nkind = \"walls\"\n");
+        assert_eq!(explicit, Some(Surface::Separate));
+        let chosen = walls(
+            "[material]\nmodel = \"elastic\"\n[[boundary]]\nkind = \"walls\"\nsurface = \"slip\"\n",
+        );
+        assert_eq!(chosen, Some(Surface::Slip));
     }
 }
