@@ -10,6 +10,7 @@ use glam::{Mat3, Vec3};
 
 use crate::checkpoint::GaussianMap;
 use crate::exit::{Exit, ExitClass};
+use crate::math::Covariance;
 use crate::physics::boundary::{self, GridBoundary, ParticleBoundary};
 use crate::physics::clock::{self, CflBound, ClockError};
 use crate::physics::grid::GridSpec;
@@ -268,6 +269,13 @@ pub fn build(
     }
 
     let volumes = particle_volumes(&grid, &positions);
+    // A filled particle is drawn as a ball of its own volume V⁰ (paper Sec. 3.7),
+    // r = (3 V⁰ / 4π)^(1/3): the simulation grid's share, not the fill grid's cell.
+    for (cov, &v) in
+        rest_covariances[gaussian_particles..].iter_mut().zip(&volumes[gaussian_particles..])
+    {
+        *cov = Covariance::isotropic(filled_radius(v));
+    }
     let mut particles = Particles::default();
     let (lo, hi) = grid.safe_bounds(0.0);
     for (i, &x) in positions.iter().enumerate() {
@@ -387,6 +395,11 @@ fn bounds_of(points: &[Vec3]) -> Aabb {
     let first = points.first().copied().unwrap_or(Vec3::ZERO);
     let (min, max) = points.iter().fold((first, first), |(lo, hi), &p| (lo.min(p), hi.max(p)));
     Aabb { min, max }
+}
+
+/// The radius of a ball of volume `v`.
+fn filled_radius(v: f32) -> f32 {
+    (3.0 * v / (4.0 * std::f32::consts::PI)).cbrt()
 }
 
 /// V⁰ = cell volume / particles in the cell (paper Sec. 3.3); filled particles share cells too.
@@ -607,5 +620,53 @@ mod tests {
         assert!(step.with < step.without, "{step:?}");
         assert_eq!(step.gain, 50.0);
         assert_eq!(strong.simulation.clock.substep_dt, step.with);
+    }
+
+    #[test]
+    fn filled_particles_are_balls_of_their_own_volume() {
+        // A hollow shell, so the fill has an interior to fill.
+        let n = 3000;
+        let golden = std::f32::consts::PI * (3.0 - 5f32.sqrt());
+        let positions: Vec<Vec3> = (0..n)
+            .map(|i| {
+                let y = 1.0 - 2.0 * (i as f32 + 0.5) / n as f32;
+                let r = (1.0 - y * y).sqrt();
+                let t = golden * i as f32;
+                0.3 * Vec3::new(r * t.cos(), y, r * t.sin())
+            })
+            .collect();
+        let scene = GaussianScene {
+            positions,
+            normals: None,
+            sh_degree: 0,
+            sh: vec![0.5; 3 * n],
+            opacity_logits: vec![4.0; n],
+            log_scales: vec![Vec3::splat(-3.5); n],
+            rotations: vec![[1.0, 0.0, 0.0, 0.0]; n],
+        };
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("shell.ply"), crate::scene::ply::write(&scene)).unwrap();
+        let text = "[job]\nname = \"a\"\n[scene]\npath = \"shell.ply\"\n[scene.fill]\nenabled = true\n\
+                    grid_resolution = 24\n[material]\nmodel = \"elastic\"\n[simulation]\n\
+                    grid_resolution = 48\n";
+        let spec = crate::spec::parse(text, "job.toml").unwrap();
+        let inputs =
+            super::super::JobInputs::from_spec(&dir.path().join("job.toml"), spec).unwrap();
+        let setup =
+            build(&inputs.spec.scene, inputs.physics.as_ref().unwrap(), &inputs.scene).unwrap();
+        let sim = &setup.simulation;
+        let first = setup.gaussian_particles;
+        let filled = sim.rest_covariances.len() - first;
+        assert!(filled > 100, "{filled} particles filled");
+        // Paper Sec. 3.7: r = (3 V⁰ / 4π)^(1/3), V⁰ the particle's own share of its grid cell.
+        for (cov, &v) in
+            sim.rest_covariances[first..].iter().zip(&sim.state.particles.volume0[first..])
+        {
+            let [xx, xy, xz, yy, yz, zz] = cov.0;
+            assert_eq!((xy, xz, yz), (0.0, 0.0, 0.0));
+            assert!(xx == yy && yy == zz);
+            let ball = 4.0 / 3.0 * std::f32::consts::PI * xx.powf(1.5);
+            assert!((ball - v).abs() <= 1e-4 * v, "ball {ball} vs V⁰ {v}");
+        }
     }
 }
