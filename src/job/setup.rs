@@ -103,11 +103,15 @@ pub fn preparation(s: &SceneSection, domain_size: f32) -> Preparation {
     let mut rotations = up_axis_rotations(s.up_axis);
     rotations.extend(s.rotations.iter().map(|r| (r.axis as usize, r.degrees)));
     let domain = Vec3::splat(domain_size);
+    let center = s.center.map_or(0.5 * domain, Vec3::from);
     let target = match s.scale {
-        Some(scale) => Target::Scale { scale, center: 0.5 * domain },
-        None => {
-            Target::NormaliseTo { domain_min: Vec3::ZERO, domain_max: domain, margin: s.margin }
-        }
+        Some(scale) => Target::Scale { scale, center },
+        None => Target::NormaliseTo {
+            domain_min: Vec3::ZERO,
+            domain_max: domain,
+            margin: s.margin,
+            center,
+        },
     };
     let sim_region = s.sim_region.map(aabb);
     Preparation { opacity_threshold: s.opacity_threshold, rotations, sim_region, target }
@@ -278,9 +282,15 @@ pub fn build(
     }
     let mut particles = Particles::default();
     let (lo, hi) = grid.safe_bounds(0.0);
+    let motion = InitialMotion::of(scene_section, &positions);
     for (i, &x) in positions.iter().enumerate() {
         let mat = &materials[material_ids[i] as usize];
-        particles.push(x.clamp(lo, hi), Vec3::ZERO, volumes[i], material_ids[i], mat);
+        particles.push(x.clamp(lo, hi), motion.velocity(x), volumes[i], material_ids[i], mat);
+    }
+    // A spinning body's velocity field has the gradient [ω]×: APIC carries it in C, so the
+    // first transfer moves the spin, not only each particle's centre velocity.
+    if motion.angular != Vec3::ZERO {
+        particles.c.fill(motion.gradient());
     }
     for (p, &id) in particles.plastic.iter_mut().zip(&material_ids) {
         *p = PlasticState::initial(&materials[id as usize]);
@@ -289,7 +299,9 @@ pub fn build(
     let (grid_boundaries, mut particle_boundaries, impulses) = boundaries(p, &frames)?;
     let wave_speed = materials.iter().map(Material::wave_speed).fold(0.0f32, f32::max);
     let min_mass = particles.mass.iter().copied().fold(f32::INFINITY, f32::min);
-    let prescribed = boundary::max_boundary_speed(&grid_boundaries, &particle_boundaries);
+    // Initial speeds count like prescribed ones: the first substeps move at them.
+    let prescribed = boundary::max_boundary_speed(&grid_boundaries, &particle_boundaries)
+        .max(particles.v.iter().map(|v| v.length()).fold(0.0, f32::max));
     let cfl = CflBound { dx: grid.dx, wave_speed, max_speed: prescribed, cfl: sim.cfl };
     let frame_dt = sim.frame_dt;
     let requested = match sim.substep_dt {
@@ -395,6 +407,39 @@ fn bounds_of(points: &[Vec3]) -> Aabb {
     let first = points.first().copied().unwrap_or(Vec3::ZERO);
     let (min, max) = points.iter().fold((first, first), |(lo, hi), &p| (lo.min(p), hi.max(p)));
     Aabb { min, max }
+}
+
+/// The velocity field the simulated particles start with: `scene.velocity` plus the spin
+/// `scene.angular_velocity` about the selection's bounding-box centre.
+struct InitialMotion {
+    velocity: Vec3,
+    angular: Vec3,
+    center: Vec3,
+}
+
+impl InitialMotion {
+    fn of(s: &SceneSection, positions: &[Vec3]) -> Self {
+        let center = if positions.is_empty() { Vec3::ZERO } else { bounds_of(positions).center() };
+        Self {
+            velocity: s.velocity.map_or(Vec3::ZERO, Vec3::from),
+            angular: s.angular_velocity.map_or(Vec3::ZERO, Vec3::from),
+            center,
+        }
+    }
+
+    fn velocity(&self, x: Vec3) -> Vec3 {
+        self.velocity + self.angular.cross(x - self.center)
+    }
+
+    /// ∂v/∂x of the field: the cross-product matrix of ω.
+    fn gradient(&self) -> Mat3 {
+        let w = self.angular;
+        Mat3::from_cols(
+            Vec3::new(0.0, w.z, -w.y),
+            Vec3::new(-w.z, 0.0, w.x),
+            Vec3::new(w.y, -w.x, 0.0),
+        )
+    }
 }
 
 /// The radius of a ball of volume `v`.
@@ -668,5 +713,64 @@ mod tests {
             let ball = 4.0 / 3.0 * std::f32::consts::PI * xx.powf(1.5);
             assert!((ball - v).abs() <= 1e-4 * v, "ball {ball} vs V⁰ {v}");
         }
+    }
+
+    /// A ball placed at `center` and thrown: `[scene]` keys after `builtin`.
+    fn thrown(keys: &str) -> SimulationSetup {
+        set_up(&format!(
+            "[job]\nname = \"a\"\n[scene]\nbuiltin = \"ball\"\ncount = 3000\nmargin = 0.35\n{keys}\
+             [material]\nmodel = \"elastic\"\n[simulation]\ngrid_resolution = 32\ngravity = [0, 0, 0]\n"
+        ))
+    }
+
+    #[test]
+    fn the_selection_is_placed_where_the_spec_says() {
+        let centre_of = |s: &SimulationSetup| bounds_of(&s.simulation.state.particles.x).center();
+        let default = thrown("");
+        assert!((centre_of(&default) - Vec3::ONE).length() < 1e-5, "{}", centre_of(&default));
+        let placed = thrown("center = [0.7, 1.2, 0.8]\n");
+        let want = Vec3::new(0.7, 1.2, 0.8);
+        assert!((centre_of(&placed) - want).length() < 1e-5, "{}", centre_of(&placed));
+        // The size is the margin fit's either way.
+        let size = |s: &SimulationSetup| bounds_of(&s.simulation.state.particles.x).size();
+        assert!((size(&placed) - size(&default)).length() < 1e-5);
+    }
+
+    #[test]
+    fn a_thrown_spinning_ball_starts_with_its_velocity_field_and_keeps_it() {
+        let (v0, w) = (Vec3::new(1.0, 0.0, 0.5), Vec3::new(0.0, 0.0, 4.0));
+        let setup = thrown("velocity = [1.0, 0.0, 0.5]\nangular_velocity = [0.0, 0.0, 4.0]\n");
+        let sim = &setup.simulation;
+        let p = &sim.state.particles;
+        let c = bounds_of(&p.x).center();
+        for (x, v) in p.x.iter().zip(&p.v) {
+            assert!((*v - (v0 + w.cross(*x - c))).length() < 1e-5);
+        }
+        assert!(p.c.iter().all(|m| (*m * Vec3::X - w.cross(Vec3::X)).length() < 1e-6));
+        // The CFL bound knows the fastest particle.
+        let fastest = p.v.iter().map(|v| v.length()).fold(0.0, f32::max);
+        assert!(sim.cfl.max_speed >= fastest && fastest > 1.0, "{:?}", sim.cfl);
+        // Free flight for a while: the centre of mass moves at v0 and the spin stays ω.
+        let mut state = sim.state.clone();
+        let mut work = Workspace::new(&sim.params);
+        let steps = 40;
+        for _ in 0..steps {
+            fast::step(&mut state, &sim.params, &mut work);
+        }
+        assert_eq!(sim.params.dt, sim.clock.substep_dt);
+        let t = steps as f32 * sim.params.dt;
+        let p = &state.particles;
+        let mass: f32 = p.mass.iter().sum();
+        let com = p.x.iter().zip(&p.mass).fold(Vec3::ZERO, |s, (x, &m)| s + *x * m) / mass;
+        // Particles are sorted as they step: the initial state pairs its own masses.
+        let p0 = &sim.state.particles;
+        let com0 = p0.x.iter().zip(&p0.mass).fold(Vec3::ZERO, |s, (x, &m)| s + *x * m) / mass;
+        assert!((com - com0 - v0 * t).length() < 1e-3, "{} vs {}", com - com0, v0 * t);
+        // ω from L = Σ m r × v over I = Σ m |r⊥|² about the spin axis.
+        let (l, i) = p.x.iter().zip(&p.v).zip(&p.mass).fold((0.0, 0.0), |(l, i), ((x, v), &m)| {
+            let r = *x - com;
+            (l + m * r.cross(*v - v0).z, i + m * (r.x * r.x + r.y * r.y))
+        });
+        assert!((l / i - w.z).abs() < 0.05 * w.z, "spin {} rad/s", l / i);
     }
 }

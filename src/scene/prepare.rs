@@ -19,8 +19,9 @@ use super::{Aabb, Covariance, GaussianScene};
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Target {
     /// Fit the selection's bounds (of the centres) into the domain, leaving `margin` × the domain's
-    /// extent free on each side, keeping the aspect ratio and centring it.
-    NormaliseTo { domain_min: Vec3, domain_max: Vec3, margin: f32 },
+    /// extent free on each side, keeping the aspect ratio, and move its centre to `center` (the
+    /// domain's centre unless the job places it elsewhere).
+    NormaliseTo { domain_min: Vec3, domain_max: Vec3, margin: f32, center: Vec3 },
     /// PhysGaussian's `scale`: centre the selection's bounding box, scale it so its largest extent is
     /// `scale`, then move its centre to `center` (the official code uses (1, 1, 1)).
     Scale { scale: f32, center: Vec3 },
@@ -28,7 +29,12 @@ pub enum Target {
 
 impl Default for Target {
     fn default() -> Self {
-        Target::NormaliseTo { domain_min: Vec3::ZERO, domain_max: Vec3::splat(2.0), margin: 0.2 }
+        Target::NormaliseTo {
+            domain_min: Vec3::ZERO,
+            domain_max: Vec3::splat(2.0),
+            margin: 0.2,
+            center: Vec3::ONE,
+        }
     }
 }
 
@@ -213,7 +219,10 @@ fn bounds_of(points: impl Iterator<Item = Vec3>) -> Option<Aabb> {
 
 fn check_target(target: &Target) -> Result<(), PrepareError> {
     match *target {
-        Target::NormaliseTo { domain_min, domain_max, margin } => {
+        Target::NormaliseTo { domain_min, domain_max, margin, center } => {
+            if !center.is_finite() {
+                return Err(PrepareError::Invalid(format!("the centre {center} is not finite")));
+            }
             if !(domain_min.is_finite() && domain_max.is_finite())
                 || domain_max.cmple(domain_min).any()
             {
@@ -296,7 +305,7 @@ pub fn prepare(scene: &GaussianScene, prep: &Preparation) -> Result<Prepared, Pr
             let s = scale / extent;
             (s, center - s * sel.center())
         }
-        Target::NormaliseTo { domain_min, domain_max, margin } => {
+        Target::NormaliseTo { domain_min, domain_max, margin, center } => {
             let dom = domain_max - domain_min;
             let avail = dom * (1.0 - 2.0 * margin);
             // Axes along which the selection is flat do not constrain the scale.
@@ -306,7 +315,6 @@ pub fn prepare(scene: &GaussianScene, prep: &Preparation) -> Result<Prepared, Pr
                     s = s.min(avail[a] / size[a]);
                 }
             }
-            let center = 0.5 * (domain_min + domain_max);
             (s, center - s * sel.center())
         }
     };
@@ -428,6 +436,7 @@ mod tests {
             domain_min: Vec3::ZERO,
             domain_max: Vec3::splat(2.0),
             margin: 0.1,
+            center: Vec3::ONE,
         };
         let p = prepare(&s, &Preparation { target, ..Default::default() }).unwrap();
         // Largest extent is 4 (x); the free box is [0.2, 1.8]: s = 1.6 / 4.

@@ -126,6 +126,20 @@ pub struct SceneSection {
     pub scale: Option<f32>,
     /// Fraction of the domain left free on each side when fitting, 0 ≤ margin < 0.5 (default 0.2).
     pub margin: f32,
+    /// Simulation only: where the selection's bounding-box centre is placed in simulation space,
+    /// m, inside the domain (default: the domain's centre). Works with `scale` and with the
+    /// `margin` fit (which then only sets the size).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub center: Option<[f32; 3]>,
+    /// Simulation only: the velocity every simulated particle starts with, m/s in simulation
+    /// space (default [0, 0, 0]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub velocity: Option<[f32; 3]>,
+    /// Simulation only: the spin the selection starts with about its bounding-box centre, rad/s
+    /// in simulation space, as an axis scaled by the rate (right-handed; default [0, 0, 0]). A
+    /// particle at r from the centre starts with `velocity` + ω × r.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub angular_velocity: Option<[f32; 3]>,
     /// Internal filling of solid objects (paper Sec. 3.7; default off).
     pub fill: FillSection,
 }
@@ -145,6 +159,9 @@ impl Default for SceneSection {
             sim_region: None,
             scale: None,
             margin: 0.2,
+            center: None,
+            velocity: None,
+            angular_velocity: None,
             fill: FillSection::default(),
         }
     }

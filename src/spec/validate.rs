@@ -322,6 +322,21 @@ fn validate_physics(spec: &JobSpec, f: &mut Findings) {
         let msg = format!("= {} is out of range (allowed 0 ≤ margin < 0.5)", s.margin);
         f.push(SpecErrorKind::OutOfRange, "scene.margin", msg, None);
     }
+    if let Some(c) = s.center {
+        let size = spec.simulation.as_ref().map_or(2.0, |sim| sim.domain_size);
+        if !c.iter().all(|x| x.is_finite() && *x > 0.0 && *x < size) {
+            let msg =
+                format!("= {c:?} is out of range (allowed a point inside the domain (0, {size})³)");
+            let hint = Some("the centre is in simulation space, m, like `boundary` points".into());
+            f.push(SpecErrorKind::OutOfRange, "scene.center", msg, hint);
+        }
+    }
+    for (key, v) in [("scene.velocity", s.velocity), ("scene.angular_velocity", s.angular_velocity)]
+    {
+        if let Some(v) = v {
+            f.finite3(key, v);
+        }
+    }
     let fill = &s.fill;
     f.range("scene.fill.grid_resolution", fill.grid_resolution, 4, 1024);
     f.positive("scene.fill.density_threshold", fill.density_threshold as f64);
