@@ -360,3 +360,85 @@ fn render_frame_ranges_of_one_job_run_at_once() {
     assert_eq!(m["stages"]["simulate"]["status"], "done", "{m}");
     assert_eq!(m["stages"]["render"]["status"], "done", "{m}");
 }
+
+#[test]
+fn clean_removes_a_jobs_outputs_only_with_its_own_spec_and_not_while_a_stage_runs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let spec = job_in(tmp.path());
+    let spec_arg = spec.to_str().unwrap();
+    let out = run(tmp.path(), &["run", spec_arg]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    assert!(stderr(&out).contains("this job still writes up to"), "{}", stderr(&out));
+    let job_dir = tmp.path().join("out/resume");
+    let outside = tmp.path().join("outside.txt");
+    std::fs::write(&outside, b"not the job's").unwrap();
+    std::os::unix::fs::symlink(&outside, job_dir.join("frames/link.png")).unwrap();
+
+    // Another spec under the same name: its folder is not this spec's to remove.
+    let other = tmp.path().join("other.toml");
+    std::fs::write(&other, JOB.replace("E = 2e4", "E = 3e4")).unwrap();
+    let out = run(tmp.path(), &["clean", other.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(stderr(&out).contains("another spec"), "{}", stderr(&out));
+    assert!(job_dir.join("sim").is_dir());
+
+    // A running stage holds its lock: clean waits for it (exit 1, retry later).
+    let held = physsplat::lock::FileLock::try_acquire(&job_dir.join(".encode.lock")).unwrap();
+    let out = run(tmp.path(), &["clean", spec_arg]);
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    assert!(stderr(&out).contains("another encode of this job is running"), "{}", stderr(&out));
+    drop(held);
+
+    let sim_bytes: u64 = std::fs::read_dir(job_dir.join("sim"))
+        .unwrap()
+        .map(|e| e.unwrap().metadata().unwrap().len())
+        .sum();
+    let out = run(tmp.path(), &["clean", spec_arg]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("removed ") && stdout.contains("/sim ("), "{stdout}");
+    let freed: u64 = stdout
+        .lines()
+        .last()
+        .and_then(|l| l.split('(').nth(1))
+        .and_then(|l| l.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no byte count in: {stdout}"));
+    assert!(freed > sim_bytes, "freed {freed} of at least {sim_bytes}: {stdout}");
+    assert!(!job_dir.exists());
+    assert_eq!(std::fs::read(&outside).unwrap(), b"not the job's");
+    let out = run(tmp.path(), &["clean", spec_arg]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("nothing to remove"));
+}
+
+#[test]
+fn without_keep_segments_the_simulation_goes_once_the_video_is_encoded() {
+    let tmp = tempfile::tempdir().unwrap();
+    let spec = tmp.path().join("job.toml");
+    let text = JOB
+        .replace("frames = 24", "frames = 6")
+        .replace("video = false\nkeep_frames = true", "keep_segments = false");
+    std::fs::write(&spec, text).unwrap();
+    let spec_arg = spec.to_str().unwrap();
+    let out = run(tmp.path(), &["run", spec_arg]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let job_dir = tmp.path().join("out/resume");
+    assert!(job_dir.join("video.mp4").is_file());
+    let left: Vec<String> = std::fs::read_dir(job_dir.join("sim"))
+        .map(|d| d.map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect())
+        .unwrap_or_default();
+    assert!(left.is_empty(), "sim/ still holds {left:?}");
+    let manifest = std::fs::read_to_string(job_dir.join("manifest.json")).unwrap();
+    let manifest: serde_json::Value = serde_json::from_str(&manifest).unwrap();
+    assert!(manifest["stages"].get("simulate").is_none(), "{manifest}");
+    assert_eq!(manifest["stages"]["encode"]["status"], "done", "{manifest}");
+
+    // The job is done; rendering it again needs the simulation again.
+    let out = run(tmp.path(), &["run", spec_arg]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    assert!(stderr(&out).contains("already done"), "{}", stderr(&out));
+    let out = run(tmp.path(), &["render", spec_arg]);
+    assert_eq!(out.status.code(), Some(3), "{}", stderr(&out));
+    assert!(stderr(&out).contains("run the simulate stage first"), "{}", stderr(&out));
+}

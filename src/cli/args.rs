@@ -63,6 +63,10 @@ pub enum Command {
     Render(RenderArgs),
     /// The encode stage: `frames/` into `video.mp4`.
     Encode(RunArgs),
+    /// Remove a job's outputs: its folder under `<output_dir>/<job name>/` (sim/, frames/,
+    /// logs/, manifest.json, job.resolved.toml and video.mp4 unless --keep-video). Refused for
+    /// a folder another spec made and while a stage of the job runs; prints what it removed.
+    Clean(CleanArgs),
     /// Queue a job for the local scheduler (validated first); prints its ID.
     Submit(crate::cli::farm::SubmitArgs),
     /// Run queued jobs stage by stage, as child processes, until stopped (or the queue is empty
@@ -257,6 +261,18 @@ pub struct RunArgs {
     /// inputs are reused whichever backend made them.
     #[arg(long, value_enum, value_name = "BACKEND")]
     pub backend: Option<BackendArg>,
+}
+
+#[derive(Debug, Args)]
+pub struct CleanArgs {
+    /// The job spec (TOML) whose outputs to remove.
+    pub job: PathBuf,
+    /// Folder that holds `<job name>/`, instead of the spec's `job.output_dir`.
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Keep `video.mp4`; remove everything else.
+    #[arg(long)]
+    pub keep_video: bool,
 }
 
 /// The backends a stage can run on.

@@ -62,6 +62,7 @@ pub fn main() -> ExitCode {
         Command::Simulate(a) => run::simulate_command(a, &cli.global),
         Command::Render(a) => run::render_command(a, &cli.global),
         Command::Encode(a) => run::encode_command(a, &cli.global),
+        Command::Clean(a) => run::clean_command(a),
         Command::Submit(a) => farm::submit(a),
         Command::Worker(a) => farm::worker(a, &cli.global),
         Command::Status(a) => farm::status(a),

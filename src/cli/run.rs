@@ -6,7 +6,7 @@
 
 use std::path::Path;
 
-use super::args::{GlobalArgs, RenderArgs, RunArgs};
+use super::args::{CleanArgs, GlobalArgs, RenderArgs, RunArgs};
 use super::exit::{Exit, Failure, WithExit};
 use super::logging;
 use super::progress::Reporter;
@@ -79,5 +79,29 @@ pub fn encode_command(args: &RunArgs, global: &GlobalArgs) -> Result<(), Failure
     let mut job = open(args)?;
     job.encode(&mut Reporter::new(global.progress))?;
     announce(&job.layout.video);
+    Ok(())
+}
+
+/// `physsplat clean`: removes the job's output folder (the video kept with --keep-video) and
+/// prints each entry removed with its size, then the total freed, on stdout.
+pub fn clean_command(args: &CleanArgs) -> Result<(), Failure> {
+    let spec = job::load_spec(&args.job)?;
+    let layout = OutputLayout::for_spec(&args.job, &spec, args.out.as_deref());
+    let hash = crate::spec::hash::content_hash(&spec);
+    let report = job::clean::clean(&layout, &hash, args.keep_video)?;
+    if report.removed.is_empty() && !report.folder_removed {
+        println!("nothing to remove in `{}`", layout.job_dir.display());
+        return Ok(());
+    }
+    for r in &report.removed {
+        println!("removed {} ({})", r.path.display(), job::disk::human(r.bytes));
+    }
+    if report.folder_removed {
+        println!("removed {}", layout.job_dir.display());
+    }
+    for p in &report.left {
+        tracing::warn!("left `{}` in place: no job writes it; remove it by hand", p.display());
+    }
+    println!("freed {} ({} bytes)", job::disk::human(report.bytes()), report.bytes());
     Ok(())
 }

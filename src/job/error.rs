@@ -127,6 +127,34 @@ pub enum JobError {
         dir.display()
     )]
     StageRunning { stage: super::Stage, dir: PathBuf },
+    #[error(
+        "the file system of `{}` has {} free, and this job still writes up to {} (segments {}, \
+         checkpoints {}, Gaussian map {}, frames {}, video {}); free space there, remove other \
+         jobs' outputs with `physsplat clean JOB.toml`, or point `--out` (or `job.output_dir`) at \
+         a file system with room",
+        dir.display(),
+        super::disk::human(*free),
+        super::disk::human(needed.total()),
+        super::disk::human(needed.segments),
+        super::disk::human(needed.checkpoints),
+        super::disk::human(needed.map),
+        super::disk::human(needed.frames),
+        super::disk::human(needed.video)
+    )]
+    NoSpace { dir: PathBuf, needed: super::disk::Estimate, free: u64 },
+    #[error(
+        "`{}` holds no `manifest.json`, so it is not a physsplat job folder (or it was not made \
+         by this spec); nothing was removed. Check the spec's `job.name` and `--out`, or remove \
+         the folder by hand",
+        dir.display()
+    )]
+    NotAJobFolder { dir: PathBuf },
+    #[error(
+        "`{}` holds the outputs of another spec (spec hash {found}, this spec's is {this}); \
+         nothing was removed. Clean it with the spec that made it, or check `job.name` and `--out`",
+        dir.display()
+    )]
+    CleanOtherJob { dir: PathBuf, found: String, this: String },
 }
 
 impl JobError {
@@ -178,6 +206,9 @@ impl ExitClass for JobError {
             | FolderOfAnotherJob { .. } => Exit::InvalidSpec,
             // The other run ends by itself; trying again later succeeds.
             StageRunning { .. } => Exit::Transient,
+            // Freeing space makes a retry succeed.
+            NoSpace { .. } => Exit::Transient,
+            NotAJobFolder { .. } | CleanOtherJob { .. } => Exit::InvalidSpec,
             ReadInput { .. }
             | NotUtf8 { .. }
             | Scene(_)

@@ -195,6 +195,20 @@ impl ManifestFile {
         self.save()
     }
 
+    /// Drops a stage's record (its output is gone) and writes the manifest.
+    pub fn forget(&mut self, stage: Stage) -> Result<(), JobError> {
+        let _lock = Self::lock(&self.path)?;
+        if let Some(on_disk) = fs::read(&self.path)
+            .ok()
+            .and_then(|b| serde_json::from_slice::<Manifest>(&b).ok())
+            .filter(|m| m.inputs_hash == self.manifest.inputs_hash)
+        {
+            self.manifest.stages = on_disk.stages;
+        }
+        self.manifest.stages.remove(&stage);
+        self.save()
+    }
+
     /// Holds the lock of the job's shared files (`manifest.json`, `job.resolved.toml`), whose
     /// manifest is at `manifest`, while the value lives: runs of one job that may overlap
     /// (render frame ranges) write them one at a time.

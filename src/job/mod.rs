@@ -10,6 +10,8 @@
 
 pub mod backend;
 pub mod check;
+pub mod clean;
+pub mod disk;
 pub mod encode;
 pub mod error;
 pub mod inputs;
@@ -224,18 +226,44 @@ impl Job {
         Ok(outcome)
     }
 
-    /// The encode stage, recorded in the manifest.
+    /// The encode stage, recorded in the manifest. Without `output.keep_segments`, the
+    /// simulation in `sim/` is removed once the video is written and verified
+    /// ([`Job::drop_simulation`]).
     pub fn encode(&mut self, progress: &mut dyn Progress) -> Result<(), JobError> {
         let _lock = stage_lock(&self.layout, Stage::Encode)?;
         let start = Instant::now();
         encode::encode_stage(&self.inputs, &self.layout, progress)?;
         let mut record = StageRecord::new(StageStatus::Done).seconds(start.elapsed().as_secs_f64());
         record.video = Some(self.layout.video.display().to_string());
-        if let Some((bytes, sha)) = video_fingerprint(&self.layout.video) {
-            record.video_bytes = Some(bytes);
-            record.video_sha256 = Some(sha);
+        let fingerprint = video_fingerprint(&self.layout.video);
+        if let Some((bytes, sha)) = &fingerprint {
+            record.video_bytes = Some(*bytes);
+            record.video_sha256 = Some(sha.clone());
         }
-        self.manifest.set(Stage::Encode, record)
+        self.manifest.set(Stage::Encode, record)?;
+        if !self.inputs.spec.output.keep_segments && fingerprint.is_some() {
+            self.drop_simulation()?;
+        }
+        Ok(())
+    }
+
+    /// Removes `sim/` (segments, checkpoints, the Gaussian map and its stamp) under the
+    /// simulate stage's lock, and the simulate stage's record, so the manifest no longer says
+    /// the simulation can be rendered from: a later render is told to simulate again. Returns
+    /// the bytes freed.
+    pub fn drop_simulation(&mut self) -> Result<u64, JobError> {
+        if !self.inputs.simulated() {
+            return Ok(0);
+        }
+        let _lock = stage_lock(&self.layout, Stage::Simulate)?;
+        let bytes = clean::remove_tree(&self.layout.sim_dir)?.unwrap_or(0);
+        self.manifest.forget(Stage::Simulate)?;
+        tracing::info!(
+            "removed the simulation in `{}` ({}; output.keep_segments = false)",
+            self.layout.sim_dir.display(),
+            disk::human(bytes)
+        );
+        Ok(bytes)
     }
 
     /// simulate → render → encode in this process, each skipped when already done; the frames
@@ -363,6 +391,55 @@ mod tests {
         .unwrap();
         assert_eq!((outcome.rendered, outcome.complete), (3, true));
         assert_eq!(frames(&elsewhere.frames_dir), want);
+    }
+
+    /// Bytes of the files under `dir`.
+    fn tree_bytes(dir: &Path) -> u64 {
+        std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| {
+                let e = e.unwrap();
+                let m = e.metadata().unwrap();
+                if m.is_dir() { tree_bytes(&e.path()) } else { m.len() }
+            })
+            .sum()
+    }
+
+    #[test]
+    fn the_size_estimate_bounds_the_simulation_within_30_percent() {
+        // 4 segments and 4 kept checkpoints of 5000 Gaussians and their (visible) filled particles.
+        let tmp = tempfile::tempdir().unwrap();
+        let path = tmp.path().join("job.toml");
+        let spec = SPEC
+            .replace("count = 400", "count = 5000")
+            .replace("grid_resolution = 16", "grid_resolution = 16\ncheckpoint_every = 3")
+            .replace("frames = 3", "frames = 12");
+        std::fs::write(&path, spec).unwrap();
+        let spec = load_spec(&path).unwrap();
+        let layout = OutputLayout::for_spec(&path, &spec, Some(&tmp.path().join("out")));
+        let mut job = Job::open(&path, spec, layout.clone(), false, None).unwrap();
+        job.simulate(false, &AtomicBool::new(false), &mut NoProgress).unwrap();
+
+        let map = checkpoint::read_gaussian_map(&layout.sim_dir, checkpoint::Owner::ANY).unwrap();
+        let sizes = (map.sources.len() as u64, map.particles);
+        assert!(sizes.0 > 5000 && sizes.1 >= sizes.0, "the fill adds particles: {sizes:?}");
+        let physics = job.inputs.physics.clone().unwrap();
+        let work = simulate::remaining_work(&job.inputs, &physics, &layout, &sizes, 0);
+        let estimate = disk::estimate(&work);
+        let real = tree_bytes(&layout.sim_dir);
+        let ratio = estimate.simulation() as f64 / real as f64;
+        eprintln!(
+            "sim/ holds {real} bytes; estimated {} (ratio {ratio:.3}; {} Gaussians, {} particles)",
+            estimate.simulation(),
+            sizes.0,
+            sizes.1
+        );
+        // An upper bound: the estimate counts bytes before zstd, which takes 10-25% off (most
+        // off the frames at rest and the checkpoints).
+        assert!((1.0..1.3).contains(&ratio), "estimate {estimate:?} against {real} bytes");
+        // Resumed at the end, nothing is left to write into sim/.
+        let done = simulate::remaining_work(&job.inputs, &physics, &layout, &sizes, 12);
+        assert_eq!(disk::estimate(&done).simulation(), 0);
     }
 
     #[test]

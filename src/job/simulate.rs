@@ -16,9 +16,10 @@ use rayon::prelude::*;
 use serde_json::json;
 
 use super::backend;
+use super::disk;
 use super::error::JobError;
 use super::inputs::JobInputs;
-use super::output::{OutputLayout, stamp_folder};
+use super::output::{OutputLayout, stamp_folder, stamped_with};
 use super::progress::Progress;
 use super::setup::{self, SimulationSetup};
 use crate::backend::BackendInfo;
@@ -70,6 +71,7 @@ pub fn simulate_stage(
     let setup = setup::build(&inputs.spec.scene, physics, &inputs.scene)?;
     log_simulation(&setup);
     let rendered = setup.rendered();
+    let setup_sizes = (rendered as u64, setup.simulation.state.particles.len() as u64);
     let map = setup.map;
     let mut sim = backend::simulation_backend(choice, setup.simulation);
     let info = sim.info();
@@ -91,6 +93,7 @@ pub fn simulate_stage(
         Ok(None) => {}
         Err(e) => tracing::warn!("no usable checkpoint ({e}); simulating from the start"),
     }
+    check_space(inputs, physics, layout, &setup_sizes, next_frame)?;
     // Nothing recorded past the resume point may survive to be mistaken for this run's output.
     if next_frame == 0 {
         prepare_sim_dir(inputs, layout, true)?;
@@ -167,6 +170,73 @@ pub fn simulate_stage(
         tracing::info!("no particle left the grid's safe region");
     }
     Ok(SimulateOutcome::Done { substeps, clamped, info })
+}
+
+/// Refuses to start when the output folder's file system cannot hold what the job still writes
+/// from `first_frame` on ([`disk::estimate`]); `sizes` are the recorded Gaussians and simulated
+/// particles. When the free space cannot be measured, the stage goes on with a warning.
+fn check_space(
+    inputs: &JobInputs,
+    physics: &Physics,
+    layout: &OutputLayout,
+    sizes: &(u64, u64),
+    first_frame: u32,
+) -> Result<(), JobError> {
+    let estimate = disk::estimate(&remaining_work(inputs, physics, layout, sizes, first_frame));
+    match disk::free_bytes(&layout.job_dir) {
+        Ok(free) => {
+            tracing::info!(
+                "this job still writes up to {} ({} into `{}`); {} free there",
+                disk::human(estimate.total()),
+                disk::human(estimate.simulation()),
+                layout.sim_dir.display(),
+                disk::human(free)
+            );
+            disk::check_space(&estimate, free, &layout.job_dir)
+        }
+        Err(e) => {
+            tracing::warn!(
+                "cannot measure the free space in `{}` ({e}); simulating without checking it",
+                layout.job_dir.display()
+            );
+            Ok(())
+        }
+    }
+}
+
+/// What the job still writes when the simulate stage starts at `first_frame`, for
+/// [`disk::estimate`]: frames not yet rendered from these inputs count, and the video.
+pub(crate) fn remaining_work(
+    inputs: &JobInputs,
+    physics: &Physics,
+    layout: &OutputLayout,
+    sizes: &(u64, u64),
+    first_frame: u32,
+) -> disk::Work {
+    let spec = &inputs.spec;
+    let frames = spec.output.frames;
+    let frames_to_render = if stamped_with(&layout.frames_dir, &inputs.inputs_hash) {
+        (0..frames)
+            .filter(|&f| !layout.frames_dir.join(crate::video::frame_file_name(f)).exists())
+            .count() as u32
+    } else {
+        frames
+    };
+    let (width, height) = inputs.image_size();
+    disk::Work {
+        frames,
+        first_frame,
+        recorded: sizes.0,
+        particles: sizes.1,
+        incremental: physics.simulation.kinematics == crate::spec::physics::Kinematics::Incremental,
+        checkpoint_every: physics.simulation.checkpoint_every,
+        keep_checkpoints: physics.simulation.keep_checkpoints,
+        spec_bytes: toml::to_string(spec).map_or(0, |s| s.len() as u64),
+        frames_to_render,
+        width,
+        height,
+        video: spec.output.video,
+    }
 }
 
 /// A frame's render state in the world frame, from the deformed Gaussians in simulation space.

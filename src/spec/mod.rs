@@ -441,6 +441,10 @@ pub struct OutputSection {
     pub video: bool,
     /// Keep the PNG frames in `frames/` after encoding (default false).
     pub keep_frames: bool,
+    /// Keep the simulation in `sim/` (segments, checkpoints, Gaussian map) after the video is
+    /// encoded and verified (default true). With false they are removed to save space, and
+    /// rendering the job again needs the simulate stage again.
+    pub keep_segments: bool,
     /// x264 constant rate factor, 0..=51: 0 is lossless, 51 the worst (default 18, visually
     /// lossless).
     pub crf: u32,
@@ -448,7 +452,14 @@ pub struct OutputSection {
 
 impl Default for OutputSection {
     fn default() -> Self {
-        Self { frames: 60, fps: 30.0, video: true, keep_frames: false, crf: 18 }
+        Self {
+            frames: 60,
+            fps: 30.0,
+            video: true,
+            keep_frames: false,
+            keep_segments: true,
+            crf: 18,
+        }
     }
 }
 

@@ -1140,6 +1140,7 @@ const UNMAPPED: &[&[&str]] = &[
     &["render"],
     &["output", "video"],
     &["output", "keep_frames"],
+    &["output", "keep_segments"],
     &["output", "crf"],
     &["simulation", "kinematics"],
     &["simulation", "cfl"],
