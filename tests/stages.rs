@@ -442,3 +442,25 @@ fn without_keep_segments_the_simulation_goes_once_the_video_is_encoded() {
     assert_eq!(out.status.code(), Some(3), "{}", stderr(&out));
     assert!(stderr(&out).contains("run the simulate stage first"), "{}", stderr(&out));
 }
+
+#[test]
+fn a_job_larger_than_the_free_space_is_refused_before_simulating() {
+    let tmp = tempfile::tempdir().unwrap();
+    let spec = tmp.path().join("job.toml");
+    // A million frames of 6000 Gaussians at 16384×16384 pixels: nearly a pebibyte, more than any
+    // file system has free.
+    let text = JOB
+        .replace("frames = 24", "frames = 1000000")
+        .replace("width = 64\nheight = 48", "width = 16384\nheight = 16384");
+    std::fs::write(&spec, text).unwrap();
+    let out = run(tmp.path(), &["simulate", spec.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    let err = stderr(&out);
+    for part in
+        ["free, and this job still writes up to", "TiB", "physsplat clean", "--out", "out/resume"]
+    {
+        assert!(err.contains(part), "`{part}` missing: {err}");
+    }
+    let sim = tmp.path().join("out/resume/sim");
+    assert!(names(&sim, "seg-").is_empty() && names(&sim, "state-").is_empty());
+}
