@@ -65,13 +65,19 @@ pub fn clean(
     match fs::symlink_metadata(dir) {
         Err(e) if e.kind() == io::ErrorKind::NotFound => return Ok(CleanReport::default()),
         Err(e) => return Err(JobError::io("read", dir, e)),
-        Ok(m) if !m.is_dir() => return Err(JobError::NotAJobFolder { dir: dir.clone() }),
+        Ok(m) if !m.is_dir() => {
+            let why = if m.is_symlink() { "is a symbolic link" } else { "is not a folder" };
+            return Err(JobError::NotAJobFolder { dir: dir.clone(), why });
+        }
         Ok(_) => {}
     }
     let manifest = fs::read(&layout.manifest)
         .ok()
         .and_then(|b| serde_json::from_slice::<Manifest>(&b).ok())
-        .ok_or_else(|| JobError::NotAJobFolder { dir: dir.clone() })?;
+        .ok_or_else(|| JobError::NotAJobFolder {
+            dir: dir.clone(),
+            why: "holds no readable `manifest.json`",
+        })?;
     if manifest.spec_hash != spec_hash {
         return Err(JobError::CleanOtherJob {
             dir: dir.clone(),
@@ -213,7 +219,17 @@ mod tests {
 
         fs::remove_file(&layout.manifest).unwrap();
         let e = clean(&layout, "hash", false).unwrap_err();
-        assert!(matches!(e, JobError::NotAJobFolder { .. }), "{e}");
+        assert!(e.to_string().contains("holds no readable `manifest.json`"), "{e}");
         assert!(layout.sim_dir.exists());
+
+        // A job folder that is a link to elsewhere is not followed.
+        let elsewhere = tmp.path().join("elsewhere");
+        fs::create_dir(&elsewhere).unwrap();
+        fs::copy(layout.sim_dir.join("seg-00000-00000.mcap"), elsewhere.join("x")).unwrap();
+        let linked = OutputLayout::new(&tmp.path().join("out"), "linked");
+        std::os::unix::fs::symlink(&elsewhere, &linked.job_dir).unwrap();
+        let e = clean(&linked, "hash", false).unwrap_err();
+        assert!(e.to_string().contains("is a symbolic link"), "{e}");
+        assert!(elsewhere.join("x").exists());
     }
 }

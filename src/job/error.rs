@@ -143,12 +143,11 @@ pub enum JobError {
     )]
     NoSpace { dir: PathBuf, needed: super::disk::Estimate, free: u64 },
     #[error(
-        "`{}` holds no `manifest.json`, so it is not a physsplat job folder (or it was not made \
-         by this spec); nothing was removed. Check the spec's `job.name` and `--out`, or remove \
-         the folder by hand",
+        "`{}` {why}, so it is not a physsplat job folder; nothing was removed. Check the spec's \
+         `job.name` and `--out`, or remove it by hand",
         dir.display()
     )]
-    NotAJobFolder { dir: PathBuf },
+    NotAJobFolder { dir: PathBuf, why: &'static str },
     #[error(
         "`{}` holds the outputs of another spec (spec hash {found}, this spec's is {this}); \
          nothing was removed. Clean it with the spec that made it, or check `job.name` and `--out`",
