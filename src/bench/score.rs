@@ -2,69 +2,14 @@
 //! PSNR and SSIM against the ground truth (`train::metrics`, 3DGS conventions), images composited
 //! on the split's background.
 
-use glam::Vec3;
-
 use super::lattice::Lattice;
 use super::rows::{LatticeAtGaussians, Row};
 use crate::render::renderer::BackendError;
-use crate::render::{Camera, RenderOptions, Renderer, SceneSplats, SplatInput};
+use crate::render::{Renderer, SceneSplats, SplatInput};
 use crate::scene::GaussianScene;
-use crate::train::dataset::{Background, Dataset};
-use crate::train::metrics::{Evaluation, ImageScore, psnr, ssim};
-
-/// Renders `input` from `camera` on `background`: `width · height · 3` values clamped to [0, 1],
-/// as `train::metrics::render_rgb` does for an undeformed scene.
-pub fn render_rgb(
-    renderer: &mut dyn Renderer,
-    input: &SplatInput,
-    camera: &Camera,
-    background: Background,
-) -> Result<Vec<f32>, BackendError> {
-    let options =
-        RenderOptions { background: Vec3::from(background.rgb()), ..RenderOptions::default() };
-    let (image, _) = renderer.render(input, camera, &options)?;
-    Ok(image
-        .rgba
-        .chunks_exact(4)
-        .flat_map(|p| [p[0], p[1], p[2]])
-        .map(|v| v.clamp(0.0, 1.0))
-        .collect())
-}
-
-/// Renders every view of `dataset` and scores it; `visit(view index, render, score)` sees each.
-pub fn score_views(
-    renderer: &mut dyn Renderer,
-    input: &SplatInput,
-    dataset: &Dataset,
-    mut visit: impl FnMut(usize, &[f32], &ImageScore),
-) -> Result<Evaluation, BackendError> {
-    let mut images = Vec::with_capacity(dataset.views.len());
-    for (i, view) in dataset.views.iter().enumerate() {
-        let rendered = render_rgb(renderer, input, &view.camera, dataset.background)?;
-        let (w, h) = (view.camera.width, view.camera.height);
-        let score = ImageScore {
-            name: view.name.clone(),
-            psnr: psnr(&rendered, &view.rgb),
-            ssim: ssim(&rendered, &view.rgb, w, h),
-        };
-        visit(i, &rendered, &score);
-        images.push(score);
-    }
-    let mean = |f: fn(&ImageScore) -> f32| {
-        if images.is_empty() {
-            return f32::NAN;
-        }
-        (images.iter().map(|s| f(s) as f64).sum::<f64>() / images.len() as f64) as f32
-    };
-    let (mean_psnr, mean_ssim) = (mean(|s| s.psnr), mean(|s| s.ssim));
-    Ok(Evaluation {
-        split: dataset.split.clone(),
-        background: dataset.background,
-        images,
-        mean_psnr,
-        mean_ssim,
-    })
-}
+use crate::train::dataset::Dataset;
+use crate::train::metrics::Evaluation;
+pub use crate::train::metrics::{render_input_rgb as render_rgb, score_views};
 
 /// One row's scores on an operator, and its render of the strip's view.
 #[derive(Debug, Clone, PartialEq)]

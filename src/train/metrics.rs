@@ -20,7 +20,7 @@ use rayon::prelude::*;
 
 use super::dataset::{Background, Dataset, View};
 use crate::render::renderer::BackendError;
-use crate::render::{Camera, RenderOptions, Renderer, SceneSplats};
+use crate::render::{Camera, RenderOptions, Renderer, SceneSplats, SplatInput};
 use crate::scene::GaussianScene;
 
 /// Side of the SSIM window (3DGS `window_size`).
@@ -297,9 +297,19 @@ fn render_prepared(
     camera: &Camera,
     background: Background,
 ) -> Result<Vec<f32>, BackendError> {
+    render_input_rgb(renderer, &splats.input(), camera, background)
+}
+
+/// [`render_rgb`] of splat input that is already laid out (a deformed scene, say).
+pub fn render_input_rgb(
+    renderer: &mut dyn Renderer,
+    input: &SplatInput,
+    camera: &Camera,
+    background: Background,
+) -> Result<Vec<f32>, BackendError> {
     let options =
         RenderOptions { background: Vec3::from(background.rgb()), ..RenderOptions::default() };
-    let (image, _) = renderer.render(&splats.input(), camera, &options)?;
+    let (image, _) = renderer.render(input, camera, &options)?;
     Ok(image
         .rgba
         .chunks_exact(4)
@@ -326,16 +336,29 @@ pub fn evaluate_each(
     mut visit: impl FnMut(&View, &[f32], &ImageScore),
 ) -> Result<Evaluation, BackendError> {
     let splats = SceneSplats::new(scene);
+    score_views(renderer, &splats.input(), dataset, |i, rendered, score| {
+        visit(&dataset.views[i], rendered, score)
+    })
+}
+
+/// Renders `input` from every view of `dataset` on its background and scores it against the
+/// ground truth; `visit(view index, rendered_rgb, score)` sees each view.
+pub fn score_views(
+    renderer: &mut dyn Renderer,
+    input: &SplatInput,
+    dataset: &Dataset,
+    mut visit: impl FnMut(usize, &[f32], &ImageScore),
+) -> Result<Evaluation, BackendError> {
     let mut images = Vec::with_capacity(dataset.views.len());
-    for view in &dataset.views {
-        let rendered = render_prepared(renderer, &splats, &view.camera, dataset.background)?;
+    for (i, view) in dataset.views.iter().enumerate() {
+        let rendered = render_input_rgb(renderer, input, &view.camera, dataset.background)?;
         let (w, h) = (view.camera.width, view.camera.height);
         let score = ImageScore {
             name: view.name.clone(),
             psnr: psnr(&rendered, &view.rgb),
             ssim: ssim(&rendered, &view.rgb, w, h),
         };
-        visit(view, &rendered, &score);
+        visit(i, &rendered, &score);
         images.push(score);
     }
     let mean = |f: fn(&ImageScore) -> f32| {
