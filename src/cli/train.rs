@@ -73,24 +73,8 @@ pub fn train(args: &TrainArgs, global: &GlobalArgs) -> Result<(), Failure> {
     if args.iterations == 0 {
         return Err(Failure::spec(anyhow::anyhow!("--iterations must be at least 1")));
     }
-    let aniso_ratio = args.aniso_ratio.unwrap_or(trainer::DEFAULT_ANISO_RATIO);
-    if !(aniso_ratio >= 1.0 && aniso_ratio.is_finite()) {
-        return Err(Failure::spec(anyhow::anyhow!(
-            "--aniso-ratio must be a number ≥ 1 (max scale / min scale), got {aniso_ratio}"
-        )));
-    }
-    // A ratio given asks for the regulariser: with the weight at its default of 0 it would do
-    // nothing, so a ratio alone takes the weight PhysGaussian recommends, 1.
-    let aniso_weight = args.aniso_weight.unwrap_or(if args.aniso_ratio.is_some() {
-        RECOMMENDED_ANISO_WEIGHT
-    } else {
-        0.0
-    });
-    if !(aniso_weight >= 0.0 && aniso_weight.is_finite()) {
-        return Err(Failure::spec(anyhow::anyhow!(
-            "--aniso-weight must be a number ≥ 0, got {aniso_weight}"
-        )));
-    }
+    let (aniso_ratio, aniso_weight) =
+        anisotropy(args.aniso_ratio, args.aniso_weight).map_err(Failure::spec)?;
     if args.init_count == 0 || args.max_gaussians == 0 {
         return Err(Failure::spec(anyhow::anyhow!(
             "--init-count and --max-gaussians must be at least 1"
@@ -379,5 +363,36 @@ impl Drop for TrainBar {
             bar.finish_and_clear();
             logging::set_active_bar(None);
         }
+    }
+}
+
+/// The regulariser's (r, weight) from `--aniso-ratio` and `--aniso-weight`. A ratio given asks for
+/// the regulariser: with the weight at its default of 0 it would do nothing, so a ratio alone
+/// takes the weight PhysGaussian recommends, 1.
+fn anisotropy(ratio: Option<f32>, weight: Option<f32>) -> Result<(f32, f32), anyhow::Error> {
+    let r = ratio.unwrap_or(trainer::DEFAULT_ANISO_RATIO);
+    if !(r >= 1.0 && r.is_finite()) {
+        anyhow::bail!("--aniso-ratio must be a number ≥ 1 (max scale / min scale), got {r}");
+    }
+    let w = weight.unwrap_or(if ratio.is_some() { RECOMMENDED_ANISO_WEIGHT } else { 0.0 });
+    if !(w >= 0.0 && w.is_finite()) {
+        anyhow::bail!("--aniso-weight must be a number ≥ 0, got {w}");
+    }
+    Ok((r, w))
+}
+
+#[cfg(test)]
+mod anisotropy_tests {
+    use super::*;
+
+    #[test]
+    fn a_ratio_alone_turns_the_regulariser_on() {
+        let r = trainer::DEFAULT_ANISO_RATIO;
+        assert_eq!(anisotropy(None, None).unwrap(), (r, 0.0));
+        assert_eq!(anisotropy(Some(3.0), None).unwrap(), (3.0, 1.0));
+        assert_eq!(anisotropy(Some(3.0), Some(0.0)).unwrap(), (3.0, 0.0));
+        assert_eq!(anisotropy(None, Some(2.0)).unwrap(), (r, 2.0));
+        assert!(anisotropy(Some(0.5), None).unwrap_err().to_string().contains("≥ 1"));
+        assert!(anisotropy(None, Some(-1.0)).unwrap_err().to_string().contains("≥ 0"));
     }
 }
