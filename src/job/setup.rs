@@ -236,6 +236,13 @@ pub fn build(
             &opacities,
             &fill_options(&p.fill),
         )?;
+        // What the fill found is the first thing to look at when a capture fills badly.
+        tracing::info!(
+            "fill: {} particles added ({} topping up dense cells, {} inside the surface)",
+            filled.positions.len(),
+            filled.dense,
+            filled.interior
+        );
         positions.extend_from_slice(&filled.positions);
         rest_covariances.extend(std::iter::repeat_n(filled.covariance(), filled.positions.len()));
         source_gaussian.extend(filled.nearest.iter().map(|&k| prepared.simulated[k]));
