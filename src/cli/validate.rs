@@ -41,6 +41,13 @@ pub fn validate(args: &ValidateArgs) -> Result<(), Failure> {
                     if let Some(step) = &setup.impulse_step {
                         let _ = writeln!(out, "   note: {}", impulse_note(step));
                     }
+                    if setup.moved_inside > 0 {
+                        let note = crate::job::setup::moved_inside_note(
+                            setup.moved_inside,
+                            sim.state.particles.len(),
+                        );
+                        let _ = writeln!(out, "   note: {note}");
+                    }
                 }
                 if !inputs.repair.is_clean() {
                     let _ = writeln!(out, "   note: {}", inputs.repair);

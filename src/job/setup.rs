@@ -33,6 +33,9 @@ pub struct SimulationSetup {
     pub gaussian_particles: usize,
     /// How an impulse shrank the automatic substep, when it did.
     pub impulse_step: Option<ImpulseStep>,
+    /// Particles that started outside the grid's usable region and were moved onto its edge
+    /// (an object placed or scaled past the domain).
+    pub moved_inside: usize,
 }
 
 /// An impulse that made the automatic substep shorter than the CFL bound alone: the bound knows
@@ -290,9 +293,15 @@ pub fn build(
     let mut particles = Particles::default();
     let (lo, hi) = grid.safe_bounds(0.0);
     let motion = InitialMotion::of(scene_section, &positions);
+    let mut moved_inside = 0;
     for (i, &x) in positions.iter().enumerate() {
         let mat = &materials[material_ids[i] as usize];
-        particles.push(x.clamp(lo, hi), motion.velocity(x), volumes[i], material_ids[i], mat);
+        let inside = x.clamp(lo, hi);
+        moved_inside += usize::from(inside != x);
+        particles.push(inside, motion.velocity(x), volumes[i], material_ids[i], mat);
+    }
+    if moved_inside > 0 {
+        tracing::warn!("{}", moved_inside_note(moved_inside, particles.len()));
     }
     // A spinning body's velocity field has the gradient [ω]×: APIC carries it in C, so the
     // first transfer moves the spin, not only each particle's centre velocity.
@@ -397,7 +406,7 @@ pub fn build(
         kinematics: kinematics(sim.kinematics),
         rest_covariances,
     };
-    Ok(SimulationSetup { simulation, map, gaussian_particles, impulse_step })
+    Ok(SimulationSetup { simulation, map, gaussian_particles, impulse_step, moved_inside })
 }
 
 /// An impulse among the particle boundaries, for the clock and for sizing a `delta_v`.
@@ -414,6 +423,15 @@ fn bounds_of(points: &[Vec3]) -> Aabb {
     let first = points.first().copied().unwrap_or(Vec3::ZERO);
     let (min, max) = points.iter().fold((first, first), |(lo, hi), &p| (lo.min(p), hi.max(p)));
     Aabb { min, max }
+}
+
+/// What to say when `moved` of `total` particles started outside the grid's usable region.
+pub fn moved_inside_note(moved: usize, total: usize) -> String {
+    format!(
+        "{moved} of {total} particles start outside the grid's usable region and were moved onto \
+         its edge: lower `scene.scale` (or raise `scene.margin`), move `scene.center`, or raise \
+         `simulation.domain_size`"
+    )
 }
 
 /// The velocity field the simulated particles start with: `scene.velocity` plus the spin
@@ -728,6 +746,16 @@ mod tests {
             "[job]\nname = \"a\"\n[scene]\nbuiltin = \"ball\"\ncount = 3000\nmargin = 0.35\n{keys}\
              [material]\nmodel = \"elastic\"\n[simulation]\ngrid_resolution = 32\ngravity = [0, 0, 0]\n"
         ))
+    }
+
+    #[test]
+    fn particles_placed_outside_the_grid_are_counted() {
+        assert_eq!(thrown("").moved_inside, 0);
+        // Half the ball past the domain's low x face.
+        let past = thrown("center = [0.05, 1.0, 1.0]\n");
+        let n = past.simulation.state.particles.len();
+        assert!(past.moved_inside > n / 3 && past.moved_inside < n, "{} of {n}", past.moved_inside);
+        assert!(moved_inside_note(3, 10).contains("move `scene.center`"));
     }
 
     #[test]
