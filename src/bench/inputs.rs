@@ -99,15 +99,21 @@ pub fn select_operators(
 
 /// Frames in a split's transforms file (the views a split will score), read without the images.
 pub fn frame_count(root: &Path, split: &str) -> Result<usize, InputsError> {
-    let path = transforms_path(root, split);
-    let text = std::fs::read_to_string(&path).map_err(|e| {
-        if path.exists() {
-            InputsError::Unreadable { path: path.clone(), message: e.to_string() }
-        } else {
-            DatasetError::NoTransforms { path: path.clone(), available: Vec::new() }.into()
-        }
-    })?;
+    let (path, bytes) = read_transforms(root, split)?;
+    let text = String::from_utf8(bytes)
+        .map_err(|e| InputsError::Unreadable { path: path.clone(), message: e.to_string() })?;
     Ok(parse_frame_paths(&path, &text)?.len())
+}
+
+/// The path and bytes of `transforms_<split>.json`; a missing file is the dataset error that
+/// lists what the folder has.
+fn read_transforms(root: &Path, split: &str) -> Result<(PathBuf, Vec<u8>), InputsError> {
+    let path = transforms_path(root, split);
+    match std::fs::read(&path) {
+        Ok(bytes) => Ok((path, bytes)),
+        Err(e) if path.exists() => Err(InputsError::Unreadable { path, message: e.to_string() }),
+        Err(_) => Err(DatasetError::NoTransforms { path, available: Vec::new() }.into()),
+    }
 }
 
 /// SHA-256 of what training reads from the dataset: `transforms_train.json` and every image it
@@ -119,14 +125,7 @@ pub fn training_digest(root: &Path) -> Result<String, InputsError> {
 /// SHA-256 of a split: `transforms_<split>.json` and every image it names (see
 /// [`training_digest`]).
 pub fn split_digest(root: &Path, split: &str) -> Result<String, InputsError> {
-    let path = transforms_path(root, split);
-    let text = std::fs::read(&path).map_err(|e| {
-        if path.exists() {
-            InputsError::Unreadable { path: path.clone(), message: e.to_string() }
-        } else {
-            DatasetError::NoTransforms { path: path.clone(), available: Vec::new() }.into()
-        }
-    })?;
+    let (path, text) = read_transforms(root, split)?;
     let mut hash = Sha256::new();
     let mut add = |name: &str, bytes: &[u8]| {
         hash.update((name.len() as u64).to_le_bytes());

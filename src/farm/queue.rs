@@ -302,9 +302,7 @@ pub fn submit(
     };
     // A folder belongs to one spec: another spec's files there would be refused by every stage
     // (or, worse, interleaved with this job's), so the job is refused now, not on a worker.
-    if let Some(found) = fs::read(record.job_dir.join("manifest.json"))
-        .ok()
-        .and_then(|b| serde_json::from_slice::<crate::job::Manifest>(&b).ok())
+    if let Some(found) = crate::job::Manifest::read(&record.job_dir.join("manifest.json"))
         .filter(|m| m.spec_hash != record.spec_hash)
     {
         let owner = format!("spec hash {}, this spec's is {}", found.spec_hash, record.spec_hash);

@@ -71,13 +71,10 @@ pub fn clean(
         }
         Ok(_) => {}
     }
-    let manifest = fs::read(&layout.manifest)
-        .ok()
-        .and_then(|b| serde_json::from_slice::<Manifest>(&b).ok())
-        .ok_or_else(|| JobError::NotAJobFolder {
-            dir: dir.clone(),
-            why: "holds no readable `manifest.json`",
-        })?;
+    let manifest = Manifest::read(&layout.manifest).ok_or_else(|| JobError::NotAJobFolder {
+        dir: dir.clone(),
+        why: "holds no readable `manifest.json`",
+    })?;
     if manifest.spec_hash != spec_hash {
         return Err(JobError::CleanOtherJob {
             dir: dir.clone(),

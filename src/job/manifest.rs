@@ -139,15 +139,19 @@ pub struct ManifestFile {
     pub manifest: Manifest,
 }
 
+impl Manifest {
+    /// The manifest at `path`, or `None` when it is missing or not a manifest this version reads.
+    pub fn read(path: &Path) -> Option<Self> {
+        fs::read(path).ok().and_then(|b| serde_json::from_slice(&b).ok())
+    }
+}
+
 impl ManifestFile {
     /// The manifest of `inputs`, keeping the stage records of a run with the same inputs
     /// unless `fresh`.
     pub fn open(layout: &OutputLayout, inputs: &JobInputs, fresh: bool) -> Self {
-        let stages = fs::read(&layout.manifest)
-            .ok()
-            .filter(|_| !fresh)
-            .and_then(|b| serde_json::from_slice::<Manifest>(&b).ok())
-            .filter(|m| m.inputs_hash == inputs.inputs_hash)
+        let stages = Manifest::read(&layout.manifest)
+            .filter(|m| !fresh && m.inputs_hash == inputs.inputs_hash)
             .map(|m| m.stages)
             .unwrap_or_default();
         let (width, height) = inputs.image_size();
@@ -180,12 +184,8 @@ impl ManifestFile {
     /// never erases another's.
     pub fn set(&mut self, stage: Stage, record: StageRecord) -> Result<(), JobError> {
         let _lock = Self::lock(&self.path)?;
-        if let Some(on_disk) = fs::read(&self.path)
-            .ok()
-            .and_then(|b| serde_json::from_slice::<Manifest>(&b).ok())
-            .filter(|m| m.inputs_hash == self.manifest.inputs_hash)
-        {
-            for (s, r) in on_disk.stages {
+        if let Some(on_disk) = self.stages_on_disk() {
+            for (s, r) in on_disk {
                 if s != stage {
                     self.manifest.stages.insert(s, r);
                 }
@@ -198,15 +198,19 @@ impl ManifestFile {
     /// Drops a stage's record (its output is gone) and writes the manifest.
     pub fn forget(&mut self, stage: Stage) -> Result<(), JobError> {
         let _lock = Self::lock(&self.path)?;
-        if let Some(on_disk) = fs::read(&self.path)
-            .ok()
-            .and_then(|b| serde_json::from_slice::<Manifest>(&b).ok())
-            .filter(|m| m.inputs_hash == self.manifest.inputs_hash)
-        {
-            self.manifest.stages = on_disk.stages;
+        if let Some(on_disk) = self.stages_on_disk() {
+            self.manifest.stages = on_disk;
         }
         self.manifest.stages.remove(&stage);
         self.save()
+    }
+
+    /// The stage records on disk, when they are of the same inputs (another run of this job may
+    /// have written some since this one opened the manifest).
+    fn stages_on_disk(&self) -> Option<BTreeMap<Stage, StageRecord>> {
+        Manifest::read(&self.path)
+            .filter(|m| m.inputs_hash == self.manifest.inputs_hash)
+            .map(|m| m.stages)
     }
 
     /// Holds the lock of the job's shared files (`manifest.json`, `job.resolved.toml`), whose

@@ -57,9 +57,7 @@ impl OutputLayout {
     /// its file is written again; `sim/` is cleaned by the simulate stage under its lock.
     pub fn claim(&self, spec_hash: &str, fresh: bool) -> Result<(), JobError> {
         if !fresh {
-            let found = fs::read(&self.manifest)
-                .ok()
-                .and_then(|b| serde_json::from_slice::<super::Manifest>(&b).ok());
+            let found = super::Manifest::read(&self.manifest);
             if let Some(found) = found.filter(|m| m.spec_hash != spec_hash) {
                 return Err(JobError::FolderOfAnotherJob {
                     dir: self.job_dir.clone(),
