@@ -7,16 +7,22 @@ use crate::exit::{Exit, ExitClass};
 /// Which backend ran, on which device: what manifests and checkpoints record.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct BackendInfo {
-    /// `cpu` (or, later, `gpu`).
+    /// `cpu` or `gpu`.
     pub backend: &'static str,
     /// The device in words: the thread count for the CPU, the adapter for a GPU.
     pub device: String,
+    /// Why this backend ran when the spec left the choice open (`auto` without a usable GPU).
+    pub note: Option<String>,
 }
 
 impl BackendInfo {
     /// The CPU backend on the current thread pool.
     pub fn cpu() -> Self {
-        Self { backend: "cpu", device: format!("{} threads", rayon::current_num_threads()) }
+        Self {
+            backend: "cpu",
+            device: format!("{} threads", rayon::current_num_threads()),
+            note: None,
+        }
     }
 }
 

@@ -11,6 +11,7 @@ pub mod checkpoint;
 pub mod cli;
 pub mod exit;
 pub mod farm;
+pub mod gpu;
 pub mod job;
 pub mod lock;
 pub mod math;

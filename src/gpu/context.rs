@@ -1,0 +1,317 @@
+//! An open device: the wgpu device and queue of the chosen adapter, with buffer creation that
+//! checks the adapter's limits first and errors that come back as values instead of panics.
+
+use std::sync::{Arc, Mutex};
+
+use wgpu::util::DeviceExt;
+
+use super::adapter::{AdapterReport, AdapterRequest, NoAdapter, choose};
+use crate::backend::{BackendError, BackendInfo};
+
+/// Why the GPU could not do what was asked. Every case exits 76, which the scheduler retries
+/// (on another worker, where one has a usable GPU).
+#[derive(Debug, thiserror::Error)]
+pub enum GpuError {
+    #[error(transparent)]
+    NoAdapter(#[from] NoAdapter),
+    #[error("the adapter {adapter} refused a device: {reason}")]
+    Device { adapter: String, reason: String },
+    #[error(
+        "{what} needs {bytes} bytes in one buffer, over the adapter's limit of {limit} bytes \
+         (render fewer Gaussians or use the CPU backend)"
+    )]
+    OverLimit { what: String, bytes: u64, limit: u64 },
+    #[error("the GPU ran out of memory: {0}")]
+    OutOfMemory(String),
+    #[error("the GPU device was lost: {0}")]
+    Lost(String),
+    #[error("the GPU rejected a command: {0}")]
+    Validation(String),
+}
+
+impl From<GpuError> for BackendError {
+    fn from(e: GpuError) -> Self {
+        BackendError { backend: "gpu", source: Box::new(e) }
+    }
+}
+
+/// Every adapter wgpu sees on this machine (Vulkan, Metal, DX12; no GL).
+pub fn survey() -> Vec<AdapterReport> {
+    survey_adapters().1
+}
+
+fn instance() -> wgpu::Instance {
+    let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
+    desc.backends = wgpu::Backends::PRIMARY;
+    wgpu::Instance::new(desc)
+}
+
+fn survey_adapters() -> (Vec<wgpu::Adapter>, Vec<AdapterReport>) {
+    let adapters = pollster::block_on(instance().enumerate_adapters(wgpu::Backends::PRIMARY));
+    let reports = adapters
+        .iter()
+        .enumerate()
+        .map(|(index, a)| {
+            let info = a.get_info();
+            let limits = a.limits();
+            AdapterReport {
+                index,
+                name: info.name.clone(),
+                api: format!("{:?}", info.backend),
+                kind: format!("{:?}", info.device_type),
+                driver: format!("{} {}", info.driver, info.driver_info).trim().to_string(),
+                software: info.device_type == wgpu::DeviceType::Cpu,
+                max_binding: limits.max_storage_buffer_binding_size,
+                max_buffer: limits.max_buffer_size,
+                max_workgroups: limits.max_compute_workgroups_per_dimension,
+            }
+        })
+        .collect();
+    (adapters, reports)
+}
+
+/// An open GPU device.
+pub struct Gpu {
+    pub(crate) device: wgpu::Device,
+    pub(crate) queue: wgpu::Queue,
+    pub report: AdapterReport,
+    limits: wgpu::Limits,
+    /// The first error wgpu reported outside an error scope, returned by the next [`Gpu::check`].
+    errors: Arc<Mutex<Option<GpuError>>>,
+}
+
+impl std::fmt::Debug for Gpu {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Gpu").field("adapter", &self.report.describe()).finish()
+    }
+}
+
+impl Gpu {
+    /// Opens the adapter `request` chooses, with every limit the adapter offers.
+    pub fn open(request: &AdapterRequest) -> Result<Self, GpuError> {
+        let (adapters, reports) = survey_adapters();
+        let chosen = choose(&reports, request)?;
+        let adapter = &adapters[chosen];
+        let report = reports[chosen].clone();
+        let limits = adapter.limits();
+        let desc = wgpu::DeviceDescriptor {
+            label: Some("physsplat"),
+            required_features: wgpu::Features::empty(),
+            required_limits: limits.clone(),
+            ..Default::default()
+        };
+        let (device, queue) = pollster::block_on(adapter.request_device(&desc))
+            .map_err(|e| GpuError::Device { adapter: report.describe(), reason: e.to_string() })?;
+        let errors: Arc<Mutex<Option<GpuError>>> = Arc::default();
+        let sink = errors.clone();
+        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+            let e = match e {
+                wgpu::Error::OutOfMemory { .. } => GpuError::OutOfMemory(e.to_string()),
+                other => GpuError::Validation(other.to_string()),
+            };
+            sink.lock().unwrap_or_else(|p| p.into_inner()).get_or_insert(e);
+        }));
+        let lost = errors.clone();
+        device.set_device_lost_callback(move |reason, message| {
+            if reason != wgpu::DeviceLostReason::Destroyed {
+                lost.lock()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .get_or_insert(GpuError::Lost(message));
+            }
+        });
+        Ok(Self { device, queue, report, limits, errors })
+    }
+
+    /// Opens the adapter the environment asks for ([`AdapterRequest::from_env`]).
+    pub fn open_default() -> Result<Self, GpuError> {
+        Self::open(&AdapterRequest::from_env())
+    }
+
+    /// The backend record for manifests and checkpoints.
+    pub fn info(&self) -> BackendInfo {
+        BackendInfo { backend: "gpu", device: self.report.describe(), note: None }
+    }
+
+    pub fn limits(&self) -> &wgpu::Limits {
+        &self.limits
+    }
+
+    /// The error wgpu reported since the last check, if any.
+    pub fn check(&self) -> Result<(), GpuError> {
+        match self.errors.lock().unwrap_or_else(|p| p.into_inner()).take() {
+            Some(e) => Err(e),
+            None => Ok(()),
+        }
+    }
+
+    /// Fails with [`GpuError::OverLimit`] when `bytes` do not fit one storage binding.
+    pub fn check_binding(&self, what: &str, bytes: u64) -> Result<(), GpuError> {
+        let limit = self.limits.max_storage_buffer_binding_size.min(self.limits.max_buffer_size);
+        if bytes > limit {
+            return Err(GpuError::OverLimit { what: what.to_string(), bytes, limit });
+        }
+        Ok(())
+    }
+
+    /// A storage buffer of `bytes` (at least 4, as empty bindings are invalid), unfilled.
+    pub fn storage(&self, what: &str, bytes: u64) -> Result<wgpu::Buffer, GpuError> {
+        let size = bytes.max(4).next_multiple_of(4);
+        self.check_binding(what, size)?;
+        Ok(self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(what),
+            size,
+            usage: wgpu::BufferUsages::STORAGE
+                | wgpu::BufferUsages::COPY_SRC
+                | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        }))
+    }
+
+    /// A storage buffer holding `data` (padded to 4 bytes at least).
+    pub fn upload(&self, what: &str, data: &[u8]) -> Result<wgpu::Buffer, GpuError> {
+        if data.len() < 4 || data.len() % 4 != 0 {
+            let mut padded = data.to_vec();
+            padded.resize(data.len().max(4).next_multiple_of(4), 0);
+            return self.upload(what, &padded);
+        }
+        self.check_binding(what, data.len() as u64)?;
+        Ok(self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some(what),
+            contents: data,
+            usage: wgpu::BufferUsages::STORAGE
+                | wgpu::BufferUsages::COPY_SRC
+                | wgpu::BufferUsages::COPY_DST,
+        }))
+    }
+
+    /// A uniform buffer holding `data`.
+    pub fn uniform(&self, what: &str, data: &[u8]) -> wgpu::Buffer {
+        self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some(what),
+            contents: data,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+        })
+    }
+
+    /// A compute pipeline of `entry` in WGSL `source`, its bind group layout inferred.
+    pub fn pipeline(&self, label: &str, source: &str, entry: &str) -> wgpu::ComputePipeline {
+        let module = self.device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some(label),
+            source: wgpu::ShaderSource::Wgsl(source.into()),
+        });
+        self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some(label),
+            layout: None,
+            module: &module,
+            entry_point: Some(entry),
+            compilation_options: Default::default(),
+            cache: None,
+        })
+    }
+
+    /// A bind group of `pipeline`'s group 0 with `buffers` at bindings 0, 1, 2, ...
+    pub fn bind(
+        &self,
+        pipeline: &wgpu::ComputePipeline,
+        buffers: &[&wgpu::Buffer],
+    ) -> wgpu::BindGroup {
+        let entries: Vec<wgpu::BindGroupEntry> = buffers
+            .iter()
+            .enumerate()
+            .map(|(i, b)| wgpu::BindGroupEntry {
+                binding: i as u32,
+                resource: b.as_entire_binding(),
+            })
+            .collect();
+        self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: None,
+            layout: &pipeline.get_bind_group_layout(0),
+            entries: &entries,
+        })
+    }
+
+    /// Submits `encoder` and waits for the device to finish it.
+    pub fn submit(&self, encoder: wgpu::CommandEncoder) -> Result<(), GpuError> {
+        self.queue.submit([encoder.finish()]);
+        self.wait()?;
+        self.check()
+    }
+
+    fn wait(&self) -> Result<(), GpuError> {
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map(|_| ())
+            .map_err(|e| GpuError::Lost(e.to_string()))
+    }
+
+    /// Copies `bytes` from the start of `buffer` to the host (waits for the GPU).
+    pub fn read(&self, buffer: &wgpu::Buffer, bytes: u64) -> Result<Vec<u8>, GpuError> {
+        let size = bytes.max(4).next_multiple_of(4);
+        let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("readback"),
+            size,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut encoder = self.device.create_command_encoder(&Default::default());
+        encoder.copy_buffer_to_buffer(buffer, 0, &staging, 0, size);
+        self.queue.submit([encoder.finish()]);
+        let (tx, rx) = std::sync::mpsc::channel();
+        staging.slice(..).map_async(wgpu::MapMode::Read, move |r| {
+            let _ = tx.send(r);
+        });
+        self.wait()?;
+        self.check()?;
+        match rx.recv() {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => return Err(GpuError::Validation(format!("reading a buffer back: {e}"))),
+            Err(_) => return Err(GpuError::Lost("the readback never completed".into())),
+        }
+        let view = staging
+            .slice(..)
+            .get_mapped_range()
+            .map_err(|e| GpuError::Validation(format!("mapping a buffer: {e}")))?;
+        let mut out = view.to_vec();
+        out.truncate(bytes as usize);
+        Ok(out)
+    }
+
+    /// [`Gpu::read`] as u32 values.
+    pub fn read_u32(&self, buffer: &wgpu::Buffer, count: usize) -> Result<Vec<u32>, GpuError> {
+        let bytes = self.read(buffer, count as u64 * 4)?;
+        Ok(bytemuck::cast_slice(&bytes).to_vec())
+    }
+
+    /// A new command encoder.
+    pub fn encoder(&self) -> wgpu::CommandEncoder {
+        self.device.create_command_encoder(&Default::default())
+    }
+}
+
+/// Workgroups for `items` threads of `size` a workgroup, as an (x, y) grid within the
+/// per-dimension limit `max` (kernels rebuild the linear index as y·x_count + x).
+pub fn grid_2d(items: u32, size: u32, max: u32) -> (u32, u32) {
+    let groups = items.div_ceil(size).max(1);
+    if groups <= max {
+        (groups, 1)
+    } else {
+        let y = groups.div_ceil(max);
+        (groups.div_ceil(y), y)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn grid_covers_every_item_within_the_limit() {
+        for (items, size, max) in
+            [(0, 64, 10), (1, 64, 10), (640, 64, 10), (641, 64, 10), (1 << 20, 64, 100)]
+        {
+            let (x, y) = grid_2d(items, size, max);
+            assert!(x <= max && y <= max, "{items}: {x}×{y}");
+            assert!(u64::from(x) * u64::from(y) * u64::from(size) >= u64::from(items));
+        }
+    }
+}
