@@ -256,7 +256,7 @@ pub fn decode(bytes: &[u8]) -> Result<Payload<'_>, PayloadError> {
             .ok_or_else(|| PayloadError::ArrayTooLarge { name: name.into() })?;
         let end = offset.checked_add(len).filter(|&e| e <= total);
         let end = end.ok_or_else(|| PayloadError::ArrayPastEnd { name: name.into() })?;
-        if (offset as usize) < header_len || offset as usize % ALIGN != 0 {
+        if (offset as usize) < header_len || !(offset as usize).is_multiple_of(ALIGN) {
             return Err(PayloadError::BadOffset { name: name.into(), offset });
         }
         if arrays.iter().any(|a: &Array| a.name == name) {

@@ -169,7 +169,7 @@ impl Gpu {
 
     /// A storage buffer holding `data` (padded to 4 bytes at least).
     pub fn upload(&self, what: &str, data: &[u8]) -> Result<wgpu::Buffer, GpuError> {
-        if data.len() < 4 || data.len() % 4 != 0 {
+        if data.len() < 4 || !data.len().is_multiple_of(4) {
             let mut padded = data.to_vec();
             padded.resize(data.len().max(4).next_multiple_of(4), 0);
             return self.upload(what, &padded);
@@ -289,7 +289,8 @@ impl Gpu {
 }
 
 /// Workgroups for `items` threads of `size` a workgroup, as an (x, y) grid within the
-/// per-dimension limit `max` (kernels rebuild the linear index as y·x_count + x).
+/// per-dimension limit `max` (kernels rebuild the linear index as y·x_count + x). The grid
+/// holds at most `max`² workgroups; past that `y` exceeds `max` and the dispatch is refused.
 pub fn grid_2d(items: u32, size: u32, max: u32) -> (u32, u32) {
     let groups = items.div_ceil(size).max(1);
     if groups <= max {
@@ -307,7 +308,7 @@ mod tests {
     #[test]
     fn grid_covers_every_item_within_the_limit() {
         for (items, size, max) in
-            [(0, 64, 10), (1, 64, 10), (640, 64, 10), (641, 64, 10), (1 << 20, 64, 100)]
+            [(0, 64, 10), (1, 64, 10), (640, 64, 10), (641, 64, 10), (1 << 19, 64, 100)]
         {
             let (x, y) = grid_2d(items, size, max);
             assert!(x <= max && y <= max, "{items}: {x}×{y}");

@@ -35,7 +35,7 @@ pub fn parse(bytes: &[u8]) -> Result<GaussianScene, SplatError> {
     if bytes.is_empty() {
         return Err(SplatError::Empty);
     }
-    if bytes.len() % SPLAT_BYTES != 0 {
+    if !bytes.len().is_multiple_of(SPLAT_BYTES) {
         return Err(SplatError::BadSize {
             len: bytes.len(),
             whole: bytes.len() / SPLAT_BYTES,
