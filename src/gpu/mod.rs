@@ -7,9 +7,11 @@
 
 pub mod adapter;
 pub mod context;
+pub mod scan;
 
 pub use adapter::{ADAPTER_ENV, AdapterReport, AdapterRequest, NoAdapter, choose};
 pub use context::{Gpu, GpuError, grid_2d, survey};
+pub use scan::PrefixSum;
 
 /// The device GPU tests run on: the adapter [`ADAPTER_ENV`] names, `llvmpipe` when unset. It
 /// panics when none opens, so a machine without a Vulkan driver fails the tests rather than
@@ -25,5 +27,20 @@ pub(crate) fn test_gpu() -> Gpu {
             "GPU tests need an adapter ({e}); install Mesa's lavapipe (ci/install-deps.sh) or set \
              {ADAPTER_ENV}"
         ),
+    }
+}
+
+/// splitmix64: a small deterministic generator for GPU test data.
+#[cfg(test)]
+pub(crate) struct SplitMix(pub u64);
+
+#[cfg(test)]
+impl SplitMix {
+    pub fn next_u32(&mut self) -> u32 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        ((z ^ (z >> 31)) >> 32) as u32
     }
 }
