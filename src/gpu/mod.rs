@@ -8,10 +8,12 @@
 pub mod adapter;
 pub mod context;
 pub mod scan;
+pub mod sort;
 
 pub use adapter::{ADAPTER_ENV, AdapterReport, AdapterRequest, NoAdapter, choose};
 pub use context::{Gpu, GpuError, grid_2d, survey};
 pub use scan::PrefixSum;
+pub use sort::{RadixSort, SortScratch};
 
 /// The device GPU tests run on: the adapter [`ADAPTER_ENV`] names, `llvmpipe` when unset. It
 /// panics when none opens, so a machine without a Vulkan driver fails the tests rather than

@@ -1,0 +1,213 @@
+// Stable LSD radix sort of (key, value) pairs, 4 bits a pass, for a pair count that only the
+// GPU knows (an earlier kernel wrote it to `count[0]`; the host knows only the capacity).
+//
+// Why this shape: the host cannot size dispatches by a count it never reads, so every kernel is
+// dispatched over a fixed number of workgroups G (from the capacity, at most 1024) and each
+// workgroup reads the count and takes its own contiguous chunk of whole 256-pair tiles of the
+// first min(count, capacity) pairs. Workgroups past the end find an empty chunk and still take
+// part (writing zero counts), so nothing depends on the count but the work done.
+//
+// Each pass (digit = (key >> shift) & mask) is three dispatches:
+//   histogram:    every workgroup counts its chunk's digits into hist[digit * G + group].
+//   scan_counts:  one workgroup scans the 16 G counters in that order (exclusively). Digit-major
+//                 order makes hist[d * G + g] the number of pairs with a smaller digit plus those
+//                 with digit d in earlier chunks: exactly where chunk g's d-pairs start.
+//   scatter:      every workgroup walks its chunk tile by tile, in order, and sends each pair to
+//                 start[digit] + (pairs of that digit earlier in the chunk). Walking tiles in
+//                 order and ranking within a tile by thread index keeps equal digits in input
+//                 order, which is what makes the LSD passes compose into a sort.
+//
+// The rank within a tile comes from a workgroup scan of one-hot digit flags: 16 counters per
+// thread, packed two 16-bit lanes to a u32 (a tile has 256 pairs, so a lane never carries into
+// its neighbour), 8 words a thread, 8 KiB of workgroup memory for the tile. Hillis–Steele is
+// log2(256) = 8 steps over the tile; its inclusive result gives both each pair's rank (own lane
+// minus one) and, in the last thread, the tile's digit totals that advance the running starts.
+//
+// Loops and barriers depend on the count, which is read from a storage buffer and so is not
+// uniform to the shader compiler; `workgroupUniformLoad` makes it uniform across the workgroup,
+// which it is (every thread reads the same word).
+
+const TILE: u32 = 256u;
+const DIGITS: u32 = 16u;
+// u32 words of packed digit flags per thread: two 16-bit lanes each.
+const WORDS: u32 = 8u;
+
+struct Pass {
+    // The digit of this pass: (key >> shift) & mask.
+    shift: u32,
+    mask: u32,
+    // Workgroups every kernel but scan_counts is dispatched with.
+    groups: u32,
+    // Pairs the buffers hold; a larger count is clamped to it.
+    capacity: u32,
+}
+
+// [start, end) of the pairs `group` owns among `n`: whole tiles, split evenly over the groups.
+fn chunk(n: u32, group: u32, groups: u32) -> vec2u {
+    let tiles = (n + TILE - 1u) / TILE;
+    let per_group = (tiles + groups - 1u) / groups;
+    let start = min(group * per_group * TILE, n);
+    let end = min(start + per_group * TILE, n);
+    return vec2u(start, end);
+}
+
+// --- histogram ------------------------------------------------------------------------------
+
+@group(0) @binding(0) var<storage, read> h_count: array<u32>;
+@group(0) @binding(1) var<uniform> h_pass: Pass;
+@group(0) @binding(2) var<storage, read> h_keys: array<u32>;
+@group(0) @binding(3) var<storage, read_write> h_hist: array<u32>;
+
+var<workgroup> h_local: array<atomic<u32>, DIGITS>;
+
+@compute @workgroup_size(256)
+fn histogram(@builtin(workgroup_id) wid: vec3u, @builtin(local_invocation_index) lid: u32) {
+    if lid < DIGITS {
+        atomicStore(&h_local[lid], 0u);
+    }
+    workgroupBarrier();
+    let n = min(h_count[0], h_pass.capacity);
+    let range = chunk(n, wid.x, h_pass.groups);
+    for (var i = range.x + lid; i < range.y; i += TILE) {
+        atomicAdd(&h_local[(h_keys[i] >> h_pass.shift) & h_pass.mask], 1u);
+    }
+    workgroupBarrier();
+    if lid < DIGITS {
+        h_hist[lid * h_pass.groups + wid.x] = atomicLoad(&h_local[lid]);
+    }
+}
+
+// --- scan_counts: one workgroup ---------------------------------------------------------------
+
+@group(0) @binding(0) var<uniform> s_pass: Pass;
+@group(0) @binding(1) var<storage, read_write> s_hist: array<u32>;
+
+var<workgroup> s_partial: array<u32, TILE>;
+
+@compute @workgroup_size(256)
+fn scan_counts(@builtin(local_invocation_index) lid: u32) {
+    // Each thread scans a contiguous run of the 16 G counters serially (at most 64 of them);
+    // the workgroup scans the runs' sums.
+    let counters = DIGITS * s_pass.groups;
+    let per_thread = (counters + TILE - 1u) / TILE;
+    let start = min(lid * per_thread, counters);
+    let end = min(start + per_thread, counters);
+    var sum = 0u;
+    for (var i = start; i < end; i++) {
+        sum += s_hist[i];
+    }
+    var acc = sum;
+    s_partial[lid] = acc;
+    workgroupBarrier();
+    for (var offset = 1u; offset < TILE; offset <<= 1u) {
+        var left = 0u;
+        if lid >= offset {
+            left = s_partial[lid - offset];
+        }
+        workgroupBarrier();
+        acc += left;
+        s_partial[lid] = acc;
+        workgroupBarrier();
+    }
+    var running = acc - sum;
+    for (var i = start; i < end; i++) {
+        let c = s_hist[i];
+        s_hist[i] = running;
+        running += c;
+    }
+}
+
+// --- scatter ----------------------------------------------------------------------------------
+
+@group(0) @binding(0) var<storage, read> c_count: array<u32>;
+@group(0) @binding(1) var<uniform> c_pass: Pass;
+@group(0) @binding(2) var<storage, read> c_keys: array<u32>;
+@group(0) @binding(3) var<storage, read> c_values: array<u32>;
+@group(0) @binding(4) var<storage, read> c_starts: array<u32>;
+@group(0) @binding(5) var<storage, read_write> c_out_keys: array<u32>;
+@group(0) @binding(6) var<storage, read_write> c_out_values: array<u32>;
+
+var<workgroup> c_n: u32;
+// Where this chunk's next pair of each digit goes.
+var<workgroup> c_running: array<u32, DIGITS>;
+// Packed digit flags of the tile, word-major: word w of thread t at w * TILE + t.
+var<workgroup> c_flags: array<u32, 2048>; // WORDS * TILE
+
+@compute @workgroup_size(256)
+fn scatter(@builtin(workgroup_id) wid: vec3u, @builtin(local_invocation_index) lid: u32) {
+    if lid == 0u {
+        c_n = min(c_count[0], c_pass.capacity);
+    }
+    if lid < DIGITS {
+        c_running[lid] = c_starts[lid * c_pass.groups + wid.x];
+    }
+    // Also the barrier that publishes c_running.
+    let n = workgroupUniformLoad(&c_n);
+    let range = chunk(n, wid.x, c_pass.groups);
+    for (var base = range.x; base < range.y; base += TILE) {
+        let i = base + lid;
+        let valid = i < range.y;
+        var key = 0u;
+        var value = 0u;
+        var digit = 0u;
+        var mine: array<u32, WORDS>;
+        if valid {
+            key = c_keys[i];
+            value = c_values[i];
+            digit = (key >> c_pass.shift) & c_pass.mask;
+            mine[digit >> 1u] = 1u << ((digit & 1u) * 16u);
+        }
+        for (var w = 0u; w < WORDS; w++) {
+            c_flags[w * TILE + lid] = mine[w];
+        }
+        workgroupBarrier();
+        for (var offset = 1u; offset < TILE; offset <<= 1u) {
+            var left: array<u32, WORDS>;
+            if lid >= offset {
+                for (var w = 0u; w < WORDS; w++) {
+                    left[w] = c_flags[w * TILE + lid - offset];
+                }
+            }
+            workgroupBarrier();
+            for (var w = 0u; w < WORDS; w++) {
+                mine[w] += left[w];
+                c_flags[w * TILE + lid] = mine[w];
+            }
+            workgroupBarrier();
+        }
+        if valid {
+            // Inclusive count of this digit up to this thread, less this pair itself.
+            let rank = ((mine[digit >> 1u] >> ((digit & 1u) * 16u)) & 0xffffu) - 1u;
+            let dst = c_running[digit] + rank;
+            c_out_keys[dst] = key;
+            c_out_values[dst] = value;
+        }
+        workgroupBarrier();
+        if lid < DIGITS {
+            let totals = c_flags[(lid >> 1u) * TILE + TILE - 1u];
+            c_running[lid] += (totals >> ((lid & 1u) * 16u)) & 0xffffu;
+        }
+        workgroupBarrier();
+    }
+}
+
+// --- copy_back: after an odd number of passes, the sorted pairs are in the scratch buffers ----
+
+@group(0) @binding(0) var<storage, read> k_count: array<u32>;
+@group(0) @binding(1) var<uniform> k_pass: Pass;
+@group(0) @binding(2) var<storage, read> k_keys: array<u32>;
+@group(0) @binding(3) var<storage, read> k_values: array<u32>;
+@group(0) @binding(4) var<storage, read_write> k_out_keys: array<u32>;
+@group(0) @binding(5) var<storage, read_write> k_out_values: array<u32>;
+
+@compute @workgroup_size(256)
+fn copy_back(@builtin(workgroup_id) wid: vec3u, @builtin(local_invocation_index) lid: u32) {
+    // Only the first `count` pairs: a whole-buffer copy would overwrite the caller's pairs past
+    // the count with whatever the scratch buffers held there.
+    let n = min(k_count[0], k_pass.capacity);
+    let range = chunk(n, wid.x, k_pass.groups);
+    for (var i = range.x + lid; i < range.y; i += TILE) {
+        k_out_keys[i] = k_keys[i];
+        k_out_values[i] = k_values[i];
+    }
+}
