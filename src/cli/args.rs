@@ -81,6 +81,11 @@ pub enum Command {
     Validate(ValidateArgs),
     /// Print the JSON Schema of the job spec, for editor completion and validation.
     Schema,
+    /// List the GPU adapters this machine has (name, API, kind, driver, buffer and dispatch
+    /// limits) and say which one a job would render on with `backend = "auto"` and `"gpu"`, and
+    /// why. PHYSSPLAT_ADAPTER=NAME picks an adapter by a part of its name (the only way to use a
+    /// software one such as `llvmpipe`).
+    Devices,
     /// Render one view of a scene file (or a built-in scene) to a PNG, for a quick look.
     RenderScene(RenderSceneArgs),
     /// Measure performance and print a table (times are medians over repeats).
@@ -244,6 +249,14 @@ pub struct BenchRenderArgs {
     /// Timed frames (after one warm-up frame); the camera turns 360/N degrees between them.
     #[arg(long, default_value_t = 5)]
     pub repeats: u32,
+    /// The renderer to time (a frame's time includes uploading the Gaussians and reading the
+    /// image back).
+    #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
+    pub backend: BackendArg,
+    /// Time the CPU rasteriser on the same frames too, and print the ratio and the PSNR between
+    /// the two backends' images.
+    #[arg(long)]
+    pub with_cpu: bool,
 }
 
 #[derive(Debug, Args)]
@@ -278,14 +291,21 @@ pub struct CleanArgs {
 /// The backends a stage can run on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum BackendArg {
+    /// A hardware GPU when there is one, else the CPU (logged and recorded in the manifest).
+    Auto,
     /// The CPU solver and rasteriser.
     Cpu,
+    /// The GPU, or exit 76 without one (software adapters only when named in
+    /// PHYSSPLAT_ADAPTER, e.g. `llvmpipe`). Rendering only: the solver runs on the CPU.
+    Gpu,
 }
 
 impl From<BackendArg> for crate::spec::Backend {
     fn from(b: BackendArg) -> Self {
         match b {
+            BackendArg::Auto => crate::spec::Backend::Auto,
             BackendArg::Cpu => crate::spec::Backend::Cpu,
+            BackendArg::Gpu => crate::spec::Backend::Gpu,
         }
     }
 }

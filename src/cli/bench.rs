@@ -64,32 +64,85 @@ pub fn bench_render(args: &BenchRenderArgs) -> Result<(), Failure> {
         basis: OrbitBasis::Axis,
     };
     let options = RenderOptions::default();
-    let mut renderer = CpuRenderer;
-    renderer.render(&input, &orbit.camera_at(0), &options)?;
-    let mut times = Vec::new();
-    let mut pairs = 0;
-    for k in 0..args.repeats {
-        let start = Instant::now();
-        let (_, stats) = renderer.render(&input, &orbit.camera_at(k), &options)?;
-        times.push(start.elapsed().as_secs_f64());
-        pairs = pairs.max(stats.tile_gaussian_pairs);
-    }
-    times.sort_by(f64::total_cmp);
-    let median = times[times.len() / 2];
+    let mut renderer = crate::job::backend::renderer(args.backend.into())?;
+    let timing = time_frames(renderer.as_mut(), &input, &orbit, &options, args.repeats)?;
     println!("scene      {source}");
     println!("gaussians  {} (SH degree {})", scene.len(), scene.sh_degree);
     println!("image      {}x{}", args.width, args.height);
-    println!("backend    {} ({})", renderer.info().backend, renderer.info().device);
     println!("load       {load_secs:.3} s");
-    println!(
-        "frame      median {median:.3} s  min {:.3} s  max {:.3} s  ({} frames)",
-        times[0],
-        times[times.len() - 1],
-        times.len()
-    );
-    println!("fps        {:.2}", 1.0 / median);
-    println!("tile pairs {pairs} (most in one frame)");
+    timing.print(renderer.as_ref());
+    if args.with_cpu && renderer.info().backend != "cpu" {
+        let cpu = time_frames(&mut CpuRenderer, &input, &orbit, &options, args.repeats)?;
+        cpu.print(&CpuRenderer);
+        println!(
+            "speed-up  {:.2}x (CPU median / {} median)",
+            cpu.median / timing.median,
+            renderer.info().backend
+        );
+        println!(
+            "PSNR       {:.1} dB (first frame, {} against CPU)",
+            crate::train::metrics::psnr(&timing.first.rgba, &cpu.first.rgba),
+            renderer.info().backend
+        );
+    }
     Ok(())
+}
+
+/// Frame times of one renderer over the benchmark's orbit.
+struct FrameTiming {
+    median: f64,
+    min: f64,
+    max: f64,
+    frames: usize,
+    pairs: usize,
+    /// The first timed frame, to compare backends.
+    first: crate::render::Image,
+}
+
+impl FrameTiming {
+    fn print(&self, renderer: &dyn Renderer) {
+        let info = renderer.info();
+        println!("backend    {} ({})", info.backend, info.device);
+        if let Some(note) = &info.note {
+            println!("           {note}");
+        }
+        println!(
+            "frame      median {:.4} s  min {:.4} s  max {:.4} s  ({} frames)",
+            self.median, self.min, self.max, self.frames
+        );
+        println!("fps        {:.2}", 1.0 / self.median);
+        println!("tile pairs {} (most in one frame)", self.pairs);
+    }
+}
+
+fn time_frames(
+    renderer: &mut dyn Renderer,
+    input: &crate::render::SplatInput,
+    orbit: &Orbit,
+    options: &RenderOptions,
+    repeats: u32,
+) -> Result<FrameTiming, Failure> {
+    // One warm-up frame: pipelines, allocations, caches.
+    renderer.render(input, &orbit.camera_at(0), options)?;
+    let mut times = Vec::new();
+    let mut pairs = 0;
+    let mut first = None;
+    for k in 0..repeats {
+        let start = Instant::now();
+        let (image, stats) = renderer.render(input, &orbit.camera_at(k), options)?;
+        times.push(start.elapsed().as_secs_f64());
+        pairs = pairs.max(stats.tile_gaussian_pairs);
+        first.get_or_insert(image);
+    }
+    times.sort_by(f64::total_cmp);
+    Ok(FrameTiming {
+        median: times[times.len() / 2],
+        min: times[0],
+        max: times[times.len() - 1],
+        frames: times.len(),
+        pairs,
+        first: first.unwrap_or_else(|| crate::render::Image::new(0, 0)),
+    })
 }
 
 /// The peers' printed end state after 20 + 3 × 100 substeps of the 32³ cube on a 64³ grid.

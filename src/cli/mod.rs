@@ -3,6 +3,7 @@
 
 pub mod args;
 pub mod bench;
+pub mod devices;
 pub mod eval;
 pub mod exit;
 pub mod export;
@@ -69,6 +70,7 @@ pub fn main() -> ExitCode {
         Command::Cancel(a) => farm::cancel(a),
         Command::Validate(a) => validate::validate(a),
         Command::Schema => validate::schema(),
+        Command::Devices => devices::devices(),
         Command::RenderScene(a) => render_scene::render_scene(a),
         Command::ImportPhysgaussian(a) => import::import_physgaussian(a),
         Command::Export(a) => export::export(a),

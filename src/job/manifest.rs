@@ -63,6 +63,9 @@ pub struct StageRecord {
     pub backend: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub device: Option<String>,
+    /// Why that backend ran when the spec left the choice open (`auto` without a GPU).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub backend_note: Option<String>,
     /// Simulate: substeps of this run, and particle clamps into the grid's safe region.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub substeps: Option<u64>,
@@ -90,6 +93,7 @@ impl StageRecord {
             seconds: None,
             backend: None,
             device: None,
+            backend_note: None,
             substeps: None,
             clamped: None,
             checkpoint_frame: None,
@@ -104,6 +108,7 @@ impl StageRecord {
     pub fn on(mut self, info: &BackendInfo) -> Self {
         self.backend = Some(info.backend.to_string());
         self.device = Some(info.device.clone());
+        self.backend_note = info.note.clone();
         self
     }
 

@@ -6,12 +6,13 @@ use super::{Backend, JobSpec};
 
 /// SHA-256 (hex) of the resolved spec's canonical JSON: field order is the struct's, defaults are
 /// filled in, so comments, formatting, key order and spelled-out defaults do not change it. The
-/// backends are left out (set to the default before hashing): where a job runs is not what it is.
+/// backends are left out (set to one fixed value before hashing, `cpu`, the value hashes were
+/// first taken with): where a job runs is not what it is.
 pub fn content_hash(spec: &JobSpec) -> String {
     let mut spec = spec.clone();
-    spec.render.backend = Backend::default();
+    spec.render.backend = Backend::Cpu;
     if let Some(sim) = spec.simulation.as_mut() {
-        sim.backend = Backend::default();
+        sim.backend = Backend::Cpu;
     }
     let canonical = serde_json::to_vec(&spec).unwrap_or_default();
     hex(&Sha256::digest(&canonical))

@@ -357,15 +357,22 @@ pub struct NerfstudioSpec {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Backend {
-    /// The CPU solver and rasteriser (multi-threaded, deterministic for any thread count).
+    /// A hardware GPU when there is one, the CPU otherwise (said in the log and the manifest).
     #[default]
+    Auto,
+    /// The CPU solver and rasteriser (multi-threaded, deterministic for any thread count).
     Cpu,
+    /// The GPU, or exit 76 when there is none. Software adapters (lavapipe) only when named with
+    /// `PHYSSPLAT_ADAPTER`.
+    Gpu,
 }
 
 impl Backend {
     pub fn name(self) -> &'static str {
         match self {
+            Backend::Auto => "auto",
             Backend::Cpu => "cpu",
+            Backend::Gpu => "gpu",
         }
     }
 }
@@ -374,7 +381,8 @@ impl Backend {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct RenderSection {
-    /// Where frames are rendered: `cpu` (default).
+    /// Where frames are rendered: `auto` (default: a hardware GPU when there is one), `gpu` or
+    /// `cpu`.
     pub backend: Backend,
     /// Background colour, RGB, each in [0, 1] (default black).
     pub background: [f32; 3],
@@ -393,7 +401,7 @@ pub struct RenderSection {
 impl Default for RenderSection {
     fn default() -> Self {
         Self {
-            backend: Backend::Cpu,
+            backend: Backend::default(),
             background: [0.0, 0.0, 0.0],
             sh_degree: None,
             near_plane: 0.2,

@@ -282,7 +282,8 @@ pub enum Kinematics {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct SimulationSection {
-    /// Where the simulation runs: `cpu` (default).
+    /// Where the simulation runs: `auto` (default) or `cpu`; both simulate on the CPU today, and
+    /// `gpu` is refused until the GPU solver exists.
     pub backend: super::Backend,
     /// Grid nodes per axis (PhysGaussian's `n_grid`), 8..=1024 (default 64).
     #[serde(alias = "n_grid")]
@@ -326,7 +327,7 @@ pub struct SimulationSection {
 impl Default for SimulationSection {
     fn default() -> Self {
         Self {
-            backend: super::Backend::Cpu,
+            backend: super::Backend::default(),
             grid_resolution: 64,
             domain_size: 2.0,
             substep_dt: TimeStep::Auto,

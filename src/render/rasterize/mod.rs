@@ -265,4 +265,4 @@ fn project_input(
 }
 
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;

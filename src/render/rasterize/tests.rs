@@ -5,22 +5,28 @@ const C0: f64 = 0.28209479177387814;
 
 /// A small scene built by hand, in the layout `SplatInput` borrows.
 #[derive(Default, Clone)]
-struct Scene {
-    positions: Vec<Vec3>,
-    covariances: Vec<Covariance>,
-    opacities: Vec<f32>,
-    sh_degree: u32,
-    sh: Vec<f32>,
-    view_rotations: Option<Vec<Mat3>>,
+pub(crate) struct Scene {
+    pub(crate) positions: Vec<Vec3>,
+    pub(crate) covariances: Vec<Covariance>,
+    pub(crate) opacities: Vec<f32>,
+    pub(crate) sh_degree: u32,
+    pub(crate) sh: Vec<f32>,
+    pub(crate) view_rotations: Option<Vec<Mat3>>,
 }
 
 impl Scene {
-    fn with_degree(sh_degree: u32) -> Self {
+    pub(crate) fn with_degree(sh_degree: u32) -> Self {
         Self { sh_degree, ..Self::default() }
     }
 
     /// Adds a Gaussian whose DC term alone gives `rgb`; higher coefficients are zero.
-    fn push(&mut self, p: Vec3, variance: f32, opacity: f32, rgb: [f64; 3]) -> &mut Self {
+    pub(crate) fn push(
+        &mut self,
+        p: Vec3,
+        variance: f32,
+        opacity: f32,
+        rgb: [f64; 3],
+    ) -> &mut Self {
         let k = ((self.sh_degree + 1) * (self.sh_degree + 1)) as usize;
         let mut sh = vec![0.0f32; k * 3];
         for c in 0..3 {
@@ -29,7 +35,13 @@ impl Scene {
         self.push_sh(p, Covariance::new(variance, 0.0, 0.0, variance, 0.0, variance), opacity, &sh)
     }
 
-    fn push_sh(&mut self, p: Vec3, cov: Covariance, opacity: f32, sh: &[f32]) -> &mut Self {
+    pub(crate) fn push_sh(
+        &mut self,
+        p: Vec3,
+        cov: Covariance,
+        opacity: f32,
+        sh: &[f32],
+    ) -> &mut Self {
         self.positions.push(p);
         self.covariances.push(cov);
         self.opacities.push(opacity);
@@ -37,7 +49,7 @@ impl Scene {
         self
     }
 
-    fn input(&self) -> SplatInput<'_> {
+    pub(crate) fn input(&self) -> SplatInput<'_> {
         SplatInput {
             positions: &self.positions,
             covariances: &self.covariances,
@@ -64,7 +76,7 @@ impl Scene {
 }
 
 /// A camera at the origin looking along +z (identity extrinsics).
-fn camera(width: u32, height: u32, f: f32, cx: f32, cy: f32) -> Camera {
+pub(crate) fn camera(width: u32, height: u32, f: f32, cx: f32, cy: f32) -> Camera {
     Camera {
         rotation: Mat3::IDENTITY,
         translation: Vec3::ZERO,
@@ -421,7 +433,7 @@ impl Rng {
 }
 
 /// Gaussians of many sizes, needles and large blobs included, SH degree 3 and view rotations.
-fn random_scene(n: usize, seed: u64) -> Scene {
+pub(crate) fn random_scene(n: usize, seed: u64) -> Scene {
     let mut rng = Rng(seed);
     let mut s = Scene::with_degree(3);
     let mut rotations = Vec::new();
@@ -443,7 +455,7 @@ fn random_scene(n: usize, seed: u64) -> Scene {
     s
 }
 
-fn random_camera() -> Camera {
+pub(crate) fn random_camera() -> Camera {
     Camera::look_at(Vec3::new(0.4, -0.3, -4.0), Vec3::ZERO, Vec3::Y, 55.0, 150, 100)
 }
 

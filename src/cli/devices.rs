@@ -1,0 +1,50 @@
+//! `physsplat devices`: the adapters wgpu sees, their limits, and which one a job would use.
+
+use std::io::Write;
+
+use super::exit::Failure;
+use crate::gpu::{ADAPTER_ENV, AdapterRequest, choose, survey};
+
+pub fn devices() -> Result<(), Failure> {
+    let reports = survey();
+    let mut out = std::io::stdout().lock();
+    let mut lines = Vec::new();
+    if reports.is_empty() {
+        lines.push("no GPU adapters (no Vulkan, Metal or DX12 driver found)".to_string());
+    }
+    for r in &reports {
+        lines.push(format!("{}  {}", r.index, r.describe()));
+        lines.push(format!(
+            "   largest storage binding {} MiB, largest buffer {} MiB, {} workgroups a dimension",
+            r.max_binding >> 20,
+            r.max_buffer >> 20,
+            r.max_workgroups
+        ));
+    }
+    let request = AdapterRequest::from_env();
+    let named = match &request.name {
+        Some(name) => format!(" ({ADAPTER_ENV}={name})"),
+        None => String::new(),
+    };
+    match choose(&reports, &request) {
+        Ok(i) => {
+            let why = if request.name.is_some() {
+                "named in the environment"
+            } else {
+                "the preferred hardware GPU: discrete over integrated, then the first listed"
+            };
+            lines.push(format!(
+                "render.backend = \"auto\" or \"gpu\"{named}: adapter {i}, {} ({why})",
+                reports[i].name
+            ));
+        }
+        Err(e) => {
+            lines.push(format!("render.backend = \"auto\"{named}: the CPU, because {e}"));
+            lines.push(format!("render.backend = \"gpu\"{named}: exit 76, because {e}"));
+        }
+    }
+    lines.push("simulation: the CPU for every backend (the GPU solver is not built yet)".into());
+    // A closed pipe (`physsplat devices | head`) is not an error.
+    let _ = writeln!(out, "{}", lines.join("\n"));
+    Ok(())
+}

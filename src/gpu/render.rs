@@ -1,0 +1,355 @@
+//! The GPU rasteriser behind the rendering seam: the CPU reference's three stages as WGSL
+//! kernels (`shaders/splat_*.wgsl`).
+//!
+//! 1. `project`: one thread per Gaussian (3DGS `preprocessCUDA`), in the CPU's float order;
+//! 2. binning without a host round trip: the Gaussians sorted by depth (stable radix sort, so
+//!    equal depths stay in input order), their tile counts gathered in that order and prefix
+//!    summed, one (tile, Gaussian) entry per covered tile emitted, the entries sorted stably by
+//!    tile, and each tile's range found. Each tile's list is then in (depth, index) order, the
+//!    CPU's order;
+//! 3. `blend`: one 16×16 workgroup per tile, front to back.
+//!
+//! The one number the host needs is the entry count, to size the entry list: the list keeps a
+//! capacity across frames, and a frame that needed more is rendered again with room (the count
+//! comes back with the image, so steady state has no extra round trip).
+
+use bytemuck::{Pod, Zeroable};
+
+use super::context::{Gpu, GpuError, grid_2d};
+use super::scan::PrefixSum;
+use super::sort::RadixSort;
+use crate::backend::{BackendError, BackendInfo};
+use crate::render::rasterize::TILE_SIZE;
+use crate::render::rasterize::project::ViewProjection;
+use crate::render::{Camera, Image, RenderOptions, RenderStats, Renderer, SplatInput};
+
+const PROJECT: &str = include_str!("../../shaders/splat_project.wgsl");
+const GATHER: &str = include_str!("../../shaders/splat_gather.wgsl");
+const EMIT: &str = include_str!("../../shaders/splat_emit.wgsl");
+const RANGES: &str = include_str!("../../shaders/splat_ranges.wgsl");
+const BLEND: &str = include_str!("../../shaders/splat_blend.wgsl");
+
+/// Threads per workgroup of the one-dimensional kernels.
+const GROUP: u32 = 256;
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct ProjectParams {
+    rot: [[f32; 4]; 3],
+    translation: [f32; 4],
+    position: [f32; 4],
+    intrinsics: [f32; 4],
+    limits: [f32; 4],
+    near_plane: f32,
+    count: u32,
+    sh_degree: u32,
+    sh_coeffs: u32,
+    tiles_x: u32,
+    tiles_y: u32,
+    has_rotations: u32,
+    row_threads: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct GatherParams {
+    count: u32,
+    row_threads: u32,
+    _pad: [u32; 2],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct EmitParams {
+    count: u32,
+    row_threads: u32,
+    tiles_x: u32,
+    capacity: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct RangesParams {
+    row_threads: u32,
+    capacity: u32,
+    _pad: [u32; 2],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct BlendParams {
+    width: u32,
+    height: u32,
+    tiles_x: u32,
+    _pad: u32,
+    background: [f32; 4],
+}
+
+/// Renders on a GPU: [`Renderer`] for an open [`Gpu`].
+pub struct GpuRenderer {
+    gpu: Gpu,
+    project: wgpu::ComputePipeline,
+    gather: wgpu::ComputePipeline,
+    emit: wgpu::ComputePipeline,
+    ranges: wgpu::ComputePipeline,
+    blend: wgpu::ComputePipeline,
+    scan: PrefixSum,
+    sort: RadixSort,
+    /// Room in the tile-entry list, kept across frames.
+    capacity: u32,
+    /// Workgroups per dispatch dimension (the adapter's limit; lowered by tests).
+    max_groups: u32,
+}
+
+impl std::fmt::Debug for GpuRenderer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("GpuRenderer").field("gpu", &self.gpu).finish()
+    }
+}
+
+/// One render's outcome before the entry list is known to have been big enough.
+enum Attempt {
+    Done(Image, RenderStats),
+    NeedsRoom(u32),
+}
+
+impl GpuRenderer {
+    pub fn new(gpu: Gpu) -> Self {
+        let max_groups = gpu.limits().max_compute_workgroups_per_dimension;
+        Self {
+            project: gpu.pipeline("splat project", PROJECT, "project"),
+            gather: gpu.pipeline("splat gather", GATHER, "gather"),
+            emit: gpu.pipeline("splat emit", EMIT, "emit"),
+            ranges: gpu.pipeline("splat ranges", RANGES, "ranges_of_tiles"),
+            blend: gpu.pipeline("splat blend", BLEND, "blend"),
+            scan: PrefixSum::new(&gpu),
+            sort: RadixSort::new(&gpu),
+            capacity: 1 << 16,
+            max_groups,
+            gpu,
+        }
+    }
+
+    /// Lowers the workgroups per dispatch dimension, so tests reach the two-dimensional
+    /// dispatch with few Gaussians.
+    #[cfg(test)]
+    pub(crate) fn with_max_groups(mut self, max: u32) -> Self {
+        self.max_groups = max.max(1);
+        self
+    }
+
+    /// Renders, growing the entry list until it holds the frame's entries.
+    fn render_frame(
+        &mut self,
+        input: &SplatInput,
+        camera: &Camera,
+        options: &RenderOptions,
+    ) -> Result<(Image, RenderStats), GpuError> {
+        loop {
+            match self.attempt(input, camera, options)? {
+                Attempt::Done(image, stats) => return Ok((image, stats)),
+                Attempt::NeedsRoom(total) => {
+                    let room = u64::from(total) + u64::from(total) / 4;
+                    self.capacity = room.min(u64::from(u32::MAX)) as u32;
+                }
+            }
+        }
+    }
+
+    fn attempt(
+        &mut self,
+        input: &SplatInput,
+        camera: &Camera,
+        options: &RenderOptions,
+    ) -> Result<Attempt, GpuError> {
+        let gpu = &self.gpu;
+        let n = input.len().min(u32::MAX as usize / 16) as u32;
+        let (width, height) = (camera.width, camera.height);
+        let (tiles_x, tiles_y) = (width.div_ceil(TILE_SIZE), height.div_ceil(TILE_SIZE));
+        let tiles = tiles_x * tiles_y;
+        let pixels = u64::from(width) * u64::from(height);
+        if n == 0 || tiles == 0 {
+            return Ok(Attempt::Done(background(camera, options), RenderStats::default()));
+        }
+
+        // Inputs, flattened as the kernels read them.
+        let nu = n as usize;
+        let coeffs = input.sh_degree.saturating_add(1).saturating_pow(2);
+        let sh_len = nu * coeffs as usize * 3;
+        let positions: Vec<f32> = input.positions[..nu].iter().flat_map(|p| p.to_array()).collect();
+        let covariances: Vec<f32> = input.covariances[..nu].iter().flat_map(|c| c.0).collect();
+        let rotations: Vec<f32> = match input.view_rotations {
+            Some(r) => r[..nu].iter().flat_map(|m| m.to_cols_array()).collect(),
+            None => vec![0.0],
+        };
+        let positions = gpu.upload("positions", bytemuck::cast_slice(&positions))?;
+        let covariances = gpu.upload("covariances", bytemuck::cast_slice(&covariances))?;
+        let opacities = gpu.upload("opacities", bytemuck::cast_slice(&input.opacities[..nu]))?;
+        let sh = gpu.upload("spherical harmonics", bytemuck::cast_slice(&input.sh[..sh_len]))?;
+        let rotations = gpu.upload("view rotations", bytemuck::cast_slice(&rotations))?;
+
+        // Per-Gaussian outputs.
+        let n64 = u64::from(n);
+        let splats = gpu.storage("splats", n64 * 48)?;
+        let rects = gpu.storage("tile rectangles", n64 * 16)?;
+        let tile_counts = gpu.storage("tile counts", n64 * 4)?;
+        let depth_keys = gpu.storage("depth keys", n64 * 4)?;
+        let order = gpu.storage("depth order", n64 * 4)?;
+        let counts_sorted = gpu.storage("tile counts in depth order", n64 * 4)?;
+        let offsets = gpu.storage("entry offsets", n64 * 4)?;
+        let counters = gpu.storage("counters", 8)?;
+        let total = gpu.storage("entry count", 4)?;
+        let gaussian_count = gpu.upload("Gaussian count", bytemuck::bytes_of(&n))?;
+
+        // Tile entries and ranges; the image.
+        let capacity = self.capacity.max(1);
+        let entry_tiles = gpu.storage("entry tiles", u64::from(capacity) * 4)?;
+        let entry_splats = gpu.storage("entry splats", u64::from(capacity) * 4)?;
+        let ranges = gpu.storage("tile ranges", u64::from(tiles) * 8)?;
+        let image = gpu.storage("image", pixels * 16)?;
+        let depth_scratch = self.sort.scratch(gpu, n)?;
+        let entry_scratch = self.sort.scratch(gpu, capacity)?;
+
+        let view = ViewProjection::new(camera);
+        let sh_degree = input.sh_degree.min(options.max_sh_degree.unwrap_or(u32::MAX)).min(3);
+        let (gx, gy) = grid_2d(n, GROUP, self.max_groups);
+        let row_threads = gx * GROUP;
+        let cols = view.rotation.to_cols_array_2d();
+        let pad = |v: [f32; 3]| [v[0], v[1], v[2], 0.0];
+        let project_params = ProjectParams {
+            rot: [pad(cols[0]), pad(cols[1]), pad(cols[2])],
+            translation: pad(view.translation.to_array()),
+            position: pad(view.position.to_array()),
+            intrinsics: [view.fx, view.fy, view.cx, view.cy],
+            limits: [view.lim_x_neg, view.lim_x_pos, view.lim_y_neg, view.lim_y_pos],
+            near_plane: options.near_plane,
+            count: n,
+            sh_degree,
+            sh_coeffs: coeffs,
+            tiles_x,
+            tiles_y,
+            has_rotations: u32::from(input.view_rotations.is_some()),
+            row_threads,
+        };
+        let project_params = gpu.uniform("project params", bytemuck::bytes_of(&project_params));
+        let gather_params = GatherParams { count: n, row_threads, _pad: [0; 2] };
+        let gather_params = gpu.uniform("gather params", bytemuck::bytes_of(&gather_params));
+        let emit_params = EmitParams { count: n, row_threads, tiles_x, capacity };
+        let emit_params = gpu.uniform("emit params", bytemuck::bytes_of(&emit_params));
+        let (ex, ey) = grid_2d(capacity, GROUP, self.max_groups);
+        let ranges_params = RangesParams { row_threads: ex * GROUP, capacity, _pad: [0; 2] };
+        let ranges_params = gpu.uniform("ranges params", bytemuck::bytes_of(&ranges_params));
+        let bg = options.background.to_array();
+        let blend_params = BlendParams { width, height, tiles_x, _pad: 0, background: pad(bg) };
+        let blend_params = gpu.uniform("blend params", bytemuck::bytes_of(&blend_params));
+
+        let mut encoder = gpu.encoder();
+        encoder.clear_buffer(&counters, 0, None);
+        encoder.clear_buffer(&ranges, 0, None);
+        let bind = gpu.bind(
+            &self.project,
+            &[
+                &project_params,
+                &positions,
+                &covariances,
+                &opacities,
+                &sh,
+                &rotations,
+                &splats,
+                &rects,
+                &tile_counts,
+                &depth_keys,
+                &order,
+                &counters,
+            ],
+        );
+        dispatch(&mut encoder, &self.project, &bind, (gx, gy, 1));
+        self.sort.encode(
+            gpu,
+            &mut encoder,
+            &depth_keys,
+            &order,
+            &gaussian_count,
+            32,
+            &depth_scratch,
+        )?;
+        let bind = gpu.bind(&self.gather, &[&gather_params, &order, &tile_counts, &counts_sorted]);
+        dispatch(&mut encoder, &self.gather, &bind, (gx, gy, 1));
+        self.scan.encode(gpu, &mut encoder, &counts_sorted, &offsets, &total, n)?;
+        let bind = gpu.bind(
+            &self.emit,
+            &[&emit_params, &order, &offsets, &rects, &tile_counts, &entry_tiles, &entry_splats],
+        );
+        dispatch(&mut encoder, &self.emit, &bind, (gx, gy, 1));
+        let tile_bits = 32 - (tiles - 1).leading_zeros();
+        self.sort.encode(
+            gpu,
+            &mut encoder,
+            &entry_tiles,
+            &entry_splats,
+            &total,
+            tile_bits.max(1),
+            &entry_scratch,
+        )?;
+        let bind = gpu.bind(&self.ranges, &[&ranges_params, &total, &entry_tiles, &ranges]);
+        dispatch(&mut encoder, &self.ranges, &bind, (ex, ey, 1));
+        let bind = gpu.bind(&self.blend, &[&blend_params, &splats, &entry_splats, &ranges, &image]);
+        dispatch(&mut encoder, &self.blend, &bind, (tiles_x, tiles_y, 1));
+        gpu.submit(encoder)?;
+
+        let needed = gpu.read_u32(&total, 1)?[0];
+        if needed > capacity {
+            return Ok(Attempt::NeedsRoom(needed));
+        }
+        let count = gpu.read_u32(&counters, 2)?;
+        let rgba = gpu.read(&image, pixels * 16)?;
+        let image = Image { width, height, rgba: bytemuck::cast_slice(&rgba).to_vec() };
+        let stats = RenderStats {
+            gaussians: input.len(),
+            visible: count[0] as usize,
+            non_finite: count[1] as usize,
+            tile_gaussian_pairs: needed as usize,
+        };
+        Ok(Attempt::Done(image, stats))
+    }
+}
+
+fn dispatch(
+    encoder: &mut wgpu::CommandEncoder,
+    pipeline: &wgpu::ComputePipeline,
+    bind: &wgpu::BindGroup,
+    (x, y, z): (u32, u32, u32),
+) {
+    let mut pass = encoder.begin_compute_pass(&Default::default());
+    pass.set_pipeline(pipeline);
+    pass.set_bind_group(0, bind, &[]);
+    pass.dispatch_workgroups(x, y, z);
+}
+
+/// The image of no Gaussians: the background, alpha 0.
+fn background(camera: &Camera, options: &RenderOptions) -> Image {
+    let mut image = Image::new(camera.width, camera.height);
+    let [r, g, b] = options.background.to_array();
+    for px in image.rgba.chunks_exact_mut(4) {
+        px.copy_from_slice(&[r, g, b, 0.0]);
+    }
+    image
+}
+
+impl Renderer for GpuRenderer {
+    fn info(&self) -> BackendInfo {
+        self.gpu.info()
+    }
+
+    fn render(
+        &mut self,
+        input: &SplatInput,
+        camera: &Camera,
+        options: &RenderOptions,
+    ) -> Result<(Image, RenderStats), BackendError> {
+        Ok(self.render_frame(input, camera, options)?)
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,109 @@
+//! The GPU rasteriser against the CPU reference on the same inputs.
+
+use glam::{Mat3, Vec3};
+
+use super::*;
+use crate::gpu::test_gpu;
+use crate::render::rasterize::rasterize_with_stats;
+use crate::render::rasterize::tests::{Scene, camera, random_camera, random_scene};
+use crate::scene::Covariance;
+
+fn max_diff(got: &Image, want: &Image) -> f32 {
+    got.rgba.iter().zip(&want.rgba).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max)
+}
+
+/// Renders `scene` on both backends and checks the images and counts agree: PSNR ≥ 50 dB and
+/// no channel of any pixel off by more than `bound`, a few times f32 rounding of a blended sum.
+fn compare(
+    renderer: &mut GpuRenderer,
+    scene: &Scene,
+    camera: &Camera,
+    options: &RenderOptions,
+    bound: f32,
+) {
+    let (want, want_stats) = rasterize_with_stats(&scene.input(), camera, options);
+    let (got, got_stats) = renderer.render(&scene.input(), camera, options).expect("GPU render");
+    assert_eq!((got.width, got.height), (want.width, want.height));
+    assert_eq!(got_stats, want_stats, "counts differ");
+    let (p, d) = (crate::train::metrics::psnr(&got.rgba, &want.rgba), max_diff(&got, &want));
+    println!("PSNR {p:.1} dB, largest difference {d:e}");
+    assert!(p >= 50.0 && d <= bound, "PSNR {p:.1} dB, largest difference {d:e}");
+}
+
+fn renderer() -> GpuRenderer {
+    GpuRenderer::new(test_gpu())
+}
+
+#[test]
+fn one_gaussian() {
+    let mut s = Scene::with_degree(0);
+    s.push(Vec3::new(0.1, -0.05, 3.0), 0.01, 0.8, [0.9, 0.4, 0.1]);
+    let cam = camera(64, 48, 60.0, 32.0, 24.0);
+    compare(&mut renderer(), &s, &cam, &RenderOptions::default(), 1e-5);
+}
+
+#[test]
+fn many_overlapping_with_sh_and_view_rotations() {
+    let s = random_scene(3000, 7);
+    let options = RenderOptions { background: Vec3::new(0.2, 0.3, 0.4), ..Default::default() };
+    compare(&mut renderer(), &s, &random_camera(), &options, 1e-3);
+}
+
+#[test]
+fn sizes_that_are_not_multiples_of_the_tile() {
+    let s = random_scene(500, 11);
+    let mut r = renderer();
+    for (w, h) in [(1, 1), (17, 5), (37, 23), (200, 15)] {
+        let cam = Camera::look_at(Vec3::new(0.0, 0.0, -4.0), Vec3::ZERO, Vec3::Y, 50.0, w, h);
+        compare(&mut r, &s, &cam, &RenderOptions::default(), 1e-3);
+    }
+}
+
+#[test]
+fn behind_the_camera_huge_tiny_and_non_finite() {
+    let mut s = Scene::with_degree(0);
+    s.push(Vec3::new(0.0, 0.0, -2.0), 0.05, 0.9, [1.0, 0.0, 0.0]); // behind
+    s.push(Vec3::new(0.0, 0.0, 0.1), 0.05, 0.9, [1.0, 0.0, 0.0]); // nearer than the near plane
+    s.push(Vec3::new(0.0, 0.0, 3.0), 40.0, 0.5, [0.0, 1.0, 0.0]); // covers the whole image
+    s.push(Vec3::new(0.2, 0.1, 2.0), 1e-9, 0.9, [0.0, 0.0, 1.0]); // far below a pixel
+    s.push(Vec3::new(0.1, 0.1, 2.0), 0.01, 0.001, [1.0, 1.0, 1.0]); // below 1/255 opacity
+    s.push(Vec3::new(f32::NAN, 0.0, 2.0), 0.01, 0.9, [1.0, 1.0, 1.0]);
+    s.push(Vec3::new(0.0, 0.0, 2.0), f32::INFINITY, 0.9, [1.0, 1.0, 1.0]);
+    s.push(Vec3::new(-0.3, 0.2, 2.5), 0.02, f32::NAN, [1.0, 1.0, 1.0]);
+    s.push(Vec3::new(-0.2, -0.2, 2.5), 0.02, 0.7, [0.3, 0.6, 0.9]);
+    let cam = camera(70, 50, 60.0, 35.0, 25.0);
+    compare(&mut renderer(), &s, &cam, &RenderOptions::default(), 1e-4);
+}
+
+#[test]
+fn more_gaussians_than_one_dispatch_row_and_a_growing_entry_list() {
+    let s = random_scene(2000, 5);
+    // 2000 Gaussians need 8 workgroups of 256; at most 3 a dimension makes the grid 2D.
+    let mut r = renderer().with_max_groups(3);
+    r.capacity = 1;
+    compare(&mut r, &s, &random_camera(), &RenderOptions::default(), 1e-3);
+    assert!(r.capacity > 1, "the entry list grew");
+    // The second frame fits the grown list.
+    compare(&mut r, &s, &random_camera(), &RenderOptions::default(), 1e-3);
+}
+
+#[test]
+fn empty_input_and_lowered_sh_degree() {
+    let empty = Scene::with_degree(3);
+    let options = RenderOptions { background: Vec3::new(0.5, 0.25, 1.0), ..Default::default() };
+    compare(&mut renderer(), &empty, &random_camera(), &options, 0.0);
+    let s = random_scene(400, 3);
+    let options = RenderOptions { max_sh_degree: Some(1), ..Default::default() };
+    compare(&mut renderer(), &s, &random_camera(), &options, 1e-3);
+}
+
+#[test]
+fn equal_depths_keep_input_order() {
+    // Two opaque Gaussians at the same depth: the first in input order is in front, as on the CPU.
+    let mut s = Scene::with_degree(0);
+    s.push_sh(Vec3::new(0.0, 0.0, 2.0), Covariance::isotropic(0.2), 0.99, &[3.0, -1.0, -1.0]);
+    s.push_sh(Vec3::new(0.0, 0.0, 2.0), Covariance::isotropic(0.2), 0.99, &[-1.0, 3.0, -1.0]);
+    s.view_rotations = Some(vec![Mat3::IDENTITY; 2]);
+    let cam = camera(32, 32, 40.0, 16.0, 16.0);
+    compare(&mut renderer(), &s, &cam, &RenderOptions::default(), 1e-5);
+}
