@@ -9,10 +9,16 @@ use toml::de::{DeTable, DeValue};
 
 use super::JobSpec;
 use super::errors::{MESSAGE_WIDTH, SpecError, SpecErrorKind, SpecErrors, clip, locate, nearest};
+use super::overrides::{self, Override, Overrides};
 use super::validate::{Issue, SceneKeys, validate};
 
 /// Reads and parses a spec file.
 pub fn load_file(path: &Path) -> Result<JobSpec, SpecErrors> {
+    load_file_with(path, &Overrides::none())
+}
+
+/// Reads a spec file and parses it with command-line overrides ([`parse_with`]).
+pub fn load_file_with(path: &Path, overrides: &Overrides) -> Result<JobSpec, SpecErrors> {
     let name = path.display().to_string();
     let bytes = std::fs::read(path).map_err(|e| {
         SpecErrors::single(SpecError {
@@ -43,23 +49,162 @@ pub fn load_file(path: &Path) -> Result<JobSpec, SpecErrors> {
             Some(valid..valid + 1),
         ))
     })?;
-    parse(&text, &name)
+    parse_with(&text, &name, overrides)
 }
 
 /// Parses spec text; `file` names it in error messages.
 pub fn parse(text: &str, file: &str) -> Result<JobSpec, SpecErrors> {
-    let doc = DeTable::parse(text).map_err(|e| {
-        let message = format!("invalid TOML: {}", e.message().trim_end());
-        SpecErrors::single(error_at(text, file, SpecErrorKind::Syntax, message, None, e.span()))
-    })?;
-    let mut spec: JobSpec = toml::from_str(text)
-        .map_err(|e| SpecErrors::single(from_serde(text, file, doc.get_ref(), &e)))?;
+    parse_found(text)
+        .map_err(|found| SpecErrors(found.into_iter().map(|f| f.at(text, file)).collect()))
+}
+
+/// Parses spec text with command-line overrides: the `--set` ones applied to the text in order,
+/// then, with `preview`, the preview set worked out from the spec they make
+/// ([`overrides::preview`]). An override is checked as the same key written in the file; an error
+/// about an overridden key names the argument (`at --set simulation.substep_dtt=1e-4`), any other
+/// error the file's own line and column.
+pub fn parse_with(text: &str, file: &str, overrides: &Overrides) -> Result<JobSpec, SpecErrors> {
+    if overrides.is_empty() {
+        return parse(text, file);
+    }
+    // The file's own syntax errors are the file's, whatever the overrides.
+    let doc =
+        DeTable::parse(text).map_err(|e| SpecErrors::single(syntax_error(&e).at(text, file)))?;
+    let spec = parse_overridden(text, file, doc.get_ref(), &overrides.set)?;
+    if !overrides.preview {
+        return Ok(spec);
+    }
+    let mut all = overrides.set.clone();
+    all.extend(overrides::preview(&spec));
+    parse_overridden(text, file, doc.get_ref(), &all)
+}
+
+/// One mistake found in spec text: what it is, where in the text, and the key path it is about.
+struct Found {
+    kind: SpecErrorKind,
+    message: String,
+    hint: Option<String>,
+    span: Option<Range<usize>>,
+    /// Dotted, with `[i]` for array items; empty for the top level or a syntax error.
+    path: String,
+}
+
+impl Found {
+    fn at(self, text: &str, file: &str) -> SpecError {
+        error_at(text, file, self.kind, self.message, self.hint, self.span)
+    }
+}
+
+fn syntax_error(e: &toml::de::Error) -> Found {
+    Found {
+        kind: SpecErrorKind::Syntax,
+        message: format!("invalid TOML: {}", e.message().trim_end()),
+        hint: None,
+        span: e.span(),
+        path: String::new(),
+    }
+}
+
+fn parse_found(text: &str) -> Result<JobSpec, Vec<Found>> {
+    let doc = DeTable::parse(text).map_err(|e| vec![syntax_error(&e)])?;
+    let mut spec: JobSpec =
+        toml::from_str(text).map_err(|e| vec![from_serde(doc.get_ref(), &e)])?;
     let issues = validate(&spec, scene_keys(doc.get_ref()));
     if issues.is_empty() {
         super::resolve::resolve(&mut spec);
         return Ok(spec);
     }
-    Err(SpecErrors(issues.into_iter().map(|i| from_issue(text, file, doc.get_ref(), i)).collect()))
+    Err(issues.into_iter().map(|i| from_issue(doc.get_ref(), i)).collect())
+}
+
+/// Parses `text` (whose document is `doc`) with `set` applied to it.
+fn parse_overridden(
+    text: &str,
+    file: &str,
+    doc: &DeTable,
+    set: &[Override],
+) -> Result<JobSpec, SpecErrors> {
+    let edited = overrides::apply(text, set).map_err(|e| {
+        SpecErrors::single(SpecError {
+            kind: SpecErrorKind::Invalid,
+            file: set.get(e.index).map_or_else(|| file.to_string(), Override::label),
+            location: None,
+            message: clip(&e.message, MESSAGE_WIDTH),
+            hint: e.hint,
+            snippet: None,
+        })
+    })?;
+    parse_found(&edited).map_err(|found| {
+        SpecErrors(found.into_iter().map(|f| place(f, text, file, doc, set)).collect())
+    })
+}
+
+/// Says where a mistake found in the overridden text is: at the override whose key it is about
+/// (the closest, and of equals the last, which is the one that counts), else in the file.
+fn place(f: Found, text: &str, file: &str, doc: &DeTable, set: &[Override]) -> SpecError {
+    let by = if f.kind == SpecErrorKind::Syntax {
+        // The overrides cannot make invalid TOML of valid TOML; should they, they are to blame.
+        set.len().checked_sub(1)
+    } else {
+        let exists = |p: &str| path_exists(doc, p);
+        set.iter()
+            .enumerate()
+            .filter_map(|(i, o)| overrides::match_len(o, &f.path, exists).map(|n| (n, i)))
+            .max()
+            .map(|(_, i)| i)
+    };
+    if let Some(i) = by {
+        return SpecError {
+            kind: f.kind,
+            file: set[i].label(),
+            location: None,
+            message: clip(&f.message, MESSAGE_WIDTH),
+            hint: f.hint,
+            snippet: None,
+        };
+    }
+    let span = if f.path.is_empty() {
+        Some(0..0)
+    } else {
+        span_in(doc, &f.path, f.kind == SpecErrorKind::UnknownKey)
+    };
+    error_at(text, file, f.kind, f.message, f.hint, span)
+}
+
+/// Whether the document has the key at a dotted path such as `boundary[1]` (in any spelling).
+fn path_exists(doc: &DeTable, path: &str) -> bool {
+    if path.is_empty() {
+        return true;
+    }
+    let mut table = doc;
+    let mut parts = path.split('.').peekable();
+    while let Some(part) = parts.next() {
+        let (name, index) = match part.split_once('[') {
+            Some((n, i)) => (n, i.trim_end_matches(']').parse::<usize>().ok()),
+            None => (part, None),
+        };
+        let Some(value) = overrides::spellings(name).into_iter().find_map(|n| table.get(n)) else {
+            return false;
+        };
+        let mut value = value.get_ref();
+        if let Some(i) = index {
+            match value {
+                DeValue::Array(items) => match items.get(i) {
+                    Some(v) => value = v.get_ref(),
+                    None => return false,
+                },
+                _ => return false,
+            }
+        }
+        if parts.peek().is_none() {
+            return true;
+        }
+        match value {
+            DeValue::Table(t) => table = t,
+            _ => return false,
+        }
+    }
+    true
 }
 
 /// Which of the scene's keys the text writes: serde fills `builtin` with its default, so only the
@@ -97,10 +242,17 @@ fn error_at(
 }
 
 /// Rewrites a serde error into our vocabulary ("key", the dotted path, a suggestion).
-fn from_serde(text: &str, file: &str, doc: &DeTable, e: &toml::de::Error) -> SpecError {
+fn from_serde(doc: &DeTable, e: &toml::de::Error) -> Found {
     let msg = e.message().trim_end().to_string();
     let span = e.span();
     let path = span.clone().and_then(|s| key_path_at(doc, s.start)).unwrap_or_default();
+    let located = |kind, message: String, hint: Option<String>| Found {
+        kind,
+        message,
+        hint,
+        span: span.clone(),
+        path: path.clone(),
+    };
     let parent = path.rsplit_once('.').map_or("", |(p, _)| p);
     let section =
         if parent.is_empty() { "the top level".to_string() } else { format!("[{parent}]") };
@@ -113,7 +265,7 @@ fn from_serde(text: &str, file: &str, doc: &DeTable, e: &toml::de::Error) -> Spe
                 (!expected.is_empty()).then(|| format!("{section} accepts {}", list(&expected)))
             });
         let message = format!("unknown key `{word}` in {section}");
-        return error_at(text, file, SpecErrorKind::UnknownKey, message, hint, span);
+        return located(SpecErrorKind::UnknownKey, message, hint);
     }
     if let Some(rest) = msg.strip_prefix("unknown variant `") {
         let (word, expected) = split_backticked(rest);
@@ -121,7 +273,7 @@ fn from_serde(text: &str, file: &str, doc: &DeTable, e: &toml::de::Error) -> Spe
             .map(|s| format!("did you mean `{s}`?"))
             .or_else(|| Some(format!("choose one of {}", list(&expected))));
         let message = format!("`{path}` = \"{word}\" is not a known choice");
-        return error_at(text, file, SpecErrorKind::UnknownVariant, message, hint, span);
+        return located(SpecErrorKind::UnknownVariant, message, hint);
     }
     if let Some(rest) = msg.strip_prefix("missing field `") {
         let key = rest.split('`').next().unwrap_or_default();
@@ -133,12 +285,12 @@ fn from_serde(text: &str, file: &str, doc: &DeTable, e: &toml::de::Error) -> Spe
                  `name = \"my_job\"`"
                     .into(),
             );
-            return error_at(text, file, SpecErrorKind::MissingKey, message, hint, span);
+            return located(SpecErrorKind::MissingKey, message, hint);
         }
         let full = if path.is_empty() { key.to_string() } else { format!("{path}.{key}") };
         let message = format!("missing key `{full}`");
         let hint = Some(format!("add `{key} = ...` to {}", table_name(&path)));
-        return error_at(text, file, SpecErrorKind::MissingKey, message, hint, span);
+        return located(SpecErrorKind::MissingKey, message, hint);
     }
     if let Some(rest) = msg.strip_prefix("invalid type: ") {
         let (found, expected) = rest.split_once(", expected ").unwrap_or((rest, "another type"));
@@ -146,26 +298,30 @@ fn from_serde(text: &str, file: &str, doc: &DeTable, e: &toml::de::Error) -> Spe
             "`{path}` has the wrong type: expected {}, found {found}",
             plain_type(expected)
         );
-        return error_at(text, file, SpecErrorKind::WrongType, message, None, span);
+        return located(SpecErrorKind::WrongType, message, None);
     }
     if let Some(message) = msg.strip_prefix("invalid value: integer `").and_then(|rest| {
         let (value, expected) = rest.split_once("`, expected ")?;
         integer_out_of_range(&path, value, expected.trim())
     }) {
-        return error_at(text, file, SpecErrorKind::OutOfRange, message, None, span);
+        return located(SpecErrorKind::OutOfRange, message, None);
     }
     if msg.starts_with("invalid value: ") || msg.starts_with("invalid length ") {
         let message = format!("`{path}`: {msg}");
-        return error_at(text, file, SpecErrorKind::WrongType, message, None, span);
+        return located(SpecErrorKind::WrongType, message, None);
     }
     let message = if path.is_empty() { msg } else { format!("`{path}`: {msg}") };
-    error_at(text, file, SpecErrorKind::Invalid, message, None, span)
+    located(SpecErrorKind::Invalid, message, None)
 }
 
-fn from_issue(text: &str, file: &str, doc: &DeTable, issue: Issue) -> SpecError {
-    let span = span_of_path(doc, &issue.path);
-    let message = format!("`{}` {}", issue.path, issue.message);
-    error_at(text, file, issue.kind, message, issue.hint, span)
+fn from_issue(doc: &DeTable, issue: Issue) -> Found {
+    Found {
+        kind: issue.kind,
+        message: format!("`{}` {}", issue.path, issue.message),
+        hint: issue.hint,
+        span: span_of_path(doc, &issue.path),
+        path: issue.path,
+    }
 }
 
 fn table_name(path: &str) -> String {
@@ -263,6 +419,11 @@ fn descend(value: &Spanned<DeValue>, offset: usize, path: &mut String) -> bool {
 /// The span of the value at a dotted path such as `camera.keyframes[1].time`, or of the nearest
 /// enclosing key that exists in the document.
 pub(crate) fn span_of_path(doc: &DeTable, path: &str) -> Option<Range<usize>> {
+    span_in(doc, path, false)
+}
+
+/// As [`span_of_path`]; with `key`, the span of the last key rather than of its value.
+fn span_in(doc: &DeTable, path: &str, key_span: bool) -> Option<Range<usize>> {
     let mut table = doc;
     let mut best: Option<Range<usize>> = None;
     let mut parts = path.split('.').peekable();
@@ -283,7 +444,10 @@ pub(crate) fn span_of_path(doc: &DeTable, path: &str) -> Option<Range<usize>> {
         match value.get_ref() {
             DeValue::Table(t) if parts.peek().is_some() => table = t,
             _ => {
-                if parts.peek().is_none() && !matches!(value.get_ref(), DeValue::Table(_)) {
+                if parts.peek().is_none()
+                    && !key_span
+                    && !matches!(value.get_ref(), DeValue::Table(_))
+                {
                     best = Some(value.span());
                 }
                 break;
@@ -497,5 +661,137 @@ mod tests {
             (orbit.azimuth_deg, orbit.delta_azimuth_deg, orbit.radius),
             (30.0, Some(1.5), Some(2.0))
         );
+    }
+
+    fn with(text: &str, args: &[&str]) -> Result<JobSpec, SpecErrors> {
+        let set = args.iter().map(|a| Override::parse(a).unwrap()).collect();
+        parse_with(text, "job.toml", &Overrides { set, preview: false })
+    }
+
+    const SIM: &str = "[job]\nname = \"a\"\n[scene]\nbuiltin = \"ball\"\n[material]\n\
+                       model = \"elastic\"\n[simulation]\ngrid_resolution = 32\n";
+
+    #[test]
+    fn an_override_is_checked_as_the_same_key_in_the_file() {
+        for (key, line) in [
+            ("simulation.substep_dtt", "substep_dtt = 1e-4"),
+            ("simulation.substep_dt", "substep_dt = \"fast\""),
+            ("simulation.walls", "walls = 100"),
+            ("simulation.grid_resolution", "grid_resolution = -1"),
+            ("simulation.grid_resolution", "grid_resolution = \"fine\""),
+        ] {
+            let value = line.split_once(" = ").unwrap().1;
+            let in_file = parse(
+                &format!("{SIM}{line}\n").replace("grid_resolution = 32\ngrid", "grid"),
+                "job.toml",
+            )
+            .unwrap_err()
+            .0
+            .remove(0);
+            let arg = format!("{key}={value}");
+            let by_set = with(SIM, &[&arg]).unwrap_err().0.remove(0);
+            assert_eq!(
+                (by_set.kind, &by_set.message, &by_set.hint),
+                (in_file.kind, &in_file.message, &in_file.hint),
+                "{arg}"
+            );
+            assert_eq!(by_set.file, format!("--set {arg}"));
+            assert_eq!(by_set.location, None);
+            assert!(in_file.location.is_some());
+        }
+        let e = with(SIM, &["simulation.substep_dtt=1e-4"]).unwrap_err().to_string();
+        assert_eq!(
+            e,
+            "unknown key `substep_dtt` in [simulation] at --set simulation.substep_dtt=1e-4; did you \
+             mean `substep_dt`?"
+        );
+    }
+
+    #[test]
+    fn other_mistakes_keep_the_file_line_and_column() {
+        // The override adds a line above the mistake; the error still points at the file's line.
+        let text = "[job]\nname = \"a\"\n[scene]\nbuiltin = \"ball\"\n[output]\nfram = 3\n";
+        let plain = parse(text, "job.toml").unwrap_err().0.remove(0);
+        let e = with(text, &["scene.count=10", "job.output_dir=\"o\""]).unwrap_err().0.remove(0);
+        assert_eq!(e, plain);
+        assert_eq!(e.location.map(|l| (l.line, l.column)), Some((6, 1)));
+        // A range check of a key the file sets.
+        let text = format!("{SIM}walls = 9\n");
+        let plain = parse(&text, "job.toml").unwrap_err().0.remove(0);
+        let e = with(&text, &["scene.count=10"]).unwrap_err().0.remove(0);
+        assert_eq!(e, plain);
+        // A syntax error is the file's whatever the overrides.
+        let e = with("[job\n", &["job.name=a"]).unwrap_err().0.remove(0);
+        assert_eq!((e.kind, e.file.as_str()), (SpecErrorKind::Syntax, "job.toml"));
+        // An override can also fix the file.
+        assert!(parse("[job]\nname = \"a\"\n", "j").is_err());
+        assert!(with("[job]\nname = \"a\"\n", &["scene.builtin=torus"]).is_ok());
+    }
+
+    #[test]
+    fn overrides_set_values_and_the_last_one_wins() {
+        let spec = with(
+            SIM,
+            &[
+                "simulation.grid_resolution=48",
+                "output.frames=7",
+                "output.frames=9",
+                "scene.path=scenes/a.ply",
+                "scene.builtin=ball",
+            ],
+        );
+        let e = spec.unwrap_err().to_string();
+        assert!(
+            e.contains("together with `scene.path`") && e.contains("at --set scene.builtin=ball"),
+            "{e}"
+        );
+        let spec = with(
+            SIM.replace("builtin = \"ball\"", "").as_str(),
+            &[
+                "simulation.n_grid=48",
+                "output.frames=7",
+                "output.frames=9",
+                "scene.path=scenes/a.ply",
+            ],
+        )
+        .unwrap();
+        assert_eq!(spec.simulation.unwrap().grid_resolution, 48);
+        assert_eq!(spec.output.frames, 9);
+        assert_eq!(spec.scene.path, Some("scenes/a.ply".into()));
+        // A path error names the argument too.
+        let e = with(SIM, &["job.name.x=1"]).unwrap_err().to_string();
+        assert!(
+            e.starts_with("`job.name` is a string, not a table")
+                && e.contains("at --set job.name.x=1"),
+            "{e}"
+        );
+        // A new array-of-tables entry without its `kind`.
+        let e = with(SIM, &["boundary.0.radius=0.2"]).unwrap_err().to_string();
+        assert!(e.contains("missing key `boundary[0].kind` at --set boundary.0.radius=0.2"), "{e}");
+    }
+
+    #[test]
+    fn preview_reparses_the_file_with_its_values() {
+        let text =
+            format!("{SIM}[output]\nframes = 100\n[render.ground]\n").replace("= 32", "= 64");
+        let full = parse(&text, "job.toml").unwrap();
+        let preview = Overrides { set: vec![], preview: true };
+        let p = parse_with(&text, "job.toml", &preview).unwrap();
+        assert_eq!(p.job.name, "a-preview");
+        assert_eq!(p.output.frames, overrides::PREVIEW_MAX_FRAMES);
+        assert_eq!((p.camera.width, p.camera.height), (Some(320), Some(240)));
+        assert_eq!(p.simulation.as_ref().unwrap().grid_resolution, 32);
+        // Defaults that follow from other keys follow from the preview's: the ground lies on the
+        // coarser grid's floor wall.
+        let coarse = parse(&text.replace("= 64", "= 32"), "job.toml").unwrap();
+        let height = |s: &JobSpec| s.render.ground.as_ref().unwrap().height;
+        assert_eq!(height(&p), height(&coarse));
+        assert_ne!(height(&p), height(&full));
+        let hash = super::super::hash::content_hash;
+        assert_ne!(hash(&full), hash(&p));
+        // --set comes first, and the preview reduces the job it makes.
+        let set = vec![Override::parse("simulation.grid_resolution=128").unwrap()];
+        let p = parse_with(&text, "job.toml", &Overrides { set, preview: true }).unwrap();
+        assert_eq!(p.simulation.unwrap().grid_resolution, 64);
     }
 }

@@ -9,6 +9,7 @@
 pub mod errors;
 pub mod hash;
 pub mod load;
+pub mod overrides;
 pub mod physgaussian;
 pub mod physics;
 pub mod resolve;
@@ -22,7 +23,8 @@ use serde::{Deserialize, Serialize};
 
 pub use crate::scene::procedural::Builtin;
 pub use errors::{SpecError, SpecErrors};
-pub use load::{load_file, parse};
+pub use load::{load_file, load_file_with, parse, parse_with};
+pub use overrides::{Override, Overrides, Sweep};
 pub use physics::{BoundarySpec, FillSection, MaterialSpec, RotationSpec, SimulationSection};
 
 /// A whole job: what to load, how to look at it, and what to write.
