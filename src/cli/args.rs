@@ -246,10 +246,41 @@ pub struct BenchRenderArgs {
     pub repeats: u32,
 }
 
+/// `--set` and `--preview`: changes to a spec made on the command line, checked as if written in
+/// the file.
+#[derive(Debug, Clone, Default, Args)]
+pub struct SpecArgs {
+    /// Override a spec key as if the file said so, e.g. `--set simulation.substep_dt=1e-4`
+    /// (repeatable; a later one wins). VALUE is TOML (24, 1e-4, true, "text", [1, 0, 0],
+    /// { kind = "walls" }); anything else is a string (`--set scene.path=scenes/a.ply`, relative
+    /// to the spec's folder as in the file). A number in the path indexes an array of tables,
+    /// `--set boundary.0.kind=walls`; one past the last entry adds one. Checked exactly as the
+    /// file: a typo'd key or a bad value fails with the same error, naming the --set argument.
+    #[arg(long = "set", value_name = "KEY.PATH=VALUE", value_parser = crate::spec::Override::parse)]
+    pub set: Vec<crate::spec::Override>,
+    /// A quick, cheap look at the job, in its own folder: `job.name` gets `-preview` (so outputs
+    /// go to `<output_dir>/<name>-preview/`), `output.frames` is capped at 24, the image size is
+    /// halved and at most 480 px wide (aspect kept; a camera file's size is kept unless the spec
+    /// sets both `camera.width` and `camera.height`), and with [material] the
+    /// `simulation.grid_resolution` is halved but not below 32 (`simulation.walls` thinned to a
+    /// quarter of it where needed) and an enabled `scene.fill.grid_resolution` halved but not
+    /// below 16. Applied after --set, to the job they make.
+    #[arg(long)]
+    pub preview: bool,
+}
+
+impl SpecArgs {
+    pub fn overrides(&self) -> crate::spec::Overrides {
+        crate::spec::Overrides { set: self.set.clone(), preview: self.preview }
+    }
+}
+
 #[derive(Debug, Args)]
 pub struct RunArgs {
     /// The job spec (TOML).
     pub job: PathBuf,
+    #[command(flatten)]
+    pub spec: SpecArgs,
     /// Folder that receives `<job name>/`, instead of the spec's `job.output_dir`.
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
@@ -267,6 +298,9 @@ pub struct RunArgs {
 pub struct CleanArgs {
     /// The job spec (TOML) whose outputs to remove.
     pub job: PathBuf,
+    // The --set and --preview the job ran with: they name its folder and make its identity.
+    #[command(flatten)]
+    pub spec: SpecArgs,
     /// Folder that holds `<job name>/`, instead of the spec's `job.output_dir`.
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
@@ -323,6 +357,9 @@ pub struct ValidateArgs {
     /// One or more job specs.
     #[arg(required = true)]
     pub jobs: Vec<PathBuf>,
+    // Applied to every spec given.
+    #[command(flatten)]
+    pub spec: SpecArgs,
     /// Print each spec with every default filled in, and its content hash.
     #[arg(long)]
     pub resolved: bool,

@@ -33,6 +33,9 @@ pub enum ExportCommand {
 pub struct ExportArgs {
     /// The job spec (TOML).
     pub job: PathBuf,
+    // Every stage of the export gets them after the spec.
+    #[command(flatten)]
+    pub spec: crate::cli::args::SpecArgs,
     /// Folder to write the files into (created when missing).
     #[arg(long, value_name = "DIR")]
     pub out: PathBuf,
@@ -121,7 +124,9 @@ fn absolute(path: &Path) -> Result<PathBuf, Failure> {
 
 fn plan(args: &ExportArgs) -> Result<Plan, Failure> {
     // The farm would run what `validate` refuses and fail on every node: refuse it here.
-    let spec = super::validate::check_file(&args.job, args.job_out.as_deref())?.inputs.spec;
+    let overrides = args.spec.overrides();
+    let spec =
+        super::validate::check_file(&args.job, args.job_out.as_deref(), &overrides)?.inputs.spec;
     let spec_path = absolute(&args.job)?;
     let job_out = match &args.job_out {
         Some(dir) => absolute(dir)?,
@@ -145,6 +150,7 @@ fn plan(args: &ExportArgs) -> Result<Plan, Failure> {
         simulate: spec.material.is_some(),
         encode: spec.output.video,
         keep_frames: spec.output.keep_frames,
+        spec_args: overrides.stage_args(),
     })
 }
 

@@ -7,9 +7,11 @@ use std::time::Duration;
 
 use clap::Args;
 
-use super::args::GlobalArgs;
+use super::args::{GlobalArgs, SpecArgs};
 use super::exit::{Exit, Failure};
 use crate::farm::{self, CancelOutcome, FarmError, JobState, Queue, RetryPolicy, WorkerOptions};
+use crate::spec::Overrides;
+use crate::spec::overrides::{MAX_NAME_LEN, PREVIEW_SUFFIX, sweep_jobs};
 
 #[derive(Debug, Clone, Args)]
 pub struct QueueArg {
@@ -31,8 +33,21 @@ impl QueueArg {
 
 #[derive(Debug, Args)]
 pub struct SubmitArgs {
-    /// The job spec (TOML). It stays where it is; the queue records its absolute path.
+    /// The job spec (TOML). It stays where it is; the queue records its absolute path (and the
+    /// --set overrides and --preview, which every stage gets).
     pub job: PathBuf,
+    #[command(flatten)]
+    pub spec: SpecArgs,
+    /// Queue one job per value of a key, e.g. `--sweep simulation.substep_dt=1e-4,5e-5`;
+    /// several --sweep flags queue one job per combination (2 × 3 values: 6 jobs). Values are as
+    /// for --set; a comma inside brackets, braces or quotes is part of its value
+    /// (`render.background=[1, 0, 0],[0, 0, 1]`). Each job is named after the spec's
+    /// `job.name` and its values, e.g. `jelly-substep_dt_1e-4` (characters a name cannot hold
+    /// become `_`; names that would clash or exceed 100 characters are numbered, `jelly-1`,
+    /// `jelly-2`, ...), so each has its own output folder. Applied after --set; every job is
+    /// checked before any is queued. Prints one ID a line.
+    #[arg(long, value_name = "KEY.PATH=V1,V2,...", value_parser = crate::spec::Sweep::parse)]
+    pub sweep: Vec<crate::spec::Sweep>,
     /// Higher runs first; equal priorities run oldest first.
     #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
     pub priority: i32,
@@ -118,28 +133,64 @@ fn failure(e: FarmError) -> Failure {
 }
 
 pub fn submit(args: &SubmitArgs) -> Result<(), Failure> {
-    // What `validate` refuses would fail at once in a worker: refuse it here, with its message.
-    super::validate::check_file(&args.job, args.out.as_deref())?;
-    let queue = Queue::create(&args.queue.dir()).map_err(failure)?;
-    let now = farm::time::now_ms();
-    let s = farm::submit(&queue, &args.job, args.out.as_deref(), args.priority, now)
-        .map_err(failure)?;
-    if !s.same_output.is_empty() {
-        tracing::warn!(
-            "job(s) {} write to the same folder `{}` and are not finished",
-            s.same_output.join(", "),
-            s.record.job_dir.display()
-        );
+    let jobs = sweep_overrides(args)?;
+    // What `validate` refuses would fail at once in a worker: refuse it here, with its message,
+    // and for a sweep before any of its jobs is queued.
+    for overrides in &jobs {
+        super::validate::check_file(&args.job, args.out.as_deref(), overrides)?;
     }
-    tracing::info!(
-        "queued {} ({}: {}) in {}",
-        s.record.id,
-        s.record.name,
-        s.record.stages.iter().map(|s| s.command()).collect::<Vec<_>>().join(" → "),
-        queue.root().display()
-    );
-    println!("{}", s.record.id);
+    let queue = Queue::create(&args.queue.dir()).map_err(failure)?;
+    for overrides in &jobs {
+        let now = farm::time::now_ms();
+        let s = farm::submit_with(
+            &queue,
+            &args.job,
+            args.out.as_deref(),
+            args.priority,
+            now,
+            overrides,
+        )
+        .map_err(failure)?;
+        if !s.same_output.is_empty() {
+            tracing::warn!(
+                "job(s) {} write to the same folder `{}` and are not finished",
+                s.same_output.join(", "),
+                s.record.job_dir.display()
+            );
+        }
+        tracing::info!(
+            "queued {} ({}: {}) in {}",
+            s.record.id,
+            s.record.name,
+            s.record.stages.iter().map(|s| s.command()).collect::<Vec<_>>().join(" → "),
+            queue.root().display()
+        );
+        println!("{}", s.record.id);
+    }
     Ok(())
+}
+
+/// The overrides of each job to queue: the --set ones, with each combination of the --sweep
+/// values and its job name after them (one job without --sweep).
+fn sweep_overrides(args: &SubmitArgs) -> Result<Vec<Overrides>, Failure> {
+    let base = args.spec.overrides();
+    if args.sweep.is_empty() {
+        return Ok(vec![base]);
+    }
+    // The sweep's jobs are named after the spec's name as --set leaves it.
+    let named = Overrides { set: base.set.clone(), preview: false };
+    let spec = crate::job::load_spec_with(&args.job, &named)?;
+    let room = MAX_NAME_LEN - if base.preview { PREVIEW_SUFFIX.len() } else { 0 };
+    let jobs = sweep_jobs(&spec.job.name, &args.sweep, room)
+        .map_err(|e| Failure::spec(anyhow::anyhow!("--sweep: {e}")))?;
+    Ok(jobs
+        .into_iter()
+        .map(|job| {
+            let mut overrides = base.clone();
+            overrides.set.extend(job.overrides);
+            overrides
+        })
+        .collect())
 }
 
 pub fn worker(args: &WorkerArgs, global: &GlobalArgs) -> Result<(), Failure> {

@@ -16,7 +16,7 @@ use crate::video;
 
 /// Loads the spec, creates the output folder, attaches the log file and opens the job.
 fn open(args: &RunArgs) -> Result<Job, Failure> {
-    let spec = job::load_spec(&args.job)?;
+    let spec = job::load_spec_with(&args.job, &args.spec.overrides())?;
     let layout = OutputLayout::for_spec(&args.job, &spec, args.out.as_deref());
     layout.claim(&crate::spec::hash::content_hash(&spec), args.fresh)?;
     if let Err(e) = logging::attach_file(&layout.logs_dir.join("run.jsonl")) {
@@ -43,7 +43,7 @@ fn stop_request() -> StopRequest {
 }
 
 pub fn run(args: &RunArgs, global: &GlobalArgs) -> Result<(), Failure> {
-    if job::load_spec(&args.job)?.output.video {
+    if job::load_spec_with(&args.job, &args.spec.overrides())?.output.video {
         // Fail before hours of simulating and rendering, not after.
         video::ffmpeg_version().exit(Exit::Transient)?;
     }
@@ -85,7 +85,7 @@ pub fn encode_command(args: &RunArgs, global: &GlobalArgs) -> Result<(), Failure
 /// `physsplat clean`: removes the job's output folder (the video kept with --keep-video) and
 /// prints each entry removed with its size, then the total freed, on stdout.
 pub fn clean_command(args: &CleanArgs) -> Result<(), Failure> {
-    let spec = job::load_spec(&args.job)?;
+    let spec = job::load_spec_with(&args.job, &args.spec.overrides())?;
     let layout = OutputLayout::for_spec(&args.job, &spec, args.out.as_deref());
     let hash = crate::spec::hash::content_hash(&spec);
     let report = job::clean::clean(&layout, &hash, args.keep_video)?;

@@ -9,15 +9,16 @@ use super::args::ValidateArgs;
 use super::exit::{Exit, Failure};
 use crate::job::check::{self, Checked};
 use crate::job::setup::ImpulseStep;
-use crate::job::{JobError, OutputLayout, load_spec};
-use crate::spec::{self, JobSpec};
+use crate::job::{JobError, OutputLayout, load_spec_with};
+use crate::spec::{self, JobSpec, Overrides};
 
 /// Validates each spec and its input files; prints `ok` lines on stdout, problems on stderr. The exit
 /// code is that of the first failure.
 pub fn validate(args: &ValidateArgs) -> Result<(), Failure> {
     let mut first_failure: Option<Failure> = None;
+    let overrides = args.spec.overrides();
     for path in &args.jobs {
-        match check_file(path, None) {
+        match check_file(path, None, &overrides) {
             Ok(Checked { inputs, setup }) => {
                 let mut out = std::io::stdout().lock();
                 let _ = writeln!(
@@ -28,6 +29,9 @@ pub fn validate(args: &ValidateArgs) -> Result<(), Failure> {
                     inputs.spec.output.frames,
                     &inputs.spec_hash[..16]
                 );
+                if !overrides.is_empty() {
+                    let _ = writeln!(out, "   with {}", overrides_note(&overrides));
+                }
                 if let Some(setup) = setup {
                     let sim = &setup.simulation;
                     let _ = writeln!(
@@ -92,9 +96,23 @@ pub fn impulse_note(step: &ImpulseStep) -> String {
     text
 }
 
-/// The checks of `validate` on the spec file at `path`; `out` replaces its `job.output_dir`.
-pub fn check_file(path: &Path, out: Option<&Path>) -> Result<Checked, JobError> {
-    check_spec(path, load_spec(path)?, out, true)
+/// The overrides as the command line gives them: `--set a.b=1 --preview`.
+pub fn overrides_note(overrides: &Overrides) -> String {
+    let mut words: Vec<String> = overrides.set.iter().map(|o| format!("--set {o}")).collect();
+    if overrides.preview {
+        words.push("--preview".into());
+    }
+    words.join(" ")
+}
+
+/// The checks of `validate` on the spec file at `path` with `overrides`; `out` replaces its
+/// `job.output_dir`.
+pub fn check_file(
+    path: &Path,
+    out: Option<&Path>,
+    overrides: &Overrides,
+) -> Result<Checked, JobError> {
+    check_spec(path, load_spec_with(path, overrides)?, out, true)
 }
 
 /// The checks of `validate` on `spec`, read from (or to be written to) `spec_path`: its inputs,

@@ -29,6 +29,9 @@ pub struct Plan {
     pub encode: bool,
     /// `output.keep_frames`: without it, the frames are removed once the video is written.
     pub keep_frames: bool,
+    /// Arguments every stage gets after the spec: the export's `--set KEY.PATH=VALUE` overrides
+    /// and `--preview`.
+    pub spec_args: Vec<String>,
 }
 
 impl Plan {
@@ -194,6 +197,26 @@ pub fn shell_quote(s: &str) -> String {
     format!("'{}'", s.replace('\'', r"'\''"))
 }
 
+/// `s` as one bash word: as it is when it holds only characters bash takes literally, else
+/// quoted.
+fn shell_word(s: &str) -> String {
+    let plain = |c: char| c.is_ascii_alphanumeric() || "-_./=:,+@%".contains(c);
+    if !s.is_empty() && s.chars().all(plain) { s.to_string() } else { shell_quote(s) }
+}
+
+/// The plan's spec arguments as they follow `"$spec"` in a script: ` --set 'a.b=[1, 0]'`.
+fn script_spec_args(plan: &Plan) -> String {
+    plan.spec_args.iter().map(|a| format!(" {}", shell_word(a))).collect()
+}
+
+/// Spec arguments must fit on the command line of a script or template.
+fn check_spec_args(plan: &Plan, target: &'static str) -> Result<(), ExportError> {
+    for a in &plan.spec_args {
+        check_no_control("the override", a, target)?;
+    }
+    Ok(())
+}
+
 /// Quotes `s` as a YAML single-quoted scalar.
 fn yaml_quote(s: &str) -> String {
     format!("'{}'", s.replace('\'', "''"))
@@ -252,6 +275,7 @@ pub fn slurm(
     export_dir: &Path,
 ) -> Result<Vec<ExportFile>, ExportError> {
     check_plan(plan)?;
+    check_spec_args(plan, "a batch script")?;
     let paths = Paths::of(plan, "a batch script")?;
     let export_dir = path_text("the export folder", export_dir)?.to_string();
     check_no_control("the export folder", &export_dir, "submit.sh")?;
@@ -373,7 +397,7 @@ fn simulate_sbatch(plan: &Plan, opts: &SlurmOptions, paths: &Paths) -> String {
     }
     s.push_str("\nset -u\n");
     s.push_str(&script_variables(paths));
-    s.push_str(SIMULATE_BODY);
+    s.push_str(&SIMULATE_BODY.replace("{SPEC_ARGS}", &script_spec_args(plan)));
     s
 }
 
@@ -393,7 +417,7 @@ trap 'warned=1; pass_usr1' USR1
 # left of the job once the batch shell exits.
 trap ':' TERM INT
 
-"$physsplat" --progress plain simulate "$spec" --out "$out" &
+"$physsplat" --progress plain simulate "$spec"{SPEC_ARGS} --out "$out" &
 child=$!
 # A warning that came before physsplat started.
 if [ "$warned" = 1 ]; then pass_usr1; fi
@@ -461,7 +485,7 @@ fn render_sbatch(plan: &Plan, opts: &SlurmOptions, paths: &Paths) -> String {
         frames = plan.frames,
         fpt = plan.frames_per_task
     );
-    s.push_str(RENDER_BODY);
+    s.push_str(&RENDER_BODY.replace("{SPEC_ARGS}", &script_spec_args(plan)));
     s
 }
 
@@ -474,7 +498,7 @@ if [ "$last" -ge "$frames" ]; then last=$((frames - 1)); fi
 # Exit 1 is transient (a file system hiccup, a sibling task writing beside this one); the render
 # skips the frames it already has, so trying again costs little.
 for attempt in 1 2 3; do
-    "$physsplat" --progress plain render "$spec" --frames "$first-$last" --out "$out"
+    "$physsplat" --progress plain render "$spec"{SPEC_ARGS} --frames "$first-$last" --out "$out"
     rc=$?
     if [ "$rc" -ne 1 ] || [ "$attempt" -eq 3 ]; then exit "$rc"; fi
     echo "physsplat: rendering frames $first-$last failed with exit 1 (transient); trying again in 5 s" >&2
@@ -497,7 +521,11 @@ fn encode_sbatch(plan: &Plan, opts: &SlurmOptions, paths: &Paths) -> String {
     s.push_str("#SBATCH --kill-on-invalid-dep=yes\n");
     s.push_str("\nset -u\n");
     s.push_str(&script_variables(paths));
-    s.push_str("\n\"$physsplat\" --progress plain encode \"$spec\" --out \"$out\" || exit $?\n");
+    let _ = writeln!(
+        s,
+        "\n\"$physsplat\" --progress plain encode \"$spec\"{} --out \"$out\" || exit $?",
+        script_spec_args(plan)
+    );
     if !plan.keep_frames {
         let _ = write!(
             s,
@@ -585,6 +613,17 @@ pub fn openjd(plan: &Plan, opts: &OpenJdOptions) -> Result<Vec<ExportFile>, Expo
         return Err(ExportError::NotifyPeriod(opts.notify_period));
     }
     let paths = Paths::of(plan, "a job template")?;
+    check_spec_args(plan, "a job template")?;
+    for a in &plan.spec_args {
+        if a.contains("{{") {
+            return Err(ExportError::Unusable {
+                what: "the override",
+                value: a.clone(),
+                target: "a job template",
+                why: "`{{`, which starts an OpenJD expression".into(),
+            });
+        }
+    }
     for (what, p) in [
         ("the physsplat binary", &paths.physsplat),
         ("the job spec", &paths.spec),
@@ -670,6 +709,7 @@ steps:
         s.push_str("  script:\n    actions:\n      onRun:\n");
         s.push_str("        command: '{{Param.Physsplat}}'\n        args:\n");
         let mut args = vec!["--progress", "openjd", stage, "{{Param.JobSpec}}"];
+        args.extend(plan.spec_args.iter().map(String::as_str));
         args.extend_from_slice(extra);
         args.extend_from_slice(&["--out", "{{Param.JobOut}}"]);
         for a in args {
@@ -733,11 +773,37 @@ mod tests {
             simulate: true,
             encode: true,
             keep_frames: true,
+            spec_args: vec![],
         }
     }
 
     fn file<'a>(files: &'a [ExportFile], name: &str) -> &'a str {
         &files.iter().find(|f| f.name == name).unwrap().contents
+    }
+
+    #[test]
+    fn spec_overrides_reach_every_stage_command() {
+        let mut p = plan(20, 10);
+        p.spec_args =
+            vec!["--set".into(), "render.background=[1, 0, 0]".into(), "--preview".into()];
+        let files = slurm(&p, &SlurmOptions::default(), Path::new("/shared/export")).unwrap();
+        for name in ["simulate.sbatch", "render.sbatch", "encode.sbatch"] {
+            let text = file(&files, name);
+            assert!(
+                text.contains("\"$spec\" --set 'render.background=[1, 0, 0]' --preview --"),
+                "{name}: {text}"
+            );
+        }
+        let files = openjd(&p, &OpenJdOptions::default()).unwrap();
+        let t = file(&files, "job.template.yaml");
+        let args = "- '{{Param.JobSpec}}'\n        - '--set'\n        - 'render.background=[1, 0, 0]'\n        - '--preview'\n";
+        assert_eq!(t.matches(args).count(), 3, "{t}");
+        // What a template or script cannot hold is refused, naming it.
+        p.spec_args = vec!["--set".into(), "job.name={{x}}".into()];
+        let e = openjd(&p, &OpenJdOptions::default()).unwrap_err().to_string();
+        assert!(e.contains("the override `job.name={{x}}`"), "{e}");
+        p.spec_args = vec!["--set".into(), "job.name=a\nb".into()];
+        assert!(slurm(&p, &SlurmOptions::default(), Path::new("/e")).is_err());
     }
 
     #[test]

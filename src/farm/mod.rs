@@ -6,8 +6,9 @@
 //! # The queue folder
 //!
 //! ```text
-//! QUEUE/jobs/<id>/job.json      the job record (JobRecord): spec path, out folder, priority,
-//!                               submit time, state, current stage, attempts, last error, history
+//! QUEUE/jobs/<id>/job.json      the job record (JobRecord): spec path, its --set overrides and
+//!                               --preview, out folder, priority, submit time, state, current
+//!                               stage, attempts, last error, history
 //!                    lease.json the lease of the running stage (Lease): worker, host, pids, expiry
 //!                    lock       the file a stage holds an exclusive flock on while it runs
 //!                    cancel     present once `cancel` was asked for
@@ -20,8 +21,9 @@
 //! `job.json` and `lease.json` are replaced by atomic rename (`crate::atomic_file`), so a crash
 //! never leaves half a record. The spec file stays where it was submitted from: the record keeps
 //! its absolute path (relative paths in it still resolve against its own folder) and an absolute
-//! output folder that every stage gets as `--out`. Editing the spec after submitting changes what
-//! runs; the stage list (simulate when it has `[material]`, render, encode when `video`) is fixed at
+//! output folder that every stage gets as `--out`, and the `--set` overrides and `--preview` of
+//! the submit, which every stage gets too. Editing the spec after submitting changes what runs;
+//! the stage list (simulate when it has `[material]`, render, encode when `video`) is fixed at
 //! submit time.
 //!
 //! States: `queued` → `running` (a stage) → `queued` (the next stage, a retry after its backoff, or
@@ -92,7 +94,7 @@ pub mod sys;
 pub mod time;
 pub mod worker;
 
-pub use queue::{CancelOutcome, FarmError, Queue, Submitted, cancel, submit};
+pub use queue::{CancelOutcome, FarmError, Queue, Submitted, cancel, submit, submit_with};
 pub use state::{JobRecord, JobState, Lease, RetryPolicy, RunRecord, Stage, StageExit};
 pub use status::{JobStatus, QueueStatus, UnreadableJob, queue_status};
 pub use worker::{WorkerOptions, WorkerReport};

@@ -14,7 +14,7 @@ use super::state::{
 use super::sys::FileLock;
 use super::time;
 use crate::atomic_file;
-use crate::spec::SpecErrors;
+use crate::spec::{Overrides, SpecErrors};
 
 const JOBS: &str = "jobs";
 const JOB_FILE: &str = "job.json";
@@ -261,7 +261,21 @@ pub fn submit(
     priority: i32,
     now: u64,
 ) -> Result<Submitted, FarmError> {
-    let spec = crate::spec::load_file(spec_path)?;
+    submit_with(queue, spec_path, out, priority, now, &Overrides::none())
+}
+
+/// [`submit`] with command-line overrides of the spec (`--set`, `--preview`): the record keeps
+/// them and every stage gets them, so the job is the spec as overridden (its name, folder and
+/// hash included).
+pub fn submit_with(
+    queue: &Queue,
+    spec_path: &Path,
+    out: Option<&Path>,
+    priority: i32,
+    now: u64,
+    overrides: &Overrides,
+) -> Result<Submitted, FarmError> {
+    let spec = crate::spec::load_file_with(spec_path, overrides)?;
     let spec_abs = fs::canonicalize(spec_path).map_err(io_err(spec_path))?;
     let spec_dir = spec_abs.parent().map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from("/"));
     let out = match out {
@@ -284,6 +298,8 @@ pub fn submit(
         name: spec.job.name.clone(),
         spec_hash,
         spec: spec_abs,
+        overrides: overrides.set.iter().map(|o| o.arg().to_string()).collect(),
+        preview: overrides.preview,
         spec_dir,
         out,
         job_dir,
@@ -434,6 +450,30 @@ mod tests {
         assert!(q.resolve(&r.id[..5]).is_err(), "two jobs share the prefix");
         assert_eq!(q.resolve(&r.id).unwrap(), r.id);
         assert!(matches!(q.resolve("nope"), Err(FarmError::UnknownJob { .. })));
+    }
+
+    #[test]
+    fn submit_with_overrides_records_them_and_the_job_they_make() {
+        let dir = tempfile::tempdir().unwrap();
+        let spec = dir.path().join("job.toml");
+        fs::write(&spec, SPEC).unwrap();
+        let q = Queue::create(&dir.path().join("queue")).unwrap();
+        let plain = submit(&q, &spec, None, 0, 0).unwrap().record;
+        let set = ["job.name=j2", "output.frames=5"]
+            .iter()
+            .map(|a| crate::spec::Override::parse(a).unwrap())
+            .collect();
+        let overrides = Overrides { set, preview: true };
+        let r = submit_with(&q, &spec, None, 0, 0, &overrides).unwrap().record;
+        assert_eq!(r.overrides, ["job.name=j2", "output.frames=5"]);
+        assert!(r.preview);
+        assert_eq!((r.name.as_str(), r.frames), ("j2-preview", 5));
+        assert!(r.job_dir.ends_with("out/j2-preview"));
+        assert_ne!(r.spec_hash, plain.spec_hash);
+        // Records without them read as before, and write as before.
+        assert!(plain.overrides.is_empty() && !plain.preview);
+        let text = fs::read_to_string(q.job_dir(&plain.id).join(JOB_FILE)).unwrap();
+        assert!(!text.contains("overrides") && !text.contains("preview"), "{text}");
     }
 
     #[test]

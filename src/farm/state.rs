@@ -153,6 +153,13 @@ pub struct JobRecord {
     pub spec_hash: String,
     /// Absolute path of the spec, which stays where it was submitted from.
     pub spec: PathBuf,
+    /// `--set` overrides (`key.path=value`) of the spec, given to every stage as they were
+    /// given at submit (a sweep's values and job name among them).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub overrides: Vec<String>,
+    /// `--preview`, given to every stage after the overrides.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub preview: bool,
     /// The spec's folder: its relative paths resolve against it.
     pub spec_dir: PathBuf,
     /// Absolute folder given to every stage as `--out`.
@@ -532,6 +539,8 @@ mod tests {
             name: "j".into(),
             spec_hash: String::new(),
             spec: "/s/job.toml".into(),
+            overrides: vec![],
+            preview: false,
             spec_dir: "/s".into(),
             out: "/s/out".into(),
             job_dir: "/s/out/j".into(),

@@ -450,6 +450,8 @@ impl Worker {
         cmd.args(&self.opts.stage_args)
             .args(["--progress", "openjd", stage.command()])
             .arg(&job.spec)
+            .args(job.overrides.iter().flat_map(|o| ["--set", o.as_str()]))
+            .args(job.preview.then_some("--preview"))
             .arg("--out")
             .arg(&job.out)
             .env("PHYSSPLAT_FARM_JOB", &job.id)

@@ -44,6 +44,11 @@ pub fn load_spec(path: &Path) -> Result<JobSpec, JobError> {
     Ok(spec::load_file(path)?)
 }
 
+/// Reads and validates a spec file with command-line overrides (`--set`, `--preview`).
+pub fn load_spec_with(path: &Path, overrides: &spec::Overrides) -> Result<JobSpec, JobError> {
+    Ok(spec::load_file_with(path, overrides)?)
+}
+
 impl JobInputs {
     /// Reads the spec at `spec_path` and the scene and camera files it names.
     pub fn load(spec_path: &Path) -> Result<Self, JobError> {

@@ -28,7 +28,7 @@ use std::time::Instant;
 
 pub use backend::Backends;
 pub use error::JobError;
-pub use inputs::{JobInputs, load_spec};
+pub use inputs::{JobInputs, load_spec, load_spec_with};
 pub use manifest::{Manifest, ManifestFile, Stage, StageRecord, StageStatus};
 pub use output::OutputLayout;
 pub use progress::{NoProgress, Progress};
