@@ -329,6 +329,17 @@ fn set_item(
             let at = path_text(done);
             let kind = kind_of(item);
             let out_of_range = |len: usize| {
+                if len == 0 {
+                    return (
+                        format!(
+                            "`{at}` has no entries in the spec (a default is not one), so there \
+                             is no index {i}"
+                        ),
+                        Some(format!(
+                            "set it whole, e.g. `{at}=[...]`, or add entries from `{at}.0` on"
+                        )),
+                    );
+                }
                 let entries = if len == 1 { "entry" } else { "entries" };
                 (
                     format!("`{at}` has {len} {entries}, so there is no index {i}"),
@@ -830,6 +841,9 @@ mod tests {
         let e = apply(text, &set(&["boundary.kind=walls"])).unwrap_err();
         assert!(e.message.contains("is an array of tables, not a table"), "{e:?}");
         assert!(e.hint.unwrap().contains("boundary.0.kind"));
+        let e = apply(text, &set(&["render.background.2=1"])).unwrap_err();
+        assert!(e.message.contains("has no entries in the spec"), "{e:?}");
+        assert!(e.hint.unwrap().contains("`render.background=[...]`"));
         let e = apply(text, &set(&["job.name.first=x"])).unwrap_err();
         assert!(e.message.contains("`job.name` is a string, not a table"), "{e:?}");
         let e = apply(text, &set(&["boundary.0=3"])).unwrap_err();
