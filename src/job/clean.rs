@@ -96,6 +96,7 @@ pub fn clean(
     }
     let manifest_lock = super::ManifestFile::lock(&layout.manifest)?;
     lock_files.push(layout.manifest.with_file_name(".manifest.lock"));
+    lock_files.extend([&layout.sim_dir, &layout.frames_dir].map(|d| super::output::stamp_lock(d)));
 
     let mut report = CleanReport::default();
     for path in job_entries(layout) {

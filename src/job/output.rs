@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 
 use super::error::JobError;
 use crate::atomic_file;
+use crate::lock::FileLock;
 use crate::spec::JobSpec;
 
 /// The job's output paths.
@@ -95,8 +96,14 @@ fn normalize(path: &Path) -> PathBuf {
 }
 
 /// Makes `dir` hold only files made from `inputs_hash`: when its `INPUTS` stamp names other
-/// inputs, or `fresh`, the folder is emptied and stamped anew.
+/// inputs, or `fresh`, the folder is emptied and stamped anew. Under a lock beside the folder, so
+/// that render ranges starting at once on a new folder do not empty it under each other.
 pub fn stamp_folder(dir: &Path, inputs_hash: &str, fresh: bool) -> Result<(), JobError> {
+    let lock_path = stamp_lock(dir);
+    if let Some(parent) = lock_path.parent() {
+        fs::create_dir_all(parent).map_err(|e| JobError::io("create the folder", parent, e))?;
+    }
+    let _lock = FileLock::acquire(&lock_path).map_err(|e| JobError::io("lock", &lock_path, e))?;
     let stamp = dir.join("INPUTS");
     let previous = fs::read_to_string(&stamp).unwrap_or_default();
     if fresh || previous.trim() != inputs_hash {
@@ -105,6 +112,12 @@ pub fn stamp_folder(dir: &Path, inputs_hash: &str, fresh: bool) -> Result<(), Jo
         write_file(&stamp, inputs_hash.as_bytes())?;
     }
     Ok(())
+}
+
+/// The lock [`stamp_folder`] holds for `dir`: `.NAME.lock` beside it.
+pub fn stamp_lock(dir: &Path) -> PathBuf {
+    let name = dir.file_name().map_or_else(|| "folder".into(), |n| n.to_string_lossy());
+    dir.with_file_name(format!(".{name}.lock"))
 }
 
 /// Whether `dir`'s `INPUTS` stamp names `inputs_hash`.

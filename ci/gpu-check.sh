@@ -1,0 +1,109 @@
+#!/usr/bin/env bash
+# The GPU checks, for a machine with a GPU and no Rust toolchain (no network either):
+#
+#   ci/gpu-check.sh --prepare   # here: builds the release binary and the library's test binary
+#                               # into target/gpu-check/ (about 60 MiB together), to carry
+#   ci/gpu-check.sh             # there: GPU tests on the real GPU, the render benchmark against
+#                               # the CPU, an end-to-end 1M-Gaussian job; prints one table
+#
+# There: a Vulkan loader must be installed (libvulkan1); the device machines of this project
+# bring it as .deb files unpacked before the script runs. PHYSSPLAT_ADAPTER names the adapter the
+# tests use (default: the first hardware GPU, found through `physsplat devices`).
+# SIZES=small runs everything at lavapipe sizes, to try the script on a machine without a GPU.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+dir=target/gpu-check
+
+if [ "${1:-}" = "--prepare" ]; then
+    cargo build --release --locked
+    bin=$(cargo test --release --locked --lib --no-run --message-format=json 2>/dev/null |
+        python3 -c 'import json,sys
+for l in sys.stdin:
+    m = json.loads(l)
+    if m.get("reason") == "compiler-artifact" and m.get("executable") and m["target"]["kind"] == ["lib"]:
+        print(m["executable"])' | tail -1)
+    mkdir -p "$dir"
+    cp target/release/physsplat "$dir/physsplat"
+    cp "$bin" "$dir/lib-tests"
+    strip "$dir/physsplat" "$dir/lib-tests" 2>/dev/null || true
+    du -sh "$dir"
+    exit 0
+fi
+
+ps="$dir/physsplat"
+[ -x "$ps" ] || { echo "no $ps: run ci/gpu-check.sh --prepare first" >&2; exit 1; }
+if [ "${SIZES:-}" = "small" ]; then
+    counts=(20000); width=320; height=180; job_count=20000; frames=4
+else
+    counts=(1000000 3000000); width=1920; height=1080; job_count=1000000; frames=300
+fi
+export PHYSSPLAT_ADAPTER="${PHYSSPLAT_ADAPTER:-}"
+work=$(mktemp -d)
+table=()
+row() { table+=("$(printf '%-44s %s' "$1" "$2")"); }
+elapsed() { local ms=$((($(date +%s%N) - $1) / 1000000)); printf '%d.%03d s' $((ms / 1000)) $((ms % 1000)); }
+
+echo "== devices"
+"$ps" devices
+
+echo "== GPU tests"
+adapter="${PHYSSPLAT_ADAPTER:-$("$ps" devices | sed -n 's/.*"gpu": adapter [0-9]*, \(.*\) (.*/\1/p' | head -1)}"
+start=$(date +%s%N)
+if PHYSSPLAT_ADAPTER="$adapter" "$dir/lib-tests" gpu:: 2>&1 | tee "$work/tests.log" | grep -E "^test result"; then
+    row "GPU tests ($adapter)" "$(grep -E '^test result' "$work/tests.log" | tail -1 | cut -c14-60)"
+else
+    row "GPU tests ($adapter)" "FAILED (see above)"
+fi
+row "  time" "$(elapsed "$start")"
+
+for n in "${counts[@]}"; do
+    echo "== bench render: $n Gaussians at ${width}x${height}"
+    PHYSSPLAT_ADAPTER="$adapter" "$ps" bench render --count "$n" --width "$width" --height "$height" \
+        --repeats 10 --backend gpu --with-cpu | tee "$work/render-$n.txt"
+    gpu_fps=$(awk '/^fps/ {print $2; exit}' "$work/render-$n.txt")
+    cpu_fps=$(awk '/^fps/ {v=$2} END {print v}' "$work/render-$n.txt")
+    psnr=$(awk '/^PSNR/ {print $2}' "$work/render-$n.txt")
+    row "render $n @ ${width}x${height}" "GPU $gpu_fps fps, CPU $cpu_fps fps, PSNR $psnr dB"
+done
+
+echo "== end to end: $job_count Gaussians, $frames frames (render on the GPU; simulate on the CPU)"
+cat >"$work/job.toml" <<TOML
+[job]
+name = "gpu-check"
+[scene]
+builtin = "ball"
+count = $job_count
+[camera]
+width = $width
+height = $height
+[material]
+model = "elastic"
+E = 2e5
+[simulation]
+grid_resolution = 64
+[output]
+frames = $frames
+fps = 30
+video = false
+TOML
+start=$(date +%s%N)
+PHYSSPLAT_ADAPTER="$adapter" "$ps" run "$work/job.toml" --out "$work/out" --backend gpu >/dev/null 2>"$work/job.log" ||
+    { tail -20 "$work/job.log"; row "end to end" "FAILED"; }
+mapfile -t stages < <(python3 - "$work/out/gpu-check/manifest.json" <<'PY'
+
+import json, sys
+try:
+    m = json.load(open(sys.argv[1]))
+except Exception as e:
+    print(f"end to end: no manifest ({e})"); sys.exit()
+for stage, r in m.get("stages", {}).items():
+    print(f"{'  ' + stage:44} {r.get('seconds', 0):.1f} s on {r.get('backend')} ({r.get('device')})")
+PY
+)
+table+=("${stages[@]}")
+row "end to end, whole" "$(elapsed "$start")"
+
+echo
+echo "== summary"
+printf '%s\n' "${table[@]}"
+rm -rf "$work"
