@@ -607,3 +607,24 @@ fn submit_refuses_a_folder_that_belongs_to_another_spec() {
     assert!(text(&out.stderr).contains("spec hash"), "{}", text(&out.stderr));
     assert_eq!(Queue::at(&queue).unwrap().ids().unwrap().len(), 2);
 }
+
+#[test]
+fn a_worker_with_gpus_gives_each_render_stage_its_device() {
+    let tmp = tempfile::tempdir().unwrap();
+    let queue = tmp.path().join("queue");
+    let spec = write_spec(tmp.path(), "ongpu", "static");
+    let id = submit(tmp.path(), &queue, &spec, &[]);
+    // Only lavapipe is named, so GPU 3 does not exist: the `auto` render falls back to the CPU
+    // and its manifest says why, naming the device the worker gave it.
+    let out = worker_cmd(&queue, &["--once", "--gpus", "3"])
+        .env("PHYSSPLAT_ADAPTER", "llvmpipe")
+        .current_dir(tmp.path())
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    assert_eq!(job(&queue, &id).state, JobState::Done);
+    let manifest = std::fs::read_to_string(tmp.path().join("out/ongpu/manifest.json")).unwrap();
+    let manifest: serde_json::Value = serde_json::from_str(&manifest).unwrap();
+    let note = manifest["stages"]["render"]["backend_note"].as_str().unwrap_or_default();
+    assert!(note.contains("--device 3"), "{manifest}");
+}

@@ -305,6 +305,10 @@ pub struct RunArgs {
     /// inputs are reused whichever backend made them.
     #[arg(long, value_enum, value_name = "BACKEND")]
     pub backend: Option<BackendArg>,
+    /// The GPU to use: the N-th usable adapter, counted from 0 in the order `physsplat devices`
+    /// lists them (a worker started with --gpus gives each GPU stage its own).
+    #[arg(long, value_name = "N")]
+    pub device: Option<usize>,
 }
 
 #[derive(Debug, Args)]

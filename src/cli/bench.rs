@@ -64,7 +64,7 @@ pub fn bench_render(args: &BenchRenderArgs) -> Result<(), Failure> {
         basis: OrbitBasis::Axis,
     };
     let options = RenderOptions::default();
-    let mut renderer = crate::job::backend::renderer(args.backend.into())?;
+    let mut renderer = crate::job::backend::renderer(args.backend.into(), None)?;
     let timing = time_frames(renderer.as_mut(), &input, &orbit, &options, args.repeats)?;
     println!("scene      {source}");
     println!("gaussians  {} (SH degree {})", scene.len(), scene.sh_degree);

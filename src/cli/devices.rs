@@ -3,7 +3,7 @@
 use std::io::Write;
 
 use super::exit::Failure;
-use crate::gpu::{ADAPTER_ENV, AdapterRequest, choose, survey};
+use crate::gpu::{ADAPTER_ENV, AdapterRequest, choose, qualifying, survey};
 
 pub fn devices() -> Result<(), Failure> {
     let reports = survey();
@@ -12,8 +12,14 @@ pub fn devices() -> Result<(), Failure> {
     if reports.is_empty() {
         lines.push("no GPU adapters (no Vulkan, Metal or DX12 driver found)".to_string());
     }
+    let request = AdapterRequest::from_env();
+    let usable = qualifying(&reports, &request).unwrap_or_default();
     for r in &reports {
-        lines.push(format!("{}  {}", r.index, r.describe()));
+        let device = match usable.iter().position(|&i| i == r.index) {
+            Some(k) => format!("--device {k}"),
+            None => "not used".to_string(),
+        };
+        lines.push(format!("{}  {}  [{device}]", r.index, r.describe()));
         lines.push(format!(
             "   largest storage binding {} MiB, largest buffer {} MiB, {} workgroups a dimension",
             r.max_binding >> 20,
@@ -21,7 +27,6 @@ pub fn devices() -> Result<(), Failure> {
             r.max_workgroups
         ));
     }
-    let request = AdapterRequest::from_env();
     let named = match &request.name {
         Some(name) => format!(" ({ADAPTER_ENV}={name})"),
         None => String::new(),

@@ -68,6 +68,11 @@ pub struct WorkerArgs {
     /// Render and encode stages at once.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
     pub render_slots: u32,
+    /// GPUs for render stages, as `--device` indices (`physsplat devices`): one render stage
+    /// per listed GPU at once, each given `--device N`, e.g. `--gpus 0,1,2,3` with
+    /// `--render-slots 4`.
+    #[arg(long, value_delimiter = ',', value_name = "N,...")]
+    pub gpus: Vec<usize>,
     /// Seconds between scans of the queue folder.
     #[arg(long, default_value = "1", value_parser = parse_seconds, value_name = "SECONDS")]
     pub poll: Duration,
@@ -208,10 +213,19 @@ pub fn worker(args: &WorkerArgs, global: &GlobalArgs) -> Result<(), Failure> {
     if let Some(n) = global.threads {
         stage_args.extend(["--threads".into(), n.to_string().into()]);
     }
+    let mut gpus = args.gpus.clone();
+    gpus.sort_unstable();
+    if gpus.windows(2).any(|w| w[0] == w[1]) {
+        return Err(Failure::spec(anyhow::anyhow!(
+            "--gpus {:?}: a GPU is listed twice; list each once",
+            args.gpus
+        )));
+    }
     let options = WorkerOptions {
         queue: args.queue.dir(),
         sim_slots: args.sim_slots as usize,
         render_slots: args.render_slots as usize,
+        gpus: args.gpus.clone(),
         poll: args.poll,
         once: args.once,
         lease_ttl: args.lease_ttl,

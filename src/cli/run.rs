@@ -23,7 +23,9 @@ fn open(args: &RunArgs) -> Result<Job, Failure> {
         tracing::warn!("cannot open the log file in `{}`: {e}", layout.logs_dir.display());
     }
     tracing::info!("job `{}` → {}", spec.job.name, layout.job_dir.display());
-    Ok(Job::open(&args.job, spec, layout, args.fresh, args.backend.map(Into::into))?)
+    let mut job = Job::open(&args.job, spec, layout, args.fresh, args.backend.map(Into::into))?;
+    job.backends.device = args.device;
+    Ok(job)
 }
 
 /// Prints the path of what a stage produced, on stdout, for scripts.

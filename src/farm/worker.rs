@@ -32,6 +32,9 @@ pub struct WorkerOptions {
     pub sim_slots: usize,
     /// Render and encode stages at once.
     pub render_slots: usize,
+    /// GPUs (`--device` indices) for render stages: one render stage per GPU at once, each
+    /// told its own. Empty: render stages choose their adapter themselves.
+    pub gpus: Vec<usize>,
     /// How often the queue folder is scanned for work.
     pub poll: Duration,
     /// Exit once no job of the queue is queued or running.
@@ -88,6 +91,8 @@ struct Running {
     stop_sent: bool,
     /// Another worker took the lease over: the record is no longer ours to write.
     lost: bool,
+    /// The GPU the stage was given (`--device`), from [`WorkerOptions::gpus`].
+    device: Option<usize>,
 }
 
 type Exited = (String, std::io::Result<ExitStatus>);
@@ -209,6 +214,18 @@ impl Worker {
         used < self.slots(slot)
     }
 
+    /// Whether `stage` can start now: a free slot, and for a render stage on a worker with
+    /// GPUs, a GPU no running stage holds.
+    fn free_for(&self, stage: Stage) -> bool {
+        self.free(stage.slot())
+            && (stage != Stage::Render || self.opts.gpus.is_empty() || self.free_gpu().is_some())
+    }
+
+    /// The first listed GPU that no running stage holds.
+    fn free_gpu(&self) -> Option<usize> {
+        self.opts.gpus.iter().copied().find(|g| self.running.values().all(|r| r.device != Some(*g)))
+    }
+
     /// Reads every unfinished job, recovers lost stages, stops orphans and fills free slots,
     /// highest priority first, then oldest.
     fn scan(&mut self) -> Scan {
@@ -262,7 +279,7 @@ impl Worker {
                     wake(job.not_before_ms);
                     continue;
                 }
-                let slot_free = job.stage.is_some_and(|s| self.free(s.slot()));
+                let slot_free = job.stage.is_some_and(|s| self.free_for(s));
                 if !slot_free && !cancel {
                     continue;
                 }
@@ -338,7 +355,7 @@ impl Worker {
                 }
                 Action::Wait { until_ms } => return Some(until_ms),
                 Action::Start(stage) => {
-                    if self.free(stage.slot()) {
+                    if self.free_for(stage) {
                         self.start(job, stage, lock);
                     }
                     return None;
@@ -379,7 +396,8 @@ impl Worker {
             let _ = self.queue.remove_lease(&id);
             return;
         }
-        let child = match self.spawn(&job, stage, run, &lock, &log) {
+        let device = if stage == Stage::Render { self.free_gpu() } else { None };
+        let child = match self.spawn(&job, stage, run, device, &lock, &log) {
             Ok(c) => c,
             Err(e) => {
                 let now = now_ms();
@@ -425,6 +443,7 @@ impl Worker {
                 cancel: false,
                 stop_sent: false,
                 lost: false,
+                device,
             },
         );
     }
@@ -434,6 +453,7 @@ impl Worker {
         job: &JobRecord,
         stage: Stage,
         run: u32,
+        device: Option<usize>,
         lock: &FileLock,
         log: &std::path::Path,
     ) -> std::io::Result<tokio::process::Child> {
@@ -452,6 +472,7 @@ impl Worker {
             .arg(&job.spec)
             .args(job.overrides.iter().flat_map(|o| ["--set", o.as_str()]))
             .args(job.preview.then_some("--preview"))
+            .args(device.into_iter().flat_map(|d| ["--device".to_string(), d.to_string()]))
             .arg("--out")
             .arg(&job.out)
             .env("PHYSSPLAT_FARM_JOB", &job.id)

@@ -80,11 +80,33 @@ pub enum NoAdapter {
 
 /// The adapter `request` picks among `reports`: its index in `reports`.
 pub fn choose(reports: &[AdapterReport], request: &AdapterRequest) -> Result<usize, NoAdapter> {
+    let seen = || reports.iter().map(AdapterReport::describe).collect::<Vec<_>>().join("; ");
+    let qualifying = qualifying(reports, request)?;
+    match request.index {
+        Some(index) => qualifying.get(index).copied().ok_or(NoAdapter::NoSuchIndex {
+            index,
+            count: qualifying.len(),
+            seen: seen(),
+        }),
+        // The best rank, the first enumerated among equals.
+        None => Ok(*qualifying
+            .iter()
+            .max_by_key(|&&i| (reports[i].rank(), std::cmp::Reverse(i)))
+            .expect("qualifying is not empty")),
+    }
+}
+
+/// The adapters `request` may use, in enumeration order (what `--device N` counts): those the
+/// name matches, or without a name every hardware adapter. Never empty when it succeeds.
+pub fn qualifying(
+    reports: &[AdapterReport],
+    request: &AdapterRequest,
+) -> Result<Vec<usize>, NoAdapter> {
     if reports.is_empty() {
         return Err(NoAdapter::None);
     }
     let seen = || reports.iter().map(AdapterReport::describe).collect::<Vec<_>>().join("; ");
-    let qualifying: Vec<usize> = match &request.name {
+    Ok(match &request.name {
         Some(name) => {
             let name = name.to_lowercase();
             let found: Vec<usize> = (0..reports.len())
@@ -102,19 +124,7 @@ pub fn choose(reports: &[AdapterReport], request: &AdapterRequest) -> Result<usi
             }
             found
         }
-    };
-    match request.index {
-        Some(index) => qualifying.get(index).copied().ok_or(NoAdapter::NoSuchIndex {
-            index,
-            count: qualifying.len(),
-            seen: seen(),
-        }),
-        // The best rank, the first enumerated among equals.
-        None => Ok(*qualifying
-            .iter()
-            .max_by_key(|&&i| (reports[i].rank(), std::cmp::Reverse(i)))
-            .expect("qualifying is not empty")),
-    }
+    })
 }
 
 #[cfg(test)]

@@ -11,7 +11,7 @@ pub mod render;
 pub mod scan;
 pub mod sort;
 
-pub use adapter::{ADAPTER_ENV, AdapterReport, AdapterRequest, NoAdapter, choose};
+pub use adapter::{ADAPTER_ENV, AdapterReport, AdapterRequest, NoAdapter, choose, qualifying};
 pub use context::{Gpu, GpuError, grid_2d, survey};
 pub use render::GpuRenderer;
 pub use scan::PrefixSum;

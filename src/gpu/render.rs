@@ -13,11 +13,13 @@
 //! capacity across frames, and a frame that needed more is rendered again with room (the count
 //! comes back with the image, so steady state has no extra round trip).
 
+use std::collections::HashMap;
+
 use bytemuck::{Pod, Zeroable};
 
 use super::context::{Gpu, GpuError, grid_2d};
 use super::scan::PrefixSum;
-use super::sort::RadixSort;
+use super::sort::{RadixSort, SortScratch};
 use crate::backend::{BackendError, BackendInfo};
 use crate::render::rasterize::TILE_SIZE;
 use crate::render::rasterize::project::ViewProjection;
@@ -97,6 +99,11 @@ pub struct GpuRenderer {
     sort: RadixSort,
     /// Room in the tile-entry list, kept across frames.
     capacity: u32,
+    /// Buffers kept across frames (a frame like the last allocates nothing).
+    pool: Pool,
+    /// The sorts' scratch, for the Gaussian count and the entry capacity it was made for.
+    depth_scratch: Option<SortScratch>,
+    entry_scratch: Option<SortScratch>,
     /// Workgroups per dispatch dimension (the adapter's limit; lowered by tests).
     max_groups: u32,
 }
@@ -125,6 +132,9 @@ impl GpuRenderer {
             scan: PrefixSum::new(&gpu),
             sort: RadixSort::new(&gpu),
             capacity: 1 << 16,
+            pool: Pool::default(),
+            depth_scratch: None,
+            entry_scratch: None,
             max_groups,
             gpu,
         }
@@ -162,7 +172,6 @@ impl GpuRenderer {
         camera: &Camera,
         options: &RenderOptions,
     ) -> Result<Attempt, GpuError> {
-        let gpu = &self.gpu;
         let n = input.len().min(u32::MAX as usize / 16) as u32;
         let (width, height) = (camera.width, camera.height);
         let (tiles_x, tiles_y) = (width.div_ceil(TILE_SIZE), height.div_ceil(TILE_SIZE));
@@ -171,6 +180,19 @@ impl GpuRenderer {
         if n == 0 || tiles == 0 {
             return Ok(Attempt::Done(background(camera, options), RenderStats::default()));
         }
+        let capacity = self.capacity.max(1);
+        let gpu = &self.gpu;
+        if self.depth_scratch.as_ref().is_none_or(|s| s.capacity() < n) {
+            self.depth_scratch = Some(self.sort.scratch(gpu, n)?);
+        }
+        if self.entry_scratch.as_ref().is_none_or(|s| s.capacity() != capacity) {
+            self.entry_scratch = Some(self.sort.scratch(gpu, capacity)?);
+        }
+        let (depth_scratch, entry_scratch) = match (&self.depth_scratch, &self.entry_scratch) {
+            (Some(d), Some(e)) => (d, e),
+            _ => unreachable!("both scratch buffers were made above"),
+        };
+        let pool = &mut self.pool;
 
         // Inputs, flattened as the kernels read them.
         let nu = n as usize;
@@ -182,33 +204,32 @@ impl GpuRenderer {
             Some(r) => r[..nu].iter().flat_map(|m| m.to_cols_array()).collect(),
             None => vec![0.0],
         };
-        let positions = gpu.upload("positions", bytemuck::cast_slice(&positions))?;
-        let covariances = gpu.upload("covariances", bytemuck::cast_slice(&covariances))?;
-        let opacities = gpu.upload("opacities", bytemuck::cast_slice(&input.opacities[..nu]))?;
-        let sh = gpu.upload("spherical harmonics", bytemuck::cast_slice(&input.sh[..sh_len]))?;
-        let rotations = gpu.upload("view rotations", bytemuck::cast_slice(&rotations))?;
+        let positions = pool.upload(gpu, "positions", bytemuck::cast_slice(&positions))?;
+        let covariances = pool.upload(gpu, "covariances", bytemuck::cast_slice(&covariances))?;
+        let opacities =
+            pool.upload(gpu, "opacities", bytemuck::cast_slice(&input.opacities[..nu]))?;
+        let sh =
+            pool.upload(gpu, "spherical harmonics", bytemuck::cast_slice(&input.sh[..sh_len]))?;
+        let rotations = pool.upload(gpu, "view rotations", bytemuck::cast_slice(&rotations))?;
 
         // Per-Gaussian outputs.
         let n64 = u64::from(n);
-        let splats = gpu.storage("splats", n64 * 48)?;
-        let rects = gpu.storage("tile rectangles", n64 * 16)?;
-        let tile_counts = gpu.storage("tile counts", n64 * 4)?;
-        let depth_keys = gpu.storage("depth keys", n64 * 4)?;
-        let order = gpu.storage("depth order", n64 * 4)?;
-        let counts_sorted = gpu.storage("tile counts in depth order", n64 * 4)?;
-        let offsets = gpu.storage("entry offsets", n64 * 4)?;
-        let counters = gpu.storage("counters", 8)?;
-        let total = gpu.storage("entry count", 4)?;
-        let gaussian_count = gpu.upload("Gaussian count", bytemuck::bytes_of(&n))?;
+        let splats = pool.storage(gpu, "splats", n64 * 48)?;
+        let rects = pool.storage(gpu, "tile rectangles", n64 * 16)?;
+        let tile_counts = pool.storage(gpu, "tile counts", n64 * 4)?;
+        let depth_keys = pool.storage(gpu, "depth keys", n64 * 4)?;
+        let order = pool.storage(gpu, "depth order", n64 * 4)?;
+        let counts_sorted = pool.storage(gpu, "tile counts in depth order", n64 * 4)?;
+        let offsets = pool.storage(gpu, "entry offsets", n64 * 4)?;
+        let counters = pool.storage(gpu, "counters", 8)?;
+        let total = pool.storage(gpu, "entry count", 4)?;
+        let gaussian_count = pool.upload(gpu, "Gaussian count", bytemuck::bytes_of(&n))?;
 
         // Tile entries and ranges; the image.
-        let capacity = self.capacity.max(1);
-        let entry_tiles = gpu.storage("entry tiles", u64::from(capacity) * 4)?;
-        let entry_splats = gpu.storage("entry splats", u64::from(capacity) * 4)?;
-        let ranges = gpu.storage("tile ranges", u64::from(tiles) * 8)?;
-        let image = gpu.storage("image", pixels * 16)?;
-        let depth_scratch = self.sort.scratch(gpu, n)?;
-        let entry_scratch = self.sort.scratch(gpu, capacity)?;
+        let entry_tiles = pool.storage(gpu, "entry tiles", u64::from(capacity) * 4)?;
+        let entry_splats = pool.storage(gpu, "entry splats", u64::from(capacity) * 4)?;
+        let ranges = pool.storage(gpu, "tile ranges", u64::from(tiles) * 8)?;
+        let image = pool.storage(gpu, "image", pixels * 16)?;
 
         let view = ViewProjection::new(camera);
         let sh_degree = input.sh_degree.min(options.max_sh_degree.unwrap_or(u32::MAX)).min(3);
@@ -271,7 +292,7 @@ impl GpuRenderer {
             &order,
             &gaussian_count,
             32,
-            &depth_scratch,
+            depth_scratch,
         )?;
         let bind = gpu.bind(&self.gather, &[&gather_params, &order, &tile_counts, &counts_sorted]);
         dispatch(&mut encoder, &self.gather, &bind, (gx, gy, 1));
@@ -289,7 +310,7 @@ impl GpuRenderer {
             &entry_splats,
             &total,
             tile_bits.max(1),
-            &entry_scratch,
+            entry_scratch,
         )?;
         let bind = gpu.bind(&self.ranges, &[&ranges_params, &total, &entry_tiles, &ranges]);
         dispatch(&mut encoder, &self.ranges, &bind, (ex, ey, 1));
@@ -311,6 +332,46 @@ impl GpuRenderer {
             tile_gaussian_pairs: needed as usize,
         };
         Ok(Attempt::Done(image, stats))
+    }
+}
+
+/// Buffers by purpose, reused while big enough.
+#[derive(Default)]
+struct Pool(HashMap<&'static str, wgpu::Buffer>);
+
+impl Pool {
+    /// A storage buffer of at least `bytes` for `what`, the last frame's when it is big enough.
+    fn storage(
+        &mut self,
+        gpu: &Gpu,
+        what: &'static str,
+        bytes: u64,
+    ) -> Result<wgpu::Buffer, GpuError> {
+        let size = bytes.max(4).next_multiple_of(4);
+        if let Some(b) = self.0.get(what).filter(|b| b.size() >= size) {
+            return Ok(b.clone());
+        }
+        let b = gpu.storage(what, size)?;
+        self.0.insert(what, b.clone());
+        Ok(b)
+    }
+
+    /// [`Pool::storage`] holding `data` at its start (written before the next submission).
+    fn upload(
+        &mut self,
+        gpu: &Gpu,
+        what: &'static str,
+        data: &[u8],
+    ) -> Result<wgpu::Buffer, GpuError> {
+        let b = self.storage(gpu, what, data.len() as u64)?;
+        let whole = data.len() - data.len() % 4;
+        gpu.queue.write_buffer(&b, 0, &data[..whole]);
+        if whole < data.len() {
+            let mut tail = [0u8; 4];
+            tail[..data.len() - whole].copy_from_slice(&data[whole..]);
+            gpu.queue.write_buffer(&b, whole as u64, &tail);
+        }
+        Ok(b)
     }
 }
 

@@ -14,13 +14,19 @@ use crate::spec::{Backend, JobSpec};
 pub struct Backends {
     pub simulation: Backend,
     pub render: Backend,
+    /// Which usable adapter a GPU backend opens (`--device N`); None: the preferred one.
+    pub device: Option<usize>,
 }
 
 impl Backends {
     /// The spec's choices, or `choice` for both when given.
     pub fn of(spec: &JobSpec, choice: Option<Backend>) -> Self {
         let sim = spec.simulation.as_ref().map_or(Backend::default(), |s| s.backend);
-        Self { simulation: choice.unwrap_or(sim), render: choice.unwrap_or(spec.render.backend) }
+        Self {
+            simulation: choice.unwrap_or(sim),
+            render: choice.unwrap_or(spec.render.backend),
+            device: None,
+        }
     }
 }
 
@@ -39,9 +45,10 @@ pub fn simulation_backend(choice: Backend, sim: Simulation) -> Box<dyn Simulatio
     }
 }
 
-/// The renderer `choice`, on the adapter the environment names ([`AdapterRequest::from_env`]).
-pub fn renderer(choice: Backend) -> Result<Box<dyn Renderer>, BackendError> {
-    renderer_on(choice, &AdapterRequest::from_env())
+/// The renderer `choice`, on the adapter the environment names ([`AdapterRequest::from_env`])
+/// and `device` counts to (`--device N`).
+pub fn renderer(choice: Backend, device: Option<usize>) -> Result<Box<dyn Renderer>, BackendError> {
+    renderer_on(choice, &AdapterRequest { index: device, ..AdapterRequest::from_env() })
 }
 
 /// The renderer `choice` on the adapter `request` picks.

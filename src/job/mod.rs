@@ -209,7 +209,7 @@ impl Job {
         progress: &mut dyn Progress,
     ) -> Result<RenderOutcome, JobError> {
         let start = Instant::now();
-        let mut renderer = backend::renderer(self.backends.render)?;
+        let mut renderer = backend::renderer(self.backends.render, self.backends.device)?;
         let outcome = render::render_stage(
             &self.inputs,
             &self.layout,
