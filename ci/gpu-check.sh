@@ -30,7 +30,9 @@ for l in sys.stdin:
     exit 0
 fi
 
-ps="$dir/physsplat"
+# PHYSSPLAT_BIN and LIB_TESTS point elsewhere, e.g. at debug builds for a try with SIZES=small.
+ps="${PHYSSPLAT_BIN:-$dir/physsplat}"
+tests_bin="${LIB_TESTS:-$dir/lib-tests}"
 [ -x "$ps" ] || { echo "no $ps: run ci/gpu-check.sh --prepare first" >&2; exit 1; }
 if [ "${SIZES:-}" = "small" ]; then
     counts=(20000); width=320; height=180; job_count=20000; frames=4
@@ -49,7 +51,7 @@ echo "== devices"
 echo "== GPU tests"
 adapter="${PHYSSPLAT_ADAPTER:-$("$ps" devices | sed -n 's/.*"gpu": adapter [0-9]*, \(.*\) (.*/\1/p' | head -1)}"
 start=$(date +%s%N)
-if PHYSSPLAT_ADAPTER="$adapter" "$dir/lib-tests" gpu:: 2>&1 | tee "$work/tests.log" | grep -E "^test result"; then
+if PHYSSPLAT_ADAPTER="$adapter" "$tests_bin" gpu:: 2>&1 | tee "$work/tests.log" | grep -E "^test result"; then
     row "GPU tests ($adapter)" "$(grep -E '^test result' "$work/tests.log" | tail -1 | cut -c14-60)"
 else
     row "GPU tests ($adapter)" "FAILED (see above)"
