@@ -628,3 +628,32 @@ fn a_worker_with_gpus_gives_each_render_stage_its_device() {
     let note = manifest["stages"]["render"]["backend_note"].as_str().unwrap_or_default();
     assert!(note.contains("--device 3"), "{manifest}");
 }
+
+#[test]
+fn a_gpu_only_render_waits_for_a_worker_with_a_gpu() {
+    let tmp = tempfile::tempdir().unwrap();
+    let queue = tmp.path().join("queue");
+    let spec = write_spec(tmp.path(), "gpuonly", "static");
+    let id = submit(tmp.path(), &queue, &spec, &["--set", "render.backend=gpu"]);
+    assert!(job(&queue, &id).needs_gpu);
+    // A worker without a usable adapter leaves the job queued and, with --once, ends.
+    let out = worker_cmd(&queue, &["--once"])
+        .env("PHYSSPLAT_ADAPTER", "no-such-adapter")
+        .current_dir(tmp.path())
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    assert!(text(&out.stderr).contains("renders on the GPU only"), "{}", text(&out.stderr));
+    assert_eq!(job(&queue, &id).state, JobState::Queued);
+    // One with a GPU (lavapipe, named) runs it there.
+    let out = worker_cmd(&queue, &["--once"])
+        .env("PHYSSPLAT_ADAPTER", "llvmpipe")
+        .current_dir(tmp.path())
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    assert_eq!(job(&queue, &id).state, JobState::Done);
+    let manifest = std::fs::read_to_string(tmp.path().join("out/gpuonly/manifest.json")).unwrap();
+    let manifest: serde_json::Value = serde_json::from_str(&manifest).unwrap();
+    assert_eq!(manifest["stages"]["render"]["backend"], "gpu", "{manifest}");
+}

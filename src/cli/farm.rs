@@ -226,6 +226,16 @@ pub fn worker(args: &WorkerArgs, global: &GlobalArgs) -> Result<(), Failure> {
         sim_slots: args.sim_slots as usize,
         render_slots: args.render_slots as usize,
         gpus: args.gpus.clone(),
+        has_gpu: {
+            let has =
+                crate::gpu::choose(&crate::gpu::survey(), &crate::gpu::AdapterRequest::from_env());
+            if let Err(e) = &has {
+                tracing::info!(
+                    "this worker has no usable GPU ({e}): it leaves GPU-only render stages to others"
+                );
+            }
+            has.is_ok()
+        },
         poll: args.poll,
         once: args.once,
         lease_ttl: args.lease_ttl,

@@ -300,6 +300,7 @@ pub fn submit_with(
         spec: spec_abs,
         overrides: overrides.set.iter().map(|o| o.arg().to_string()).collect(),
         preview: overrides.preview,
+        needs_gpu: spec.render.backend == crate::spec::Backend::Gpu,
         spec_dir,
         out,
         job_dir,

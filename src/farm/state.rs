@@ -160,6 +160,10 @@ pub struct JobRecord {
     /// `--preview`, given to every stage after the overrides.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub preview: bool,
+    /// The spec insists on the GPU for rendering (`render.backend = "gpu"`): only a worker with
+    /// a usable adapter takes its render stage.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub needs_gpu: bool,
     /// The spec's folder: its relative paths resolve against it.
     pub spec_dir: PathBuf,
     /// Absolute folder given to every stage as `--out`.
@@ -541,6 +545,7 @@ mod tests {
             spec: "/s/job.toml".into(),
             overrides: vec![],
             preview: false,
+            needs_gpu: false,
             spec_dir: "/s".into(),
             out: "/s/out".into(),
             job_dir: "/s/out/j".into(),

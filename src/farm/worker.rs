@@ -35,6 +35,9 @@ pub struct WorkerOptions {
     /// GPUs (`--device` indices) for render stages: one render stage per GPU at once, each
     /// told its own. Empty: render stages choose their adapter themselves.
     pub gpus: Vec<usize>,
+    /// A usable GPU adapter was found when the worker started: render stages of jobs that
+    /// insist on the GPU are left to other workers without one.
+    pub has_gpu: bool,
     /// How often the queue folder is scanned for work.
     pub poll: Duration,
     /// Exit once no job of the queue is queued or running.
@@ -104,6 +107,8 @@ struct Worker {
     running: HashMap<String, Running>,
     /// Jobs in a final state, which never change again.
     finished: HashSet<String>,
+    /// Jobs whose render stage needs a GPU this worker does not have, reported once.
+    waiting_for_gpu: HashSet<String>,
     /// Records that do not parse, reported once.
     unreadable: HashSet<String>,
     /// When SIGTERM was sent to an orphaned stage, per job.
@@ -145,6 +150,7 @@ async fn run_async(opts: WorkerOptions) -> Result<WorkerReport, FarmError> {
         running: HashMap::new(),
         finished: HashSet::new(),
         unreadable: HashSet::new(),
+        waiting_for_gpu: HashSet::new(),
         orphans: HashMap::new(),
         tx,
         stopping: false,
@@ -277,6 +283,18 @@ impl Worker {
                 let cancel = self.queue.cancel_requested(&job.id);
                 if job.not_before_ms > now && !cancel {
                     wake(job.not_before_ms);
+                    continue;
+                }
+                if job.needs_gpu && job.stage == Some(Stage::Render) && !self.opts.has_gpu {
+                    // Left for a worker with a GPU; not pending here, so `--once` can end.
+                    if self.waiting_for_gpu.insert(job.id.clone()) {
+                        tracing::info!(
+                            "job {} ({}) renders on the GPU only; this worker has none, so it is left for another",
+                            job.id,
+                            job.name
+                        );
+                    }
+                    pending -= 1;
                     continue;
                 }
                 let slot_free = job.stage.is_some_and(|s| self.free_for(s));
