@@ -62,6 +62,10 @@ pub struct SlurmArgs {
     /// Generic resources of the simulate job, e.g. `gpu:1`.
     #[arg(long, value_name = "GRES")]
     pub gres: Option<String>,
+    /// Generic resources of each render task (default `gpu:1` when the spec has
+    /// `render.backend = "gpu"`, none otherwise).
+    #[arg(long, value_name = "GRES")]
+    pub render_gres: Option<String>,
     /// Time limit of each job, as sbatch takes it (`MM`, `HH:MM:SS`, `D-HH`).
     #[arg(long)]
     pub time: Option<String>,
@@ -95,6 +99,7 @@ pub fn export(command: &ExportCommand) -> Result<(), Failure> {
             let opts = SlurmOptions {
                 partition: a.partition.clone(),
                 gres: a.gres.clone(),
+                render_gres: a.render_gres.clone(),
                 time: a.time.clone(),
                 cpus_per_task: a.cpus_per_task,
                 mem: a.mem.clone(),
@@ -150,6 +155,7 @@ fn plan(args: &ExportArgs) -> Result<Plan, Failure> {
         simulate: spec.material.is_some(),
         encode: spec.output.video,
         keep_frames: spec.output.keep_frames,
+        render_on_gpu: spec.render.backend == crate::spec::Backend::Gpu,
         spec_args: overrides.stage_args(),
     })
 }

@@ -29,6 +29,8 @@ pub struct Plan {
     pub encode: bool,
     /// `output.keep_frames`: without it, the frames are removed once the video is written.
     pub keep_frames: bool,
+    /// `render.backend = "gpu"`: each render task asks for a GPU unless told otherwise.
+    pub render_on_gpu: bool,
     /// Arguments every stage gets after the spec: the export's `--set KEY.PATH=VALUE` overrides
     /// and `--preview`.
     pub spec_args: Vec<String>,
@@ -58,6 +60,8 @@ pub struct SlurmOptions {
     pub partition: Option<String>,
     /// Generic resources of the simulate job only (e.g. `gpu:1`).
     pub gres: Option<String>,
+    /// Generic resources of each render task (default `gpu:1` when the spec renders on the GPU).
+    pub render_gres: Option<String>,
     /// Time limit of each job, in any form sbatch takes (`MM`, `HH:MM:SS`, `D-HH`).
     pub time: Option<String>,
     pub cpus_per_task: Option<u32>,
@@ -73,6 +77,7 @@ impl Default for SlurmOptions {
         Self {
             partition: None,
             gres: None,
+            render_gres: None,
             time: None,
             cpus_per_task: None,
             mem: None,
@@ -288,6 +293,7 @@ pub fn slurm(
     for (what, v) in [
         ("--partition", &opts.partition),
         ("--gres", &opts.gres),
+        ("--render-gres", &opts.render_gres),
         ("--time", &opts.time),
         ("--mem", &opts.mem),
     ] {
@@ -475,6 +481,11 @@ fn render_sbatch(plan: &Plan, opts: &SlurmOptions, paths: &Paths) -> String {
     );
     s.push_str(&sbatch_header(plan, opts, paths, "render", "slurm-render-%A_%a.log"));
     let _ = writeln!(s, "#SBATCH --array=0-{}", tasks - 1);
+    let render_gres =
+        opts.render_gres.clone().or_else(|| plan.render_on_gpu.then(|| "gpu:1".into()));
+    if let Some(g) = render_gres {
+        let _ = writeln!(s, "#SBATCH --gres={g}");
+    }
     // Without it, a failed simulate leaves this job pending forever.
     s.push_str("#SBATCH --kill-on-invalid-dep=yes\n");
     s.push_str("\nset -u\n");
@@ -773,6 +784,7 @@ mod tests {
             simulate: true,
             encode: true,
             keep_frames: true,
+            render_on_gpu: false,
             spec_args: vec![],
         }
     }
@@ -830,6 +842,7 @@ mod tests {
             cpus_per_task: Some(8),
             mem: Some("16G".into()),
             signal_lead: 300,
+            ..SlurmOptions::default()
         };
         let files = slurm(&plan(25, 8), &opts, Path::new("/shared/export")).unwrap();
         let names: Vec<_> = files.iter().map(|f| f.name).collect();
@@ -852,7 +865,14 @@ mod tests {
         }
         let render = file(&files, "render.sbatch");
         assert!(render.contains("#SBATCH --array=0-3\n"), "{render}");
-        assert!(!render.contains("--gres"), "the GPU is for the simulation only");
+        assert!(!render.contains("--gres"), "a CPU render asks for no GPU");
+        // A spec that renders on the GPU asks for one per render task, unless told otherwise.
+        let on_gpu = Plan { render_on_gpu: true, ..plan(25, 8) };
+        let files = slurm(&on_gpu, &opts, Path::new("/shared/export")).unwrap();
+        assert!(file(&files, "render.sbatch").contains("#SBATCH --gres=gpu:1\n"));
+        let two = SlurmOptions { render_gres: Some("gpu:a100:2".into()), ..opts.clone() };
+        let files = slurm(&on_gpu, &two, Path::new("/shared/export")).unwrap();
+        assert!(file(&files, "render.sbatch").contains("#SBATCH --gres=gpu:a100:2\n"));
         assert!(render.contains("frames=25\nframes_per_task=8\n"));
         let submit = file(&files, "submit.sh");
         assert!(submit.contains("--dependency=afterok:\"$simulate\""), "{submit}");
