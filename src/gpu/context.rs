@@ -246,15 +246,31 @@ impl Gpu {
 
     /// Copies `bytes` from the start of `buffer` to the host (waits for the GPU).
     pub fn read(&self, buffer: &wgpu::Buffer, bytes: u64) -> Result<Vec<u8>, GpuError> {
-        let size = bytes.max(4).next_multiple_of(4);
+        let mut parts = self.submit_and_read(self.encoder(), &[(buffer, bytes)])?;
+        Ok(parts.remove(0))
+    }
+
+    /// Submits `encoder` with copies of the first bytes of each buffer of `parts` appended, into
+    /// one staging buffer, and returns them once the device has finished: one round trip for
+    /// the work and everything it read back.
+    pub fn submit_and_read(
+        &self,
+        mut encoder: wgpu::CommandEncoder,
+        parts: &[(&wgpu::Buffer, u64)],
+    ) -> Result<Vec<Vec<u8>>, GpuError> {
+        // Copies start and end on 4-byte boundaries (wgpu's COPY_BUFFER_ALIGNMENT).
+        let sizes: Vec<u64> = parts.iter().map(|&(_, b)| b.max(4).next_multiple_of(4)).collect();
         let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("readback"),
-            size,
+            size: sizes.iter().sum::<u64>().max(4),
             usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
-        let mut encoder = self.device.create_command_encoder(&Default::default());
-        encoder.copy_buffer_to_buffer(buffer, 0, &staging, 0, size);
+        let mut offset = 0;
+        for (&(buffer, _), &size) in parts.iter().zip(&sizes) {
+            encoder.copy_buffer_to_buffer(buffer, 0, &staging, offset, size);
+            offset += size;
+        }
         self.queue.submit([encoder.finish()]);
         let (tx, rx) = std::sync::mpsc::channel();
         staging.slice(..).map_async(wgpu::MapMode::Read, move |r| {
@@ -271,15 +287,20 @@ impl Gpu {
             .slice(..)
             .get_mapped_range()
             .map_err(|e| GpuError::Validation(format!("mapping a buffer: {e}")))?;
-        let mut out = view.to_vec();
-        out.truncate(bytes as usize);
+        let mut offset = 0;
+        let mut out = Vec::with_capacity(parts.len());
+        for (&(_, bytes), &size) in parts.iter().zip(&sizes) {
+            let start = offset as usize;
+            out.push(view[start..start + bytes as usize].to_vec());
+            offset += size;
+        }
         Ok(out)
     }
 
     /// [`Gpu::read`] as u32 values.
     pub fn read_u32(&self, buffer: &wgpu::Buffer, count: usize) -> Result<Vec<u32>, GpuError> {
         let bytes = self.read(buffer, count as u64 * 4)?;
-        Ok(bytemuck::cast_slice(&bytes).to_vec())
+        Ok(bytemuck::pod_collect_to_vec(&bytes))
     }
 
     /// A new command encoder.

@@ -316,15 +316,18 @@ impl GpuRenderer {
         dispatch(&mut encoder, &self.ranges, &bind, (ex, ey, 1));
         let bind = gpu.bind(&self.blend, &[&blend_params, &splats, &entry_splats, &ranges, &image]);
         dispatch(&mut encoder, &self.blend, &bind, (tiles_x, tiles_y, 1));
-        gpu.submit(encoder)?;
-
-        let needed = gpu.read_u32(&total, 1)?[0];
+        // One round trip: the work, the entry total, the counters and the image.
+        let parts = [(&total, 4), (&counters, 8), (&image, pixels * 16)];
+        let [total, count, rgba]: [Vec<u8>; 3] =
+            gpu.submit_and_read(encoder, &parts)?
+                .try_into()
+                .map_err(|_| GpuError::Validation("a readback lost a part".into()))?;
+        let needed: u32 = bytemuck::pod_read_unaligned(&total);
         if needed > capacity {
             return Ok(Attempt::NeedsRoom(needed));
         }
-        let count = gpu.read_u32(&counters, 2)?;
-        let rgba = gpu.read(&image, pixels * 16)?;
-        let image = Image { width, height, rgba: bytemuck::cast_slice(&rgba).to_vec() };
+        let count: Vec<u32> = bytemuck::pod_collect_to_vec(&count);
+        let image = Image { width, height, rgba: bytemuck::pod_collect_to_vec(&rgba) };
         let stats = RenderStats {
             gaussians: input.len(),
             visible: count[0] as usize,

@@ -48,14 +48,7 @@ pub fn simulation_backend(choice: Backend, sim: Simulation) -> Box<dyn Simulatio
 /// The renderer `choice`, on the adapter the environment names ([`AdapterRequest::from_env`])
 /// and `device` counts to (`--device N`).
 pub fn renderer(choice: Backend, device: Option<usize>) -> Result<Box<dyn Renderer>, BackendError> {
-    renderer_on(choice, &AdapterRequest { index: device, ..AdapterRequest::from_env() })
-}
-
-/// The renderer `choice` on the adapter `request` picks.
-pub fn renderer_on(
-    choice: Backend,
-    request: &AdapterRequest,
-) -> Result<Box<dyn Renderer>, BackendError> {
+    let request = &AdapterRequest { index: device, ..AdapterRequest::from_env() };
     match choice {
         Backend::Cpu => Ok(Box::new(CpuRenderer)),
         Backend::Gpu => Ok(Box::new(open_renderer(request)?)),
