@@ -68,6 +68,8 @@ for n in "${counts[@]}"; do
     row "render $n @ ${width}x${height}" "GPU $gpu_fps fps, CPU $cpu_fps fps, PSNR $psnr dB"
 done
 
+# The encode needs ffmpeg; without it the frames are kept and the encode is left out.
+if command -v ffmpeg >/dev/null; then output="video = true"; else output=$'video = false\nkeep_frames = true'; fi
 echo "== end to end: $job_count Gaussians, $frames frames (render on the GPU; simulate on the CPU)"
 cat >"$work/job.toml" <<TOML
 [job]
@@ -86,7 +88,7 @@ grid_resolution = 64
 [output]
 frames = $frames
 fps = 30
-video = false
+$output
 TOML
 start=$(date +%s%N)
 PHYSSPLAT_ADAPTER="$adapter" "$ps" run "$work/job.toml" --out "$work/out" --backend gpu >/dev/null 2>"$work/job.log" ||
@@ -99,7 +101,8 @@ try:
 except Exception as e:
     print(f"end to end: no manifest ({e})"); sys.exit()
 for stage, r in m.get("stages", {}).items():
-    print(f"{'  ' + stage:44} {r.get('seconds', 0):.1f} s on {r.get('backend')} ({r.get('device')})")
+    where = f" on {r['backend']} ({r.get('device')})" if r.get("backend") else ""
+    print(f"{'  ' + stage:44} {r.get('seconds', 0):.1f} s{where}")
 PY
 )
 table+=("${stages[@]}")
