@@ -26,9 +26,19 @@ fn stderr(o: &Output) -> String {
 }
 
 fn job_in(dir: &Path) -> String {
+    job_text_in(dir, JOB)
+}
+
+fn job_text_in(dir: &Path, text: &str) -> String {
     let p = dir.join("job.toml");
-    std::fs::write(&p, JOB).unwrap();
+    std::fs::write(&p, text).unwrap();
     p.to_str().unwrap().to_string()
+}
+
+/// [`JOB`] with more frames and a checkpoint every second one, for interrupting.
+fn long_job() -> String {
+    JOB.replace("frames = 4", "frames = 10")
+        .replace("grid_resolution = 24", "grid_resolution = 24\ncheckpoint_every = 2")
 }
 
 fn manifest(dir: &Path) -> serde_json::Value {
@@ -37,7 +47,11 @@ fn manifest(dir: &Path) -> serde_json::Value {
 }
 
 fn frames(dir: &Path) -> Vec<image::RgbaImage> {
-    (0..4)
+    let count = std::fs::read_dir(dir.join("out/gpu/frames")).map_or(0, |d| {
+        d.filter(|e| e.as_ref().is_ok_and(|e| e.path().extension().is_some_and(|x| x == "png")))
+            .count()
+    });
+    (0..count)
         .map(|k| image::open(dir.join(format!("out/gpu/frames/{k:05}.png"))).unwrap().to_rgba8())
         .collect()
 }
@@ -76,5 +90,84 @@ fn a_simulated_job_renders_on_lavapipe_as_on_the_cpu() {
     for (k, (a, b)) in cpu.iter().zip(&gpu).enumerate() {
         let worst = a.as_raw().iter().zip(b.as_raw()).map(|(x, y)| x.abs_diff(*y)).max();
         assert!(worst <= Some(1), "frame {k}: a channel differs by {worst:?} levels of 255");
+    }
+}
+
+fn simulate_frames(dir: &Path, backend: &str, job: &str) -> Vec<image::RgbaImage> {
+    let spec = job_text_in(dir, job);
+    let out = run(dir, "llvmpipe", &["run", &spec, "--backend", backend, "--fresh"]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let sim = &manifest(dir)["stages"]["simulate"];
+    assert_eq!(sim["backend"], backend, "{sim}");
+    frames(dir)
+}
+
+#[test]
+fn a_job_simulated_on_lavapipe_looks_as_simulated_on_the_cpu() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cpu = simulate_frames(tmp.path(), "cpu", JOB);
+    let gpu = simulate_frames(tmp.path(), "gpu", JOB);
+    assert_eq!(gpu.len(), 4);
+    assert!(
+        manifest(tmp.path())["stages"]["simulate"]["device"]
+            .as_str()
+            .unwrap_or_default()
+            .contains("llvmpipe")
+    );
+    for (k, (a, b)) in cpu.iter().zip(&gpu).enumerate() {
+        let worst = a.as_raw().iter().zip(b.as_raw()).map(|(x, y)| x.abs_diff(*y)).max();
+        assert!(worst <= Some(2), "frame {k}: a channel differs by {worst:?} levels of 255");
+    }
+}
+
+#[test]
+fn sigkill_during_a_gpu_simulation_then_resume_gives_identical_frames() {
+    let reference = tempfile::tempdir().unwrap();
+    let started = std::time::Instant::now();
+    let want = simulate_frames(reference.path(), "gpu", &long_job());
+    println!("an uninterrupted run took {:?}", started.elapsed());
+    assert_eq!(want.len(), 10);
+    let tmp = tempfile::tempdir().unwrap();
+    let spec = job_text_in(tmp.path(), &long_job());
+    let states = |dir: &Path| {
+        std::fs::read_dir(dir.join("out/gpu/sim")).map_or(0, |d| {
+            d.filter(|e| {
+                e.as_ref().is_ok_and(|e| {
+                    let name = e.file_name().to_string_lossy().into_owned();
+                    name.starts_with("state-") && name.ends_with(".mcap")
+                })
+            })
+            .count()
+        })
+    };
+    // Each run is killed a moment after it wrote a checkpoint, mid-way to the next one.
+    for round in 0..3u64 {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_physsplat"))
+            .env("PHYSSPLAT_ADAPTER", "llvmpipe")
+            .args(["simulate", &spec, "--backend", "gpu"])
+            .current_dir(tmp.path())
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        let before = states(tmp.path());
+        let start = std::time::Instant::now();
+        while states(tmp.path()) <= before
+            && child.try_wait().unwrap().is_none()
+            && start.elapsed() < std::time::Duration::from_secs(120)
+        {
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50 + 120 * round));
+        let _ = child.kill();
+        let _ = child.wait();
+    }
+    assert!(states(tmp.path()) > 0, "no checkpoint was written before the kills");
+    let out = run(tmp.path(), "llvmpipe", &["run", &spec, "--backend", "gpu"]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    assert!(stderr(&out).contains("resuming from the checkpoint"), "{}", stderr(&out));
+    let got = frames(tmp.path());
+    for (k, (a, b)) in want.iter().zip(&got).enumerate() {
+        assert!(a == b, "frame {k} differs after resuming on the GPU");
     }
 }

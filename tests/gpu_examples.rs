@@ -1,6 +1,6 @@
-//! Every example job (`jobs/*.toml`) runs with the GPU renderer on lavapipe at preview size, two
-//! frames each, and its frames equal the CPU renderer's on the same simulation to within 2 levels
-//! of 255. Examples whose input files are not on this machine (the shared captures) are left out
+//! Every example job (`jobs/*.toml`) runs with the GPU backend on lavapipe (simulation and
+//! rendering) at preview size, two frames each, and its frames equal the CPU renderer's on the
+//! same simulation to within 2 levels of 255. Examples whose input files are not on this machine (the shared captures) are left out
 //! and named; at least the self-contained ones must run.
 
 use std::path::{Path, PathBuf};

@@ -422,6 +422,11 @@ fn check_state_file(e: &Entry, owner: Owner) -> (Option<Unusable>, Option<Solver
     }
 }
 
+/// The run metadata a file records (backend, device, hashes, version), if it can be read.
+pub fn run_metadata(path: &Path) -> Option<BTreeMap<String, String>> {
+    McapIn::open(path).ok()?.metadata(RUN_METADATA).ok()?
+}
+
 /// Lists and checks every segment and state file in `dir` (an absent folder lists nothing).
 pub fn scan(dir: &Path, owner: Owner) -> Result<Listing, CheckpointError> {
     let mut listing = list(dir)?;

@@ -215,6 +215,13 @@ pub struct BenchSimArgs {
     /// Timed windows; the median is reported.
     #[arg(long, default_value_t = 3)]
     pub repeats: u32,
+    /// The solver to time. On the GPU a window is one frame of substeps, one submission, timed
+    /// until its checks are read back.
+    #[arg(long, value_enum, default_value_t = BackendArg::Cpu)]
+    pub backend: BackendArg,
+    /// Time the CPU solver on the same problem too, and print the ratio.
+    #[arg(long)]
+    pub with_cpu: bool,
 }
 
 /// Parses `M:G` (cube side in particles, grid nodes per axis).
@@ -334,7 +341,7 @@ pub enum BackendArg {
     /// The CPU solver and rasteriser.
     Cpu,
     /// The GPU, or exit 76 without one (software adapters only when named in
-    /// PHYSSPLAT_ADAPTER, e.g. `llvmpipe`). Rendering only: the solver runs on the CPU.
+    /// PHYSSPLAT_ADAPTER, e.g. `llvmpipe`).
     Gpu,
 }
 

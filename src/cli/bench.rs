@@ -12,6 +12,7 @@ use crate::atomic_file;
 use crate::bench::rows::Row;
 use crate::bench::score::{ScoreOptions, score_operator};
 use crate::bench::{inputs, lattice, report, strip};
+use crate::job::backend::SimDevice;
 use crate::job::inputs::fitting_radius;
 use crate::physics::fast::falling_cube;
 use crate::physics::solver::{Workspace, step};
@@ -152,13 +153,22 @@ pub fn bench_sim(args: &BenchSimArgs) -> Result<(), Failure> {
     if args.repeats == 0 || args.substeps == Some(0) {
         return Err(Failure::spec(anyhow::anyhow!("--repeats and --substeps must be positive")));
     }
+    let device = crate::job::backend::simulation_device(args.backend.into(), None)?;
+    let mut backends = vec![device];
+    if args.with_cpu && !matches!(backends[0], SimDevice::Cpu) {
+        backends.push(SimDevice::Cpu);
+    }
     println!(
         "bench sim: fixed-corotated cube, 8 particles/cell, E 1e5, nu 0.3, rho 1000, dt 1e-4, \
-         v0 -3 m/s, g -9.8, walls 3 nodes; threads {}",
+         v0 -3 m/s, g -9.8, walls 3 nodes; CPU threads {}",
         rayon::current_num_threads()
     );
+    for b in &backends {
+        println!("backend    {}", b.describe());
+    }
     println!(
-        "{:>8} {:>5} {:>6} {:>6} {:>4} {:>11} {:>11} {:>11} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
+        "{:>4} {:>8} {:>5} {:>6} {:>6} {:>4} {:>11} {:>11} {:>11} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
+        "on",
         "N",
         "grid",
         "warmup",
@@ -175,7 +185,7 @@ pub fn bench_sim(args: &BenchSimArgs) -> Result<(), Failure> {
         "mean_vz"
     );
     for &(m, n_grid) in &args.sizes {
-        let (mut state, params) = falling_cube(m, n_grid);
+        let (state, params) = falling_cube(m, n_grid);
         let dx = params.grid.dx;
         // The peers' fit rule: the cube must clear the walls with two cells to spare.
         if m as f32 * 0.5 * dx > 1.0 - 2.0 * 5.0 * dx {
@@ -191,59 +201,153 @@ pub fn bench_sim(args: &BenchSimArgs) -> Result<(), Failure> {
         };
         let warmup = args.warmup.unwrap_or(warmup);
         let window = args.substeps.unwrap_or(window);
-        let mut work = Workspace::new(&params);
-        for _ in 0..warmup {
-            step(&mut state, &params, &mut work);
-        }
-        let mut rates = Vec::new();
-        let (sorts0, sort_seconds0, timed) = (work.sorts, work.sort_seconds, Instant::now());
-        for _ in 0..args.repeats {
-            let start = Instant::now();
-            for _ in 0..window {
-                step(&mut state, &params, &mut work);
-            }
-            rates.push(n as f64 * window as f64 / start.elapsed().as_secs_f64());
-        }
-        let timed = timed.elapsed().as_secs_f64();
-        let sort_share = (work.sort_seconds - sort_seconds0) / timed;
-        let mut sorted = rates.clone();
-        sorted.sort_by(f64::total_cmp);
-        let median = sorted[sorted.len() / 2];
-        let bytes = particle_bytes(&state.particles) + work.bytes();
-        let p = &state.particles;
-        let mean = |it: &mut dyn Iterator<Item = f32>| it.map(f64::from).sum::<f64>() / n as f64;
-        let mean_z = mean(&mut p.x.iter().map(|x| x.z));
-        let min_z = p.x.iter().map(|x| x.z).fold(f32::INFINITY, f32::min) as f64;
-        let mean_vz = mean(&mut p.v.iter().map(|v| v.z));
-        println!(
-            "{:>8} {:>4}³ {:>6} {:>6} {:>4} {:>11.4e} {:>11.4e} {:>11.4e} {:>9.1} {:>9.1} {:>9} \
-             {:>9.6} {:>9.6} {:>9.5}",
-            n,
-            n_grid,
-            warmup,
-            window,
-            args.repeats,
-            median,
-            sorted[0],
-            sorted[sorted.len() - 1],
-            1e9 / median,
-            bytes as f64 / n as f64,
-            format!("{}({:.1})", work.sorts - sorts0, 100.0 * sort_share),
-            mean_z,
-            min_z,
-            mean_vz
-        );
-        let (pm, pg, steps, want) = PEER_STATE;
-        if (m, n_grid, state.substep) == (pm, pg, steps) {
-            let got = [mean_z, min_z, mean_vz];
-            let ok = got.iter().zip(want).all(|(g, w)| ((g - w) / w).abs() < 1e-3);
+        let mut medians = Vec::new();
+        for backend in &backends {
+            let t = match backend {
+                SimDevice::Cpu => time_cpu(state.clone(), &params, warmup, window, args.repeats),
+                SimDevice::Gpu(request) => {
+                    time_gpu(request, state.clone(), &params, warmup, window, args.repeats)?
+                }
+            };
+            let mut sorted = t.rates.clone();
+            sorted.sort_by(f64::total_cmp);
+            let median = sorted[sorted.len() / 2];
+            medians.push(median);
+            let p = &t.state.particles;
+            let mean =
+                |it: &mut dyn Iterator<Item = f32>| it.map(f64::from).sum::<f64>() / n as f64;
+            let mean_z = mean(&mut p.x.iter().map(|x| x.z));
+            let min_z = p.x.iter().map(|x| x.z).fold(f32::INFINITY, f32::min) as f64;
+            let mean_vz = mean(&mut p.v.iter().map(|v| v.z));
             println!(
-                "         end state vs the peers' {want:?} after {steps} substeps: {}",
-                if ok { "agrees to 3 digits" } else { "DIFFERS" }
+                "{:>4} {:>8} {:>4}³ {:>6} {:>6} {:>4} {:>11.4e} {:>11.4e} {:>11.4e} {:>9.1} {:>9.1} \
+                 {:>9} {:>9.6} {:>9.6} {:>9.5}",
+                backend.short(),
+                n,
+                n_grid,
+                warmup,
+                window,
+                args.repeats,
+                median,
+                sorted[0],
+                sorted[sorted.len() - 1],
+                1e9 / median,
+                t.bytes as f64 / n as f64,
+                t.sorts,
+                mean_z,
+                min_z,
+                mean_vz
             );
+            let (pm, pg, steps, want) = PEER_STATE;
+            if (m, n_grid, t.state.substep) == (pm, pg, steps) {
+                let got = [mean_z, min_z, mean_vz];
+                let ok = got.iter().zip(want).all(|(g, w)| ((g - w) / w).abs() < 1e-3);
+                println!(
+                    "         end state vs the peers' {want:?} after {steps} substeps: {}",
+                    if ok { "agrees to 3 digits" } else { "DIFFERS" }
+                );
+            }
+        }
+        if let [first, cpu] = medians[..] {
+            println!("         {} / cpu: {:.2}×", backends[0].short(), first / cpu);
         }
     }
     Ok(())
+}
+
+/// What one backend's timed run of a problem gives.
+struct SimTiming {
+    /// Particle-substeps per second of each timed window.
+    rates: Vec<f64>,
+    /// The end state.
+    state: crate::physics::SimState,
+    /// Bytes held per the whole problem (particles and workspace).
+    bytes: usize,
+    /// Sorts and their share of the time (CPU), or "-".
+    sorts: String,
+}
+
+fn time_cpu(
+    mut state: crate::physics::SimState,
+    params: &crate::physics::SimParams,
+    warmup: u32,
+    window: u32,
+    repeats: u32,
+) -> SimTiming {
+    let n = state.particles.len();
+    let mut work = Workspace::new(params);
+    for _ in 0..warmup {
+        step(&mut state, params, &mut work);
+    }
+    let mut rates = Vec::new();
+    let (sorts0, sort_seconds0, timed) = (work.sorts, work.sort_seconds, Instant::now());
+    for _ in 0..repeats {
+        let start = Instant::now();
+        for _ in 0..window {
+            step(&mut state, params, &mut work);
+        }
+        rates.push(n as f64 * window as f64 / start.elapsed().as_secs_f64());
+    }
+    let timed = timed.elapsed().as_secs_f64();
+    let sort_share = (work.sort_seconds - sort_seconds0) / timed;
+    let bytes = particle_bytes(&state.particles) + work.bytes();
+    let sorts = format!("{}({:.1})", work.sorts - sorts0, 100.0 * sort_share);
+    SimTiming { rates, state, bytes, sorts }
+}
+
+/// The GPU solver: `warmup` substeps as one frame, then `repeats` frames of `window` substeps,
+/// each timed from its submission until its checks are back (the state stays on the device).
+fn time_gpu(
+    request: &crate::gpu::AdapterRequest,
+    state: crate::physics::SimState,
+    params: &crate::physics::SimParams,
+    warmup: u32,
+    window: u32,
+    repeats: u32,
+) -> Result<SimTiming, Failure> {
+    use crate::physics::SimulationBackend;
+    let n = state.particles.len();
+    let sim = |substeps: u32, state: crate::physics::SimState| crate::physics::Simulation {
+        rest_covariances: vec![Default::default(); state.particles.len()],
+        state,
+        clock: crate::physics::clock::Clock {
+            substep_dt: params.dt,
+            substeps_per_frame: substeps,
+            frame_dt: substeps as f64 * params.dt as f64,
+        },
+        cfl: crate::physics::clock::CflBound {
+            dx: params.grid.dx,
+            wave_speed: 0.0,
+            max_speed: 0.0,
+            cfl: 1.0,
+        },
+        params: params.clone(),
+        kinematics: crate::physics::Kinematics::TotalF,
+    };
+    let open = |substeps: u32, state| -> Result<_, Failure> {
+        let gpu = crate::gpu::Gpu::open(request).map_err(crate::backend::BackendError::from)?;
+        Ok(crate::gpu::GpuSimulation::new(gpu, sim(substeps, state))
+            .map_err(crate::backend::BackendError::from)?)
+    };
+    let mut state = state;
+    if warmup > 0 {
+        let mut g = open(warmup, state)?;
+        g.advance_frame(1)?;
+        state = g.checkpoint_state()?.0;
+    }
+    let mut g = open(window, state)?;
+    let mut rates = Vec::new();
+    for frame in 0..repeats {
+        let start = Instant::now();
+        g.advance_frame(frame + 2)?;
+        rates.push(n as f64 * window as f64 / start.elapsed().as_secs_f64());
+    }
+    let state = g.checkpoint_state()?.0;
+    let nodes = params.grid.node_count();
+    // Particles (144 B), sort keys, values and scratch (16 B), P2G terms (80 B); the grid
+    // (16 B) and cell ranges (8 B) per node.
+    let bytes = n * (144 + 16 + 80) + nodes * 24;
+    Ok(SimTiming { rates, state, bytes, sorts: "-".into() })
 }
 
 /// Bytes of particle state held (capacities).

@@ -39,16 +39,15 @@ pub fn devices() -> Result<(), Failure> {
                 "the preferred hardware GPU: discrete over integrated, then the first listed"
             };
             lines.push(format!(
-                "render.backend = \"auto\" or \"gpu\"{named}: adapter {i}, {} ({why})",
+                "backend = \"auto\" or \"gpu\" (simulation and render){named}: adapter {i}, {} ({why})",
                 reports[i].name
             ));
         }
         Err(e) => {
-            lines.push(format!("render.backend = \"auto\"{named}: the CPU, because {e}"));
-            lines.push(format!("render.backend = \"gpu\"{named}: exit 76, because {e}"));
+            lines.push(format!("backend = \"auto\"{named}: the CPU, because {e}"));
+            lines.push(format!("backend = \"gpu\"{named}: exit 76, because {e}"));
         }
     }
-    lines.push("simulation: the CPU for every backend (the GPU solver is not built yet)".into());
     // A closed pipe (`physsplat devices | head`) is not an error.
     let _ = writeln!(out, "{}", lines.join("\n"));
     Ok(())

@@ -7,12 +7,14 @@
 
 pub mod adapter;
 pub mod context;
+pub mod mpm;
 pub mod render;
 pub mod scan;
 pub mod sort;
 
 pub use adapter::{ADAPTER_ENV, AdapterReport, AdapterRequest, NoAdapter, choose, qualifying};
 pub use context::{Gpu, GpuError, grid_2d, survey};
+pub use mpm::GpuSimulation;
 pub use render::GpuRenderer;
 pub use scan::PrefixSum;
 pub use sort::{RadixSort, SortScratch};

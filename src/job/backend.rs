@@ -4,7 +4,7 @@
 //! in the log and in the backend record the manifest keeps.
 
 use crate::backend::{BackendError, BackendInfo};
-use crate::gpu::{AdapterRequest, Gpu, GpuError, GpuRenderer};
+use crate::gpu::{AdapterRequest, Gpu, GpuError, GpuRenderer, GpuSimulation};
 use crate::physics::{CpuSimulation, Simulation, SimulationBackend};
 use crate::render::{Camera, CpuRenderer, Image, RenderOptions, RenderStats, Renderer, SplatInput};
 use crate::spec::{Backend, JobSpec};
@@ -30,19 +30,84 @@ impl Backends {
     }
 }
 
-/// The simulation backend `choice` loaded with `sim`. The solver runs on the CPU for every
-/// choice today: `gpu` from `--backend` (the spec's own `gpu` is refused by `validate`) is
-/// logged and recorded as such.
-pub fn simulation_backend(choice: Backend, sim: Simulation) -> Box<dyn SimulationBackend> {
-    let cpu: Box<dyn SimulationBackend> = Box::new(CpuSimulation::new(sim));
+/// The simulation backend `choice` loaded with `sim`, on the adapter the environment names and
+/// `device` counts to (as for [`renderer`]). `auto` falls back to the CPU, saying why.
+pub fn simulation_backend(
+    choice: Backend,
+    device: Option<usize>,
+    sim: Simulation,
+) -> Result<Box<dyn SimulationBackend>, BackendError> {
+    let request = &AdapterRequest { index: device, ..AdapterRequest::from_env() };
     match choice {
-        Backend::Cpu | Backend::Auto => cpu,
-        Backend::Gpu => {
-            let note = "the GPU does not simulate yet; simulated on the CPU".to_string();
-            tracing::warn!("--backend gpu: {note}");
-            Box::new(Noted { inner: cpu, note })
+        Backend::Cpu => Ok(Box::new(CpuSimulation::new(sim))),
+        Backend::Gpu => Ok(Box::new(open_simulation(request, sim)?)),
+        Backend::Auto => match open_simulation(request, sim.clone()) {
+            Ok(s) => {
+                tracing::info!("simulating on the GPU: {}", s.info().device);
+                Ok(Box::new(s))
+            }
+            Err(e) => {
+                let note = format!("auto: no usable GPU ({e}); simulated on the CPU");
+                tracing::info!("{note}");
+                let cpu: Box<dyn SimulationBackend> = Box::new(CpuSimulation::new(sim));
+                Ok(Box::new(Noted { inner: cpu, note }))
+            }
+        },
+    }
+}
+
+/// Where a solver runs, chosen without loading a simulation: for tools that build their own
+/// problems (`bench sim`).
+#[derive(Debug, Clone)]
+pub enum SimDevice {
+    Cpu,
+    Gpu(AdapterRequest),
+}
+
+impl SimDevice {
+    pub fn short(&self) -> &'static str {
+        match self {
+            SimDevice::Cpu => "cpu",
+            SimDevice::Gpu(_) => "gpu",
         }
     }
+
+    pub fn describe(&self) -> String {
+        match self {
+            SimDevice::Cpu => "cpu".into(),
+            SimDevice::Gpu(r) => match Gpu::open(r) {
+                Ok(g) => format!("gpu ({})", g.report.describe()),
+                Err(e) => format!("gpu (unavailable: {e})"),
+            },
+        }
+    }
+}
+
+/// The device `choice` would simulate on: `gpu` fails without a usable adapter, `auto` falls
+/// back to the CPU (logged).
+pub fn simulation_device(
+    choice: Backend,
+    device: Option<usize>,
+) -> Result<SimDevice, BackendError> {
+    let request = AdapterRequest { index: device, ..AdapterRequest::from_env() };
+    match choice {
+        Backend::Cpu => Ok(SimDevice::Cpu),
+        Backend::Gpu => {
+            Gpu::open(&request)?;
+            Ok(SimDevice::Gpu(request))
+        }
+        Backend::Auto => match Gpu::open(&request) {
+            Ok(_) => Ok(SimDevice::Gpu(request)),
+            Err(e) => {
+                tracing::info!("auto: no usable GPU ({e}); the CPU");
+                Ok(SimDevice::Cpu)
+            }
+        },
+    }
+}
+
+fn open_simulation(request: &AdapterRequest, sim: Simulation) -> Result<GpuSimulation, GpuError> {
+    GpuSimulation::new(Gpu::open(request)?, sim)
 }
 
 /// The renderer `choice`, on the adapter the environment names ([`AdapterRequest::from_env`])

@@ -178,7 +178,7 @@ impl Job {
             &self.inputs,
             &physics,
             &self.layout,
-            self.backends.simulation,
+            &self.backends,
             fresh,
             stop,
             progress,

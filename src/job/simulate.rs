@@ -15,7 +15,7 @@ use glam::Quat;
 use rayon::prelude::*;
 use serde_json::json;
 
-use super::backend;
+use super::backend::{self, Backends};
 use super::disk;
 use super::error::JobError;
 use super::inputs::JobInputs;
@@ -28,7 +28,6 @@ use crate::checkpoint::{
 };
 use crate::physics::simulation::ClampWatch;
 use crate::physics::{DeformedGaussians, FrameError};
-use crate::spec::Backend;
 use crate::spec::resolved::Physics;
 
 /// How the stage ended.
@@ -51,12 +50,12 @@ fn prepare_sim_dir(inputs: &JobInputs, layout: &OutputLayout, fresh: bool) -> Re
     Ok(())
 }
 
-/// Runs the simulate stage of `inputs` (which must have physics) on `choice`.
+/// Runs the simulate stage of `inputs` (which must have physics) on `backends.simulation`.
 pub fn simulate_stage(
     inputs: &JobInputs,
     physics: &Physics,
     layout: &OutputLayout,
-    choice: Backend,
+    backends: &Backends,
     fresh: bool,
     stop: &AtomicBool,
     progress: &mut dyn Progress,
@@ -73,20 +72,21 @@ pub fn simulate_stage(
     let rendered = setup.rendered();
     let setup_sizes = (rendered as u64, setup.simulation.state.particles.len() as u64);
     let map = setup.map;
-    let mut sim = backend::simulation_backend(choice, setup.simulation);
+    let mut sim = backend::simulation_backend(backends.simulation, backends.device, setup.simulation)?;
     let info = sim.info();
     let mut next_frame = 0;
-    match checkpoint::latest_valid_checkpoint(dir, owner).map(|r| r.checkpoint.map(|(_, c)| c)) {
-        Ok(Some(c)) if c.frame + 1 < frames => {
+    match checkpoint::latest_valid_checkpoint(dir, owner).map(|r| r.checkpoint) {
+        Ok(Some((path, c))) if c.frame + 1 < frames => {
             tracing::info!(
                 "resuming from the checkpoint of frame {} (substep {})",
                 c.frame,
                 c.state.substep
             );
+            log_backend_change(&path, &info);
             next_frame = c.frame + 1;
             sim.load_state(c.state, c.incremental)?;
         }
-        Ok(Some(c)) => {
+        Ok(Some((_, c))) => {
             tracing::info!("the simulation already reached frame {}", c.frame);
             return Ok(SimulateOutcome::Done { substeps: 0, clamped: 0, info });
         }
@@ -170,6 +170,25 @@ pub fn simulate_stage(
         tracing::info!("no particle left the grid's safe region");
     }
     Ok(SimulateOutcome::Done { substeps, clamped, info })
+}
+
+/// Logs a resume from a checkpoint another backend or device wrote: the run goes on, within
+/// the backends' stated tolerance of each other, but not bit for bit as either alone.
+fn log_backend_change(path: &std::path::Path, info: &BackendInfo) {
+    let Some(meta) = checkpoint::run_metadata(path) else { return };
+    let (backend, device) = (meta.get("backend"), meta.get("device"));
+    if backend.map(String::as_str) != Some(info.backend) || device != Some(&info.device) {
+        tracing::warn!(
+            "change of backend: the checkpoint `{}` was written on {} ({}), the run continues on \
+             {} ({}); the result is within the backends' tolerance of an uninterrupted run, not \
+             bit-identical to it",
+            path.display(),
+            backend.map_or("?", |s| s.as_str()),
+            device.map_or("?", |s| s.as_str()),
+            info.backend,
+            info.device
+        );
+    }
 }
 
 /// Refuses to start when the output folder's file system cannot hold what the job still writes

@@ -8,7 +8,10 @@
 //! deformed Gaussians in simulation space.
 
 use glam::{Mat3, Vec3};
+use rayon::prelude::*;
 
+use super::Particles;
+use super::kinematics;
 use super::simulation::{FrameStats, IncrementalState, Unstable};
 use super::solver::SimState;
 pub use crate::backend::{BackendError, BackendInfo};
@@ -56,6 +59,41 @@ impl DeformedGaussians {
         self.positions.resize(count, Vec3::ZERO);
         self.covariances.resize(count, Covariance::default());
         self.rotations.resize(count, Mat3::IDENTITY);
+    }
+
+    /// The deformed Gaussians of particle ids `0..count` of `particles` (in any order): from
+    /// the total F and the rest covariances `rest` (by id), or from the incremental state.
+    pub fn fill(
+        &mut self,
+        particles: &Particles,
+        rest: &[Covariance],
+        incremental: Option<&IncrementalState>,
+        count: usize,
+    ) {
+        let p = particles;
+        self.resize(count);
+        let computed: Vec<_> = (0..p.len())
+            .into_par_iter()
+            .filter_map(|i| {
+                let id = p.id[i] as usize;
+                if id >= count {
+                    return None;
+                }
+                let (a, r) = match incremental {
+                    Some(inc) => (inc.covariances[id], inc.rotations[id]),
+                    None => (
+                        kinematics::deformed_covariance(&rest[id], &p.f[i]),
+                        kinematics::sh_rotation(&p.f[i]),
+                    ),
+                };
+                Some((id, p.x[i], a, r))
+            })
+            .collect();
+        for (id, x, a, r) in computed {
+            self.positions[id] = x;
+            self.covariances[id] = a;
+            self.rotations[id] = r;
+        }
     }
 }
 

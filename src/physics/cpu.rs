@@ -86,32 +86,12 @@ impl SimulationBackend for CpuSimulation {
         count: usize,
         out: &mut DeformedGaussians,
     ) -> Result<(), BackendError> {
-        let p = &self.sim.state.particles;
-        let rest = &self.sim.rest_covariances;
-        let inc = self.incremental.as_ref();
-        out.resize(count);
-        let computed: Vec<_> = (0..p.len())
-            .into_par_iter()
-            .filter_map(|i| {
-                let id = p.id[i] as usize;
-                if id >= count {
-                    return None;
-                }
-                let (a, r) = match inc {
-                    Some(inc) => (inc.covariances[id], inc.rotations[id]),
-                    None => (
-                        kinematics::deformed_covariance(&rest[id], &p.f[i]),
-                        kinematics::sh_rotation(&p.f[i]),
-                    ),
-                };
-                Some((id, p.x[i], a, r))
-            })
-            .collect();
-        for (id, x, a, r) in computed {
-            out.positions[id] = x;
-            out.covariances[id] = a;
-            out.rotations[id] = r;
-        }
+        out.fill(
+            &self.sim.state.particles,
+            &self.sim.rest_covariances,
+            self.incremental.as_ref(),
+            count,
+        );
         Ok(())
     }
 

@@ -6,11 +6,11 @@
 
 use std::fmt::Display;
 
+use super::JobSpec;
 use super::errors::SpecErrorKind;
 use super::physics::{
     BoundaryKind, BoundarySpec, MaterialModel, MaterialSpec, SurfaceKind, TimeStep,
 };
-use super::{Backend, JobSpec};
 
 /// One finding of [`validate`].
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -630,11 +630,6 @@ fn validate_simulation(f: &mut Findings, s: &super::physics::SimulationSection) 
     }
     f.range("simulation.walls", s.walls, 0, s.grid_resolution / 4);
     f.range("simulation.checkpoint_every", s.checkpoint_every, 1, 100_000);
-    if s.backend == Backend::Gpu {
-        let msg = "= \"gpu\": physsplat does not simulate on the GPU yet (rendering does)".into();
-        let hint = Some("use \"auto\" (the default) or \"cpu\"".into());
-        f.push(SpecErrorKind::Invalid, "simulation.backend", msg, hint);
-    }
 }
 
 fn validate_boundary(f: &mut Findings, path: &str, b: &BoundarySpec) {

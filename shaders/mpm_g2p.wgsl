@@ -1,0 +1,61 @@
+// G2P per particle (fast::g2p_bin_body): velocity and its gradient C from the grid, F ←
+// (I + dt C) F, advection, the clamp into the safe region without outward velocity, and the
+// frame's checks (clamps, non-finite state, the largest speed, a particle past a cell a step).
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> frame: array<u32>;
+@group(0) @binding(2) var<storage, read> grid: array<vec4<f32>>;
+@group(0) @binding(3) var<storage, read_write> particles: array<Particle>;
+@group(0) @binding(4) var<storage, read_write> stats: array<atomic<u32>>;
+
+@compute @workgroup_size(64)
+fn gather_particles(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = linear_id(gid, p.row_threads);
+    if i >= p.count {
+        return;
+    }
+    let part = particles[i];
+    let s = stencil(part.x, p.origin, p.dx);
+    let base = vec3<u32>(clamp(s.base, vec3<i32>(0), vec3<i32>(p.n) - vec3<i32>(3)));
+    var w = bspline(s.fx);
+    var vel = vec3<f32>(0.0);
+    var b = mat3x3<f32>();
+    for (var a = 0u; a < 3u; a++) {
+        for (var bb = 0u; bb < 3u; bb++) {
+            for (var c = 0u; c < 3u; c++) {
+                let node = base + vec3<u32>(a, bb, c);
+                let gv = grid[(node.x * p.n.y + node.y) * p.n.z + node.z].xyz;
+                let weight = w[a].x * w[bb].y * w[c].z;
+                let d = vec3<f32>(f32(a), f32(bb), f32(c)) - s.fx;
+                vel += weight * gv;
+                b += mat3x3<f32>(gv * (weight * d.x), gv * (weight * d.y), gv * (weight * d.z));
+            }
+        }
+    }
+    let cm = b * (4.0 * p.inv_dx);
+    let f = (identity3() + p.dt * cm) * part.f;
+    let xn = part.x + p.dt * vel;
+    let x = clamp_safe(xn, p.safe_lo, p.safe_hi);
+    let substep = frame[FRAME_SUBSTEP];
+    if any(bitcast<vec3<u32>>(x) != bitcast<vec3<u32>>(xn)) {
+        atomicAdd(&stats[STAT_CLAMPED], 1u);
+        vel = select(vel, max(vel, vec3<f32>(0.0)), xn < p.safe_lo);
+        vel = select(vel, min(vel, vec3<f32>(0.0)), xn > p.safe_hi);
+    }
+    particles[i].x = x;
+    particles[i].v = vel;
+    particles[i].c = cm;
+    particles[i].f = f;
+    if !(finite3(vel) && finite_mat(cm) && finite_mat(f)) {
+        atomicMin(&stats[STAT_FIRST_NON_FINITE], substep);
+        if substep + 1u == frame[FRAME_SUBSTEPS] {
+            atomicAdd(&stats[STAT_NON_FINITE], 1u);
+        }
+        return;
+    }
+    let speed = length(vel);
+    atomicMax(&stats[STAT_MAX_SPEED], bitcast<u32>(speed));
+    if speed * p.dt > p.dx {
+        atomicMin(&stats[STAT_FIRST_RUNAWAY], substep);
+    }
+}

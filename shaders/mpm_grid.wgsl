@@ -1,0 +1,62 @@
+// P2G as a gather, then the grid update, per node: the node sums the contributions of the
+// particles whose stencil reaches it (those based in the 27 cells at node − (0..2)³), cell by
+// cell and in sorted order within a cell, so the sum has one fixed order and the result is the
+// same bit for bit every run. Then momentum to velocity, gravity, damping and the grid
+// conditions (fast::grid_update).
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> frame: array<u32>;
+@group(0) @binding(2) var<storage, read> boundaries: array<Boundary>;
+@group(0) @binding(3) var<storage, read> cells: array<u32>;
+@group(0) @binding(4) var<storage, read> transfer: array<Transfer>;
+@group(0) @binding(5) var<storage, read_write> grid: array<vec4<f32>>;
+
+@compute @workgroup_size(64)
+fn update_nodes(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let idx = linear_id(gid, p.row_threads);
+    let n = p.n;
+    if idx >= n.x * n.y * n.z {
+        return;
+    }
+    let node = vec3<u32>(idx / (n.y * n.z), (idx / n.z) % n.y, idx % n.z);
+    var momentum = vec3<f32>(0.0);
+    var mass = 0.0;
+    for (var a = 0u; a < 3u; a++) {
+        if node.x < a || node.x - a + 3u > n.x {
+            continue;
+        }
+        for (var b = 0u; b < 3u; b++) {
+            if node.y < b || node.y - b + 3u > n.y {
+                continue;
+            }
+            for (var c = 0u; c < 3u; c++) {
+                if node.z < c || node.z - c + 3u > n.z {
+                    continue;
+                }
+                let cell = ((node.x - a) * n.y + (node.y - b)) * n.z + (node.z - c);
+                let end = cells[2u * cell + 1u];
+                for (var q = cells[2u * cell]; q < end; q++) {
+                    let t = transfer[q];
+                    let fx = t.fx_mass.xyz;
+                    var w = bspline(fx);
+                    let weight = w[a].x * w[b].y * w[c].z;
+                    let dpos = (vec3<f32>(f32(a), f32(b), f32(c)) - fx) * p.dx;
+                    momentum += weight * (t.momentum.xyz + t.affine * dpos);
+                    mass += weight * t.fx_mass.w;
+                }
+            }
+        }
+    }
+    if mass <= 0.0 {
+        grid[idx] = vec4<f32>(0.0);
+        return;
+    }
+    let time = bitcast<f32>(frame[FRAME_TIMES + frame[FRAME_SUBSTEP]]);
+    var v = momentum / mass + p.dt * p.gravity;
+    v *= p.damping;
+    let x = p.origin + p.dx * vec3<f32>(node);
+    for (var k = 0u; k < p.grid_boundaries; k++) {
+        v = apply_grid(boundaries[k], n, node, x, p.dx, time, v);
+    }
+    grid[idx] = vec4<f32>(v, mass);
+}

@@ -1,0 +1,750 @@
+//! The MPM solver on the GPU: [`GpuSimulation`], the CPU solver's substep
+//! ([`crate::physics::solver::step_reference`]) as WGSL kernels behind the same
+//! [`SimulationBackend`] seam.
+//!
+//! A substep is, in one command buffer with the rest of its frame:
+//! 1. `keys_of_cells` (per particle): particle conditions, the clamp into the safe region, and
+//!    the key of the stencil base cell;
+//! 2. a stable radix sort of (cell, particle) pairs ([`RadixSort`]), and each cell's range of
+//!    the sorted list (`ranges_of_cells`);
+//! 3. `transfer_of_particles` (in cell order): return mapping, stress and the P2G terms;
+//! 4. `update_nodes` (per node of the dense grid): P2G as a gather over the 27 cells whose
+//!    particles reach the node, then the grid update with every grid condition;
+//! 5. `gather_particles`: G2P, F, advection, clamping and the frame's checks;
+//! 6. `advance_kinematics` (incremental mode only), and the substep counter.
+//!
+//! **Determinism.** WGSL has no float atomics; P2G here uses none: each node sums its
+//! contributions itself in a fixed order (cell by cell, particles within a cell in index
+//! order, the order the stable sort leaves them in). Nothing else depends on the order threads
+//! run in (the only atomics are integer counters and a max), so the same state on the same
+//! adapter gives the same bits, and the particle arrays are never reordered: a state read back
+//! and loaded again continues bit for bit, with no canonical form to restore.
+//!
+//! **Agreement with the CPU.** Same formulas, f32 throughout (the CPU takes the fixed-corotated
+//! principal stress, snow's hardening and the Herschel–Bulkley root in f64), summation in
+//! another order, and WGSL's own `exp`/`log`/`pow` and division (a few ulp, possibly fused
+//! multiply–adds). The two agree to round-off per substep; `tests` bounds the drift.
+//!
+//! A frame is one submission; only the checks' five counters come back at its end. The
+//! state comes back for checkpoints and the deformed Gaussians ([`SimulationBackend`]).
+
+use glam::{Mat3, Vec3};
+
+use super::context::{Gpu, GpuError, grid_2d};
+use super::sort::{RadixSort, SortScratch};
+use crate::backend::{BackendError, BackendInfo};
+use crate::math::Covariance;
+use crate::physics::boundary::{GridBoundary, ParticleBoundary, Surface};
+use crate::physics::material::{Material, Model, PlasticState, drucker_prager_alpha};
+use crate::physics::{
+    DeformedGaussians, FrameError, FrameStats, IncrementalState, Kinematics, Particles, SimState,
+    Simulation, SimulationBackend, Unstable,
+};
+
+const COMMON: &str = include_str!("../../shaders/mpm_common.wgsl");
+const KEYS: &str = include_str!("../../shaders/mpm_keys.wgsl");
+const RANGES: &str = include_str!("../../shaders/mpm_ranges.wgsl");
+const TRANSFER: &str = include_str!("../../shaders/mpm_transfer.wgsl");
+const GRID: &str = include_str!("../../shaders/mpm_grid.wgsl");
+const G2P: &str = include_str!("../../shaders/mpm_g2p.wgsl");
+const KINEMATICS: &str = include_str!("../../shaders/mpm_kinematics.wgsl");
+const CLOCK: &str = include_str!("../../shaders/mpm_clock.wgsl");
+
+/// Threads a workgroup in every MPM kernel.
+const WORKGROUP: u32 = 64;
+/// The stats words (`STAT_*` in the shader) and the frame buffer's header (`FRAME_*`).
+const STATS: usize = 5;
+const FRAME_HEADER: usize = 2;
+const NONE: u32 = u32::MAX;
+
+/// The shader's `Params`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Params {
+    n: [u32; 3],
+    count: u32,
+    origin: [f32; 3],
+    dx: f32,
+    gravity: [f32; 3],
+    dt: f32,
+    safe_lo: [f32; 3],
+    inv_dx: f32,
+    safe_hi: [f32; 3],
+    damping: f32,
+    rpic: f32,
+    grid_boundaries: u32,
+    particle_boundaries: u32,
+    row_threads: u32,
+}
+
+/// The shader's `Particle`: one particle of [`Particles`], 144 bytes.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
+struct GpuParticle {
+    x: [f32; 3],
+    mass: f32,
+    v: [f32; 3],
+    volume0: f32,
+    c: [[f32; 4]; 3],
+    f: [[f32; 4]; 3],
+    yield_stress: f32,
+    log_jp: f32,
+    material: u32,
+    id: u32,
+}
+
+/// The shader's `Material`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
+struct GpuMaterial {
+    model: u32,
+    mu: f32,
+    lambda: f32,
+    density: f32,
+    p: [f32; 4],
+}
+
+/// The shader's `Boundary`: a grid or particle condition, its fields by kind.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
+struct GpuBoundary {
+    kind: u32,
+    surface: u32,
+    count: u32,
+    friction: f32,
+    a: [f32; 4],
+    b: [f32; 4],
+    c: [f32; 4],
+    d: [f32; 4],
+}
+
+/// The shader's `Kin`: R and the covariance's six numbers.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
+struct GpuKin {
+    r: [[f32; 4]; 3],
+    a0: [f32; 4],
+    a1: [f32; 4],
+}
+
+const TRANSFER_BYTES: u64 = 80;
+
+fn mat_to_gpu(m: &Mat3) -> [[f32; 4]; 3] {
+    [m.x_axis, m.y_axis, m.z_axis].map(|c| c.extend(0.0).to_array())
+}
+
+fn mat_from_gpu(m: &[[f32; 4]; 3]) -> Mat3 {
+    Mat3::from_cols(
+        Vec3::from_slice(&m[0][..3]),
+        Vec3::from_slice(&m[1][..3]),
+        Vec3::from_slice(&m[2][..3]),
+    )
+}
+
+fn vec4(v: Vec3, w: f32) -> [f32; 4] {
+    v.extend(w).to_array()
+}
+
+fn material_to_gpu(m: &Material) -> GpuMaterial {
+    let (model, p) = match m.model {
+        Model::FixedCorotated => (0, [0.0; 4]),
+        Model::NeoHookean => (1, [0.0; 4]),
+        Model::VonMises { yield_stress, hardening } => (2, [yield_stress, hardening, 0.0, 0.0]),
+        Model::DruckerPrager { friction_angle_deg, cohesion } => {
+            (3, [drucker_prager_alpha(friction_angle_deg), cohesion, 0.0, 0.0])
+        }
+        Model::HerschelBulkley { yield_stress, viscosity, flow_index } => {
+            (4, [yield_stress, viscosity, flow_index, 0.0])
+        }
+        Model::Snow { critical_compression, critical_stretch, hardening } => {
+            (5, [critical_compression, critical_stretch, hardening, 0.0])
+        }
+        Model::Plasticine { yield_stress, softening } => (6, [yield_stress, softening, 0.0, 0.0]),
+        Model::Fluid { bulk_modulus, gamma } => (7, [bulk_modulus, gamma, 0.0, 0.0]),
+    };
+    GpuMaterial { model, mu: m.mu, lambda: m.lambda, density: m.density, p }
+}
+
+fn surface_to_gpu(s: Surface) -> (u32, f32) {
+    match s {
+        Surface::Sticky => (0, 0.0),
+        Surface::Slip => (1, 0.0),
+        Surface::Separate => (2, 0.0),
+        Surface::Friction(mu) => (3, mu),
+    }
+}
+
+fn grid_boundary_to_gpu(b: &GridBoundary) -> GpuBoundary {
+    let window = finite_window;
+    match *b {
+        GridBoundary::Walls { thickness, surface } => {
+            let (surface, friction) = surface_to_gpu(surface);
+            let count = thickness.min(u32::MAX as usize) as u32;
+            GpuBoundary { kind: 0, surface, count, friction, ..Default::default() }
+        }
+        GridBoundary::HalfSpace { point, normal, surface, velocity, start_time, end_time } => {
+            let (surface, friction) = surface_to_gpu(surface);
+            GpuBoundary {
+                kind: 1,
+                surface,
+                friction,
+                a: vec4(point, 0.0),
+                b: vec4(normal, 0.0),
+                c: vec4(velocity, 0.0),
+                d: window(start_time, end_time),
+                ..Default::default()
+            }
+        }
+        GridBoundary::Sphere { center, radius, surface, velocity, start_time, end_time } => {
+            let (surface, friction) = surface_to_gpu(surface);
+            GpuBoundary {
+                kind: 2,
+                surface,
+                friction,
+                a: vec4(center, radius),
+                c: vec4(velocity, 0.0),
+                d: window(start_time, end_time),
+                ..Default::default()
+            }
+        }
+        GridBoundary::Cuboid { center, half_size, velocity, start_time, end_time } => GpuBoundary {
+            kind: 3,
+            a: vec4(center, 0.0),
+            b: vec4(half_size, 0.0),
+            c: vec4(velocity, 0.0),
+            d: window(start_time, end_time),
+            ..Default::default()
+        },
+        GridBoundary::SequentialRelease {
+            normal,
+            start_position,
+            end_position,
+            layers,
+            start_time,
+            end_time,
+        } => GpuBoundary {
+            kind: 4,
+            count: layers,
+            a: [start_position, end_position, 0.0, 0.0],
+            b: vec4(normal, 0.0),
+            d: window(start_time, end_time),
+            ..Default::default()
+        },
+    }
+}
+
+fn particle_boundary_to_gpu(b: &ParticleBoundary) -> GpuBoundary {
+    let window = finite_window;
+    match *b {
+        ParticleBoundary::Impulse { center, half_size, force, start_time, substeps } => {
+            GpuBoundary {
+                kind: 0,
+                count: substeps,
+                a: vec4(center, 0.0),
+                b: vec4(half_size, 0.0),
+                c: vec4(force, 0.0),
+                d: window(start_time, 0.0),
+                ..Default::default()
+            }
+        }
+        ParticleBoundary::Kick { center, half_size, acceleration, start_time, substeps } => {
+            GpuBoundary {
+                kind: 1,
+                count: substeps,
+                a: vec4(center, 0.0),
+                b: vec4(half_size, 0.0),
+                c: vec4(acceleration, 0.0),
+                d: window(start_time, 0.0),
+                ..Default::default()
+            }
+        }
+        ParticleBoundary::EnforceTranslation {
+            center,
+            half_size,
+            velocity,
+            start_time,
+            end_time,
+        } => GpuBoundary {
+            kind: 2,
+            a: vec4(center, 0.0),
+            b: vec4(half_size, 0.0),
+            c: vec4(velocity, 0.0),
+            d: window(start_time, end_time),
+            ..Default::default()
+        },
+        ParticleBoundary::EnforceRotation {
+            point,
+            axis,
+            radius,
+            half_height,
+            angular_speed,
+            translation_speed,
+            start_time,
+            end_time,
+        } => GpuBoundary {
+            kind: 3,
+            a: vec4(point, 0.0),
+            b: vec4(axis, 0.0),
+            c: [radius, half_height, angular_speed, translation_speed],
+            d: window(start_time, end_time),
+            ..Default::default()
+        },
+        ParticleBoundary::SequentialRelease {
+            normal,
+            start_position,
+            end_position,
+            layers,
+            start_time,
+            end_time,
+        } => GpuBoundary {
+            kind: 4,
+            count: layers,
+            a: [start_position, end_position, 0.0, 0.0],
+            b: vec4(normal, 0.0),
+            d: window(start_time, end_time),
+            ..Default::default()
+        },
+    }
+}
+
+/// An active window with infinite ends made the largest finite floats: WGSL compilers may
+/// assume no value is infinite.
+fn finite_window(start: f32, end: f32) -> [f32; 4] {
+    [start.clamp(-f32::MAX, f32::MAX), end.clamp(-f32::MAX, f32::MAX), 0.0, 0.0]
+}
+
+fn particles_to_gpu(p: &Particles) -> Vec<GpuParticle> {
+    (0..p.len())
+        .map(|i| GpuParticle {
+            x: p.x[i].to_array(),
+            mass: p.mass[i],
+            v: p.v[i].to_array(),
+            volume0: p.volume0[i],
+            c: mat_to_gpu(&p.c[i]),
+            f: mat_to_gpu(&p.f[i]),
+            yield_stress: p.plastic[i].yield_stress,
+            log_jp: p.plastic[i].log_jp,
+            material: p.material[i],
+            id: p.id[i],
+        })
+        .collect()
+}
+
+fn particles_from_gpu(g: &[GpuParticle]) -> Particles {
+    let mut p = Particles::default();
+    for q in g {
+        p.x.push(Vec3::from_array(q.x));
+        p.v.push(Vec3::from_array(q.v));
+        p.c.push(mat_from_gpu(&q.c));
+        p.f.push(mat_from_gpu(&q.f));
+        p.plastic.push(PlasticState { yield_stress: q.yield_stress, log_jp: q.log_jp });
+        p.volume0.push(q.volume0);
+        p.mass.push(q.mass);
+        p.material.push(q.material);
+        p.id.push(q.id);
+    }
+    p
+}
+
+fn kin_to_gpu(inc: &IncrementalState) -> Vec<GpuKin> {
+    inc.covariances
+        .iter()
+        .zip(&inc.rotations)
+        .map(|(a, r)| {
+            let [xx, xy, xz, yy, yz, zz] = a.0;
+            GpuKin { r: mat_to_gpu(r), a0: [xx, xy, xz, yy], a1: [yz, zz, 0.0, 0.0] }
+        })
+        .collect()
+}
+
+fn kin_from_gpu(k: &[GpuKin]) -> IncrementalState {
+    IncrementalState {
+        covariances: k
+            .iter()
+            .map(|k| {
+                let ([xx, xy, xz, yy], [yz, zz, ..]) = (k.a0, k.a1);
+                Covariance::new(xx, xy, xz, yy, yz, zz)
+            })
+            .collect(),
+        rotations: k.iter().map(|k| mat_from_gpu(&k.r)).collect(),
+    }
+}
+
+/// The kernels, compiled once.
+struct Kernels {
+    keys: wgpu::ComputePipeline,
+    ranges: wgpu::ComputePipeline,
+    transfer: wgpu::ComputePipeline,
+    grid: wgpu::ComputePipeline,
+    g2p: wgpu::ComputePipeline,
+    kinematics: wgpu::ComputePipeline,
+    clock: wgpu::ComputePipeline,
+    sort: RadixSort,
+}
+
+impl Kernels {
+    fn new(gpu: &Gpu) -> Self {
+        let k = |label: &str, source: &str, entry: &str| {
+            gpu.pipeline(label, &format!("{COMMON}\n{source}"), entry)
+        };
+        Self {
+            keys: k("mpm keys", KEYS, "keys_of_cells"),
+            ranges: k("mpm ranges", RANGES, "ranges_of_cells"),
+            transfer: k("mpm transfer", TRANSFER, "transfer_of_particles"),
+            grid: k("mpm grid", GRID, "update_nodes"),
+            g2p: k("mpm g2p", G2P, "gather_particles"),
+            kinematics: k("mpm kinematics", KINEMATICS, "advance_kinematics"),
+            clock: k("mpm clock", CLOCK, "next_substep"),
+            sort: RadixSort::new(gpu),
+        }
+    }
+}
+
+/// The device buffers of one simulation and the bind groups over them.
+struct Buffers {
+    count: u32,
+    particles: wgpu::Buffer,
+    kin: wgpu::Buffer,
+    keys: wgpu::Buffer,
+    values: wgpu::Buffer,
+    pair_count: wgpu::Buffer,
+    cells: wgpu::Buffer,
+    frame: wgpu::Buffer,
+    stats: wgpu::Buffer,
+    scratch: SortScratch,
+    /// Workgroups (x, y) of the per-particle and the per-node kernels.
+    particle_groups: (u32, u32),
+    node_groups: (u32, u32),
+    bind: Binds,
+}
+
+struct Binds {
+    keys: wgpu::BindGroup,
+    ranges: wgpu::BindGroup,
+    transfer: wgpu::BindGroup,
+    grid: wgpu::BindGroup,
+    g2p: wgpu::BindGroup,
+    kinematics: wgpu::BindGroup,
+    clock: wgpu::BindGroup,
+}
+
+/// A simulation on a GPU: the state lives on the device between frames.
+pub struct GpuSimulation {
+    gpu: Gpu,
+    kernels: Kernels,
+    buffers: Buffers,
+    sim: Simulation,
+    incremental: bool,
+    /// Bits of the sort key: ⌈log2 nodes⌉.
+    key_bits: u32,
+    time: f64,
+    substep: u64,
+}
+
+impl std::fmt::Debug for GpuSimulation {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("GpuSimulation")
+            .field("adapter", &self.gpu.report.describe())
+            .field("particles", &self.buffers.count)
+            .finish()
+    }
+}
+
+impl GpuSimulation {
+    /// Loads `sim` (at rest, or as set up) onto `gpu`. Fails when a buffer would exceed the
+    /// adapter's limits or the grid has more nodes than a u32 counts.
+    pub fn new(gpu: Gpu, sim: Simulation) -> Result<Self, GpuError> {
+        let nodes = sim.params.grid.node_count() as u64;
+        if nodes >= u64::from(u32::MAX) / 2 {
+            return Err(GpuError::OverLimit {
+                what: "grid nodes".into(),
+                bytes: nodes * 16,
+                limit: u64::from(u32::MAX) / 2 * 16,
+            });
+        }
+        let kernels = Kernels::new(&gpu);
+        let incremental = sim.kinematics == Kinematics::Incremental;
+        let kin = sim.incremental_state();
+        let buffers = Buffers::new(&gpu, &kernels, &sim, &sim.state.particles, kin.as_ref())?;
+        let key_bits = 32 - (nodes.max(2) as u32 - 1).leading_zeros();
+        let (time, substep) = (sim.state.time, sim.state.substep);
+        gpu.check()?;
+        Ok(Self { gpu, kernels, buffers, sim, incremental, key_bits, time, substep })
+    }
+
+    fn read_particles(&self) -> Result<(Particles, Option<IncrementalState>), GpuError> {
+        let b = &self.buffers;
+        let mut parts = vec![(&b.particles, u64::from(b.count) * 144)];
+        if self.incremental {
+            parts.push((&b.kin, b.kin.size()));
+        }
+        let bytes = self.gpu.submit_and_read(self.gpu.encoder(), &parts)?;
+        let particles: Vec<GpuParticle> = bytemuck::pod_collect_to_vec(&bytes[0]);
+        let kin = match bytes.get(1) {
+            Some(k) => {
+                let kin: Vec<GpuKin> = bytemuck::pod_collect_to_vec(k);
+                let len = self.sim.rest_covariances.len();
+                Some(kin_from_gpu(&kin[..len.min(kin.len())]))
+            }
+            None => None,
+        };
+        Ok((particles_from_gpu(&particles), kin))
+    }
+
+    fn encode_substep(&self, pass: &mut wgpu::ComputePass, what: Stage) {
+        let (k, b) = (&self.kernels, &self.buffers);
+        let (pipeline, bind, groups) = match what {
+            Stage::Keys => (&k.keys, &b.bind.keys, b.particle_groups),
+            Stage::Ranges => (&k.ranges, &b.bind.ranges, b.particle_groups),
+            Stage::Transfer => (&k.transfer, &b.bind.transfer, b.particle_groups),
+            Stage::Grid => (&k.grid, &b.bind.grid, b.node_groups),
+            Stage::G2p => (&k.g2p, &b.bind.g2p, b.particle_groups),
+            Stage::Kinematics => (&k.kinematics, &b.bind.kinematics, b.particle_groups),
+            Stage::Clock => (&k.clock, &b.bind.clock, (1, 1)),
+        };
+        pass.set_pipeline(pipeline);
+        pass.set_bind_group(0, bind, &[]);
+        pass.dispatch_workgroups(groups.0, groups.1, 1);
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Stage {
+    Keys,
+    Ranges,
+    Transfer,
+    Grid,
+    G2p,
+    Kinematics,
+    Clock,
+}
+
+impl Buffers {
+    fn new(
+        gpu: &Gpu,
+        kernels: &Kernels,
+        sim: &Simulation,
+        particles: &Particles,
+        kin: Option<&IncrementalState>,
+    ) -> Result<Self, GpuError> {
+        let params = &sim.params;
+        let spec = &params.grid;
+        let count = u32::try_from(particles.len()).map_err(|_| GpuError::OverLimit {
+            what: "particles".into(),
+            bytes: particles.len() as u64 * 144,
+            limit: u64::from(u32::MAX),
+        })?;
+        let nodes = spec.node_count() as u32;
+        let max = gpu.limits().max_compute_workgroups_per_dimension;
+        let particle_groups = grid_2d(count, WORKGROUP, max);
+        let node_groups = grid_2d(nodes, WORKGROUP, max);
+        let (lo, hi) = spec.safe_bounds(0.0);
+        let hi = hi - Vec3::splat(1e-4 * spec.dx);
+        let n = spec.n.map(|n| n as u32);
+        let base = Params {
+            n,
+            count,
+            origin: spec.origin.to_array(),
+            dx: spec.dx,
+            gravity: params.gravity.to_array(),
+            dt: params.dt,
+            safe_lo: lo.to_array(),
+            inv_dx: 1.0 / spec.dx,
+            safe_hi: hi.to_array(),
+            damping: params.grid_velocity_damping,
+            rpic: params.rpic_damping,
+            grid_boundaries: params.grid_boundaries.len() as u32,
+            particle_boundaries: params.particle_boundaries.len() as u32,
+            row_threads: particle_groups.0 * WORKGROUP,
+        };
+        let particle_params = gpu.uniform("mpm particle params", bytemuck::bytes_of(&base));
+        let node_params = gpu.uniform(
+            "mpm node params",
+            bytemuck::bytes_of(&Params { row_threads: node_groups.0 * WORKGROUP, ..base }),
+        );
+        let materials: Vec<GpuMaterial> = params.materials.iter().map(material_to_gpu).collect();
+        let grid_b: Vec<GpuBoundary> =
+            params.grid_boundaries.iter().map(grid_boundary_to_gpu).collect();
+        let particle_b: Vec<GpuBoundary> =
+            params.particle_boundaries.iter().map(particle_boundary_to_gpu).collect();
+        let nonempty =
+            |v: Vec<GpuBoundary>| if v.is_empty() { vec![GpuBoundary::default()] } else { v };
+        let materials = gpu.upload("mpm materials", bytemuck::cast_slice(&materials))?;
+        let grid_b = gpu.upload("mpm grid conditions", bytemuck::cast_slice(&nonempty(grid_b)))?;
+        let particle_b =
+            gpu.upload("mpm particle conditions", bytemuck::cast_slice(&nonempty(particle_b)))?;
+        let gpu_particles = particles_to_gpu(particles);
+        let particles_buf = if gpu_particles.is_empty() {
+            gpu.storage("mpm particles", 144)?
+        } else {
+            gpu.upload("mpm particles", bytemuck::cast_slice(&gpu_particles))?
+        };
+        let kin_data = kin.map(kin_to_gpu).unwrap_or_default();
+        let kin_buf = if kin_data.is_empty() {
+            gpu.storage("mpm kinematics", 80)?
+        } else {
+            gpu.upload("mpm kinematics", bytemuck::cast_slice(&kin_data))?
+        };
+        let pair_bytes = u64::from(count) * 4;
+        let keys = gpu.storage("mpm cell keys", pair_bytes)?;
+        let values = gpu.storage("mpm cell values", pair_bytes)?;
+        let pair_count = gpu.upload("mpm pair count", bytemuck::bytes_of(&count))?;
+        let transfer = gpu.storage("mpm transfer", u64::from(count) * TRANSFER_BYTES)?;
+        let cells = gpu.storage("mpm cell ranges", u64::from(nodes) * 8)?;
+        let grid = gpu.storage("mpm grid", u64::from(nodes) * 16)?;
+        let frame_words = FRAME_HEADER + sim.clock.substeps_per_frame as usize;
+        let frame = gpu.storage("mpm frame clock", frame_words as u64 * 4)?;
+        let stats = gpu.storage("mpm frame stats", STATS as u64 * 4)?;
+        let scratch = kernels.sort.scratch(gpu, count.max(1))?;
+        let k = kernels;
+        let bind = Binds {
+            keys: gpu.bind(
+                &k.keys,
+                &[&particle_params, &frame, &particle_b, &particles_buf, &keys, &values, &stats],
+            ),
+            ranges: gpu.bind(&k.ranges, &[&particle_params, &keys, &cells]),
+            transfer: gpu.bind(
+                &k.transfer,
+                &[&particle_params, &materials, &values, &particles_buf, &transfer],
+            ),
+            grid: gpu.bind(&k.grid, &[&node_params, &frame, &grid_b, &cells, &transfer, &grid]),
+            g2p: gpu.bind(&k.g2p, &[&particle_params, &frame, &grid, &particles_buf, &stats]),
+            kinematics: gpu.bind(&k.kinematics, &[&particle_params, &particles_buf, &kin_buf]),
+            clock: gpu.bind(&k.clock, &[&frame]),
+        };
+        Ok(Self {
+            count,
+            particles: particles_buf,
+            kin: kin_buf,
+            keys,
+            values,
+            pair_count,
+            cells,
+            frame,
+            stats,
+            scratch,
+            particle_groups,
+            node_groups,
+            bind,
+        })
+    }
+}
+
+impl SimulationBackend for GpuSimulation {
+    fn info(&self) -> BackendInfo {
+        self.gpu.info()
+    }
+
+    fn load_state(
+        &mut self,
+        state: SimState,
+        incremental: Option<IncrementalState>,
+    ) -> Result<(), BackendError> {
+        let kin = incremental.or_else(|| self.sim.incremental_state());
+        self.buffers = Buffers::new(
+            &self.gpu,
+            &self.kernels,
+            &self.sim,
+            &state.particles,
+            kin.as_ref().filter(|_| self.incremental),
+        )?;
+        self.time = state.time;
+        self.substep = state.substep;
+        self.gpu.check()?;
+        Ok(())
+    }
+
+    fn advance_frame(&mut self, frame: u32) -> Result<FrameStats, FrameError> {
+        let substeps = self.sim.clock.substeps_per_frame;
+        let dt = self.sim.params.dt;
+        let mut words = vec![0u32, substeps];
+        let mut time = self.time;
+        for _ in 0..substeps {
+            words.push((time as f32).to_bits());
+            time += dt as f64;
+        }
+        let b = &self.buffers;
+        let queue = &self.gpu.queue;
+        queue.write_buffer(&b.frame, 0, bytemuck::cast_slice(&words));
+        queue.write_buffer(&b.stats, 0, bytemuck::cast_slice(&[0u32, 0, 0, NONE, NONE]));
+        let mut encoder = self.gpu.encoder();
+        for _ in 0..substeps {
+            {
+                let mut pass = encoder.begin_compute_pass(&Default::default());
+                self.encode_substep(&mut pass, Stage::Keys);
+            }
+            self.kernels
+                .sort
+                .encode(
+                    &self.gpu,
+                    &mut encoder,
+                    &b.keys,
+                    &b.values,
+                    &b.pair_count,
+                    self.key_bits,
+                    &b.scratch,
+                )
+                .map_err(BackendError::from)?;
+            encoder.clear_buffer(&b.cells, 0, None);
+            let mut pass = encoder.begin_compute_pass(&Default::default());
+            for stage in [Stage::Ranges, Stage::Transfer, Stage::Grid, Stage::G2p] {
+                self.encode_substep(&mut pass, stage);
+            }
+            if self.incremental {
+                self.encode_substep(&mut pass, Stage::Kinematics);
+            }
+            self.encode_substep(&mut pass, Stage::Clock);
+        }
+        let read = self
+            .gpu
+            .submit_and_read(encoder, &[(&b.stats, STATS as u64 * 4)])
+            .map_err(BackendError::from)?;
+        let s: Vec<u32> = bytemuck::pod_collect_to_vec(&read[0]);
+        let first = self.substep;
+        self.time = time;
+        self.substep += u64::from(substeps);
+        let max_speed = f32::from_bits(s[2]);
+        let (non_finite, runaway) = (s[3], s[4]);
+        if non_finite != NONE && non_finite <= runaway {
+            let count = (s[1] as usize).max(1);
+            let substep = first + u64::from(non_finite) + 1;
+            return Err(Unstable::NonFinite { frame, substep, count }.into());
+        }
+        if runaway != NONE {
+            let substep = first + u64::from(runaway) + 1;
+            let dx = self.sim.params.grid.dx;
+            return Err(Unstable::Runaway { frame, substep, speed: max_speed, dx, dt }.into());
+        }
+        Ok(FrameStats { substeps, clamped: s[0] as usize, max_speed })
+    }
+
+    fn checkpoint_state(&self) -> Result<(SimState, Option<IncrementalState>), BackendError> {
+        let (particles, kin) = self.read_particles()?;
+        Ok((SimState { particles, time: self.time, substep: self.substep }, kin))
+    }
+
+    fn deformed_gaussians(
+        &self,
+        count: usize,
+        out: &mut DeformedGaussians,
+    ) -> Result<(), BackendError> {
+        let (particles, kin) = self.read_particles()?;
+        out.fill(&particles, &self.sim.rest_covariances, kin.as_ref(), count);
+        Ok(())
+    }
+
+    fn time(&self) -> f64 {
+        self.time
+    }
+
+    fn substep(&self) -> u64 {
+        self.substep
+    }
+
+    fn particle_count(&self) -> usize {
+        self.buffers.count as usize
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,441 @@
+//! The GPU solver against the CPU solver on lavapipe: every material, every boundary kind,
+//! the incremental kinematics, determinism and resuming.
+//!
+//! Tolerance. The two backends evaluate the same formulas in f32 in different orders (and the
+//! CPU some steps in f64), so each substep differs by round-off, ~1e-7 relative; an explicit
+//! elastic solver carries such differences along without amplifying them much over the short
+//! runs here (tens of substeps, a fraction of the material's wave-crossing time). The bounds
+//! below (positions to 2e-5 dx, F to 1e-4, C to 5e-4 of its largest entry, velocities to 1e-4
+//! of the largest speed, yield stresses to 1e-3 of 2μ) are ~10× what lavapipe measures
+//! (`cargo test --lib gpu::mpm -- --nocapture` prints each gap: ≤ 2.4e-6 dx, 5.4e-6, 2.9e-5
+//! with PIC, 2.3e-6, 6.5e-5), and far below anything physical: a mistake in a kernel (a wrong
+//! weight, a missed condition, a sign) shows at 1e-2 or more.
+
+use glam::{Mat3, Vec3};
+
+use super::GpuSimulation;
+use crate::gpu::test_gpu;
+use crate::physics::boundary::{GridBoundary, ParticleBoundary, Surface};
+use crate::physics::clock::{CflBound, Clock};
+use crate::physics::material::{Material, Model};
+use crate::physics::{
+    CpuSimulation, FrameError, GridSpec, Kinematics, Particles, SimParams, SimState, Simulation,
+    SimulationBackend, Unstable,
+};
+use crate::scene::Covariance;
+
+const N_GRID: usize = 20;
+const SUBSTEPS: u32 = 10;
+
+/// A ball of particles at 8 per cell, spinning, squeezed and falling towards the floor, so F
+/// leaves the identity from the first substep and plastic models yield.
+fn ball(
+    model: Model,
+    boundaries: Vec<GridBoundary>,
+    particles: Vec<ParticleBoundary>,
+) -> Simulation {
+    let grid = GridSpec::cube(N_GRID, 1.0);
+    let mat = Material::new(model, 2e4, 0.3, 1000.0);
+    let dx = grid.dx;
+    let h = 0.5 * dx;
+    let centre = Vec3::new(0.5, 0.47, 0.33);
+    let radius = 0.16;
+    let mut p = Particles::default();
+    let mut seed = 0x9e37_79b9u32;
+    let steps = (2.0 * radius / h) as i32;
+    for i in 0..steps {
+        for j in 0..steps {
+            for k in 0..steps {
+                let r = Vec3::new(i as f32, j as f32, k as f32) * h - Vec3::splat(radius);
+                if r.length() > radius {
+                    continue;
+                }
+                // A deterministic jitter so no two particles sit on a lattice.
+                seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                let jitter = (seed >> 8) as f32 / (1u32 << 24) as f32 - 0.5;
+                let x = centre + r + Vec3::splat(0.2 * h * jitter);
+                let shear = Vec3::new(r.y, r.x, 0.0) * 15.0;
+                let v = Vec3::new(0.0, 0.0, -1.5) + Vec3::new(0.3, 1.0, 2.0).cross(r) * 6.0 + shear
+                    - 10.0 * r;
+                p.push(x, v, h * h * h, 0, &mat);
+            }
+        }
+    }
+    let n = p.len();
+    let params = SimParams {
+        grid,
+        dt: 2e-4,
+        gravity: Vec3::new(0.0, 0.0, -9.8),
+        grid_velocity_damping: 0.999,
+        rpic_damping: 0.0,
+        materials: vec![mat],
+        grid_boundaries: boundaries,
+        particle_boundaries: particles,
+    };
+    let dt = params.dt;
+    Simulation {
+        state: SimState { particles: p, time: 0.0, substep: 0 },
+        clock: Clock {
+            substep_dt: dt,
+            substeps_per_frame: SUBSTEPS,
+            frame_dt: SUBSTEPS as f64 * dt as f64,
+        },
+        cfl: CflBound { dx, wave_speed: 5.0, max_speed: 3.0, cfl: 0.4 },
+        params,
+        kinematics: Kinematics::TotalF,
+        rest_covariances: (0..n)
+            .map(|i| Covariance::isotropic(1e-3 * (1.0 + (i % 7) as f32)))
+            .collect(),
+    }
+}
+
+fn walls() -> Vec<GridBoundary> {
+    vec![GridBoundary::Walls { thickness: 3, surface: Surface::Separate }]
+}
+
+fn by_id(p: &Particles) -> Vec<usize> {
+    let mut order = vec![0; p.len()];
+    for (i, &id) in p.id.iter().enumerate() {
+        order[id as usize] = i;
+    }
+    order
+}
+
+fn max_abs_mat(m: &Mat3) -> f32 {
+    m.to_cols_array().iter().fold(0.0f32, |a, x| a.max(x.abs()))
+}
+
+/// Largest differences (positions / dx, F, C / scale, velocities / max speed) between the two
+/// states, particle by particle (matched by id).
+#[derive(Debug, Default)]
+struct Gap {
+    x: f32,
+    f: f32,
+    c: f32,
+    v: f32,
+    plastic: f32,
+}
+
+fn gap(cpu: &SimState, gpu: &SimState, dx: f32, stress: f32) -> Gap {
+    let (a, b) = (&cpu.particles, &gpu.particles);
+    assert_eq!(a.len(), b.len());
+    let (ia, ib) = (by_id(a), by_id(b));
+    let vmax = a.v.iter().fold(1e-6f32, |m, v| m.max(v.length()));
+    let cmax = a.c.iter().fold(1e-6f32, |m, c| m.max(max_abs_mat(c)));
+    let mut g = Gap::default();
+    for id in 0..a.len() {
+        let (i, j) = (ia[id], ib[id]);
+        g.x = g.x.max((a.x[i] - b.x[j]).abs().max_element() / dx);
+        g.f = g.f.max(max_abs_mat(&(a.f[i] - b.f[j])));
+        g.c = g.c.max(max_abs_mat(&(a.c[i] - b.c[j])) / cmax);
+        g.v = g.v.max((a.v[i] - b.v[j]).abs().max_element() / vmax);
+        let (pa, pb) = (a.plastic[i], b.plastic[j]);
+        // Δγ's round-off reaches the yield stress times the hardening or softening modulus:
+        // measure it against the material's stiffness.
+        let scale = pa.yield_stress.abs().max(stress);
+        g.plastic = g
+            .plastic
+            .max((pa.yield_stress - pb.yield_stress).abs() / scale)
+            .max((pa.log_jp - pb.log_jp).abs());
+    }
+    g
+}
+
+fn run_both(sim: Simulation, frames: u32) -> (Gap, SimState, SimState) {
+    let dx = sim.params.grid.dx;
+    let stress = 2.0 * sim.params.materials[0].mu;
+    let mut cpu = CpuSimulation::new(sim.clone());
+    let mut gpu = GpuSimulation::new(test_gpu(), sim).unwrap();
+    for frame in 1..=frames {
+        let a = cpu.advance_frame(frame).unwrap();
+        let b = gpu.advance_frame(frame).unwrap();
+        assert_eq!(a.substeps, b.substeps);
+        assert_eq!(a.clamped, b.clamped, "clamps in frame {frame}");
+        let rel = (a.max_speed - b.max_speed).abs() / a.max_speed.max(1e-6);
+        assert!(rel < 1e-3, "max speed {} vs {}", a.max_speed, b.max_speed);
+    }
+    assert_eq!(cpu.substep(), gpu.substep());
+    assert_eq!(cpu.time(), gpu.time());
+    let a = cpu.checkpoint_state().unwrap().0;
+    let b = gpu.checkpoint_state().unwrap().0;
+    (gap(&a, &b, dx, stress), a, b)
+}
+
+fn assert_close(what: &str, g: &Gap) {
+    println!("{what}: {g:?}");
+    assert!(g.x < 2e-5, "{what}: positions differ by {} dx", g.x);
+    assert!(g.f < 1e-4, "{what}: F differs by {}", g.f);
+    assert!(g.c < 5e-4, "{what}: C differs by {} of its scale", g.c);
+    assert!(g.v < 1e-4, "{what}: velocities differ by {} of the largest", g.v);
+    assert!(g.plastic < 1e-3, "{what}: plastic state differs by {}", g.plastic);
+}
+
+/// The state moved: the test compares a simulation, not two copies of the initial state.
+fn assert_deformed(what: &str, start: &Simulation, end: &SimState) {
+    let fmax =
+        end.particles.f.iter().fold(0.0f32, |m, f| m.max(max_abs_mat(&(*f - Mat3::IDENTITY))));
+    assert!(fmax > 1e-3, "{what}: F stayed at the identity ({fmax})");
+    let moved = start.state.particles.x.len();
+    assert!(moved > 100, "{what}: {moved} particles");
+}
+
+#[test]
+fn every_material_agrees_with_the_cpu() {
+    let models = [
+        ("fixed corotated", Model::FixedCorotated),
+        ("neo-Hookean", Model::NeoHookean),
+        ("von Mises", Model::VonMises { yield_stress: 300.0, hardening: 0.5 }),
+        ("Drucker-Prager", Model::DruckerPrager { friction_angle_deg: 30.0, cohesion: 0.0 }),
+        (
+            "Drucker-Prager cohesive",
+            Model::DruckerPrager { friction_angle_deg: 25.0, cohesion: 0.01 },
+        ),
+        ("foam", Model::FOAM),
+        ("paste", Model::PASTE),
+        ("snow", Model::SNOW),
+        ("plasticine", Model::Plasticine { yield_stress: 200.0, softening: 2e5 }),
+        ("fluid", Model::WATER),
+    ];
+    for (name, model) in models {
+        let sim = ball(model, walls(), vec![]);
+        let (g, cpu, _) = run_both(sim.clone(), 3);
+        assert_deformed(name, &sim, &cpu);
+        assert_close(name, &g);
+    }
+}
+
+#[test]
+fn plastic_models_yield_in_the_comparison() {
+    // The parity above would hold trivially if nothing yielded: check that it did.
+    for model in [
+        Model::VonMises { yield_stress: 300.0, hardening: 0.5 },
+        Model::SNOW,
+        Model::Plasticine { yield_stress: 200.0, softening: 2e5 },
+    ] {
+        let sim = ball(model, walls(), vec![]);
+        let (_, cpu, gpu) = run_both(sim.clone(), 3);
+        for s in [&cpu, &gpu] {
+            let changed = s
+                .particles
+                .plastic
+                .iter()
+                .zip(&sim.state.particles.plastic)
+                .filter(|(a, b)| a != b)
+                .count();
+            assert!(changed > 10, "{model:?}: {changed} particles yielded");
+        }
+    }
+}
+
+#[test]
+fn every_boundary_kind_agrees_with_the_cpu() {
+    let c = Vec3::new(0.5, 0.47, 0.33);
+    let grid: Vec<(&str, Vec<GridBoundary>)> = vec![
+        ("sticky walls", vec![GridBoundary::Walls { thickness: 3, surface: Surface::Sticky }]),
+        ("slip walls", vec![GridBoundary::Walls { thickness: 3, surface: Surface::Slip }]),
+        (
+            "friction walls",
+            vec![GridBoundary::Walls { thickness: 3, surface: Surface::Friction(0.3) }],
+        ),
+        (
+            "moving half space",
+            vec![
+                GridBoundary::half_space(
+                    Vec3::new(0.0, 0.0, 0.22),
+                    Vec3::new(0.0, 0.3, 1.0),
+                    Surface::Friction(0.5),
+                )
+                .moving(Vec3::new(0.2, 0.0, 0.5)),
+            ],
+        ),
+        (
+            "sphere",
+            vec![
+                GridBoundary::sphere(c + Vec3::new(0.0, 0.0, -0.15), 0.08, Surface::Slip)
+                    .during(0.0, 0.004),
+            ],
+        ),
+        (
+            "cuboid",
+            vec![GridBoundary::cuboid(
+                c + Vec3::new(0.1, 0.0, 0.0),
+                Vec3::splat(0.06),
+                Vec3::new(0.0, -1.0, 0.0),
+            )],
+        ),
+        (
+            "sequential release",
+            vec![GridBoundary::sequential_release(Vec3::Z, 0.2, 0.4, 4, 0.0, 0.005)],
+        ),
+    ];
+    for (name, b) in grid {
+        let mut all = walls();
+        all.extend(b);
+        let sim = ball(Model::FixedCorotated, all, vec![]);
+        let (g, cpu, _) = run_both(sim.clone(), 3);
+        assert_deformed(name, &sim, &cpu);
+        assert_close(name, &g);
+    }
+    let box_ = (c + Vec3::new(0.05, 0.0, 0.0), Vec3::new(0.08, 0.2, 0.2));
+    let particles: Vec<(&str, ParticleBoundary)> = vec![
+        ("impulse", ParticleBoundary::impulse(box_.0, box_.1, Vec3::new(0.0, 1e-3, 0.0), 0.0, 8)),
+        ("kick", ParticleBoundary::kick(box_.0, box_.1, Vec3::new(300.0, 0.0, 0.0), 0.002, 5)),
+        ("translation", ParticleBoundary::translation(box_.0, box_.1, Vec3::new(0.0, 0.5, 0.0))),
+        ("rotation", ParticleBoundary::rotation(c, Vec3::new(0.0, 1.0, 1.0), 0.1, 0.05, 20.0, 0.3)),
+        (
+            "particle sequential release",
+            ParticleBoundary::sequential_release(Vec3::Z, 0.2, 0.4, 4, 0.0, 0.005),
+        ),
+    ];
+    for (name, b) in particles {
+        let sim = ball(Model::FixedCorotated, walls(), vec![b]);
+        let (g, cpu, _) = run_both(sim.clone(), 3);
+        assert_deformed(name, &sim, &cpu);
+        assert_close(name, &g);
+    }
+}
+
+#[test]
+fn rpic_damping_and_pic_agree_with_the_cpu() {
+    for r in [0.5, -1.0] {
+        let mut sim = ball(Model::FixedCorotated, walls(), vec![]);
+        sim.params.rpic_damping = r;
+        let (g, _, _) = run_both(sim, 3);
+        assert_close(&format!("rpic {r}"), &g);
+    }
+}
+
+#[test]
+fn incremental_kinematics_agree_with_the_cpu() {
+    let mut sim = ball(Model::NeoHookean, walls(), vec![]);
+    sim.kinematics = Kinematics::Incremental;
+    let mut cpu = CpuSimulation::new(sim.clone());
+    let mut gpu = GpuSimulation::new(test_gpu(), sim.clone()).unwrap();
+    for frame in 1..=3 {
+        cpu.advance_frame(frame).unwrap();
+        gpu.advance_frame(frame).unwrap();
+    }
+    let count = sim.rest_covariances.len();
+    let (mut a, mut b) = Default::default();
+    cpu.deformed_gaussians(count, &mut a).unwrap();
+    gpu.deformed_gaussians(count, &mut b).unwrap();
+    let (mut cov, mut rot, mut moved) = (0.0f32, 0.0f32, 0.0f32);
+    for i in 0..count {
+        let (ca, cb) = (a.covariances[i].0, b.covariances[i].0);
+        let scale = ca.iter().fold(0.0f32, |m, x| m.max(x.abs()));
+        for k in 0..6 {
+            cov = cov.max((ca[k] - cb[k]).abs() / scale);
+        }
+        rot = rot.max(max_abs_mat(&(a.rotations[i] - b.rotations[i])));
+        moved = moved.max(max_abs_mat(&(a.rotations[i] - Mat3::IDENTITY)));
+    }
+    println!("incremental: covariance {cov}, rotation {rot}, turned {moved}");
+    assert!(moved > 1e-3, "the Gaussians did not turn ({moved})");
+    assert!(cov < 1e-3 && rot < 1e-3, "covariances differ by {cov}, rotations by {rot}");
+}
+
+fn bits(s: &SimState) -> Vec<u32> {
+    let p = &s.particles;
+    let mut out = Vec::new();
+    for i in 0..p.len() {
+        out.extend(p.x[i].to_array().map(f32::to_bits));
+        out.extend(p.v[i].to_array().map(f32::to_bits));
+        out.extend(p.c[i].to_cols_array().map(f32::to_bits));
+        out.extend(p.f[i].to_cols_array().map(f32::to_bits));
+        out.extend([p.plastic[i].yield_stress.to_bits(), p.plastic[i].log_jp.to_bits(), p.id[i]]);
+    }
+    out
+}
+
+#[test]
+fn the_same_run_twice_is_bit_identical_and_so_is_a_resumed_one() {
+    let sim = ball(Model::SNOW, walls(), vec![]);
+    let run = |frames: std::ops::RangeInclusive<u32>, g: &mut GpuSimulation| {
+        for frame in frames {
+            g.advance_frame(frame).unwrap();
+        }
+    };
+    let mut first = GpuSimulation::new(test_gpu(), sim.clone()).unwrap();
+    run(1..=4, &mut first);
+    let mut second = GpuSimulation::new(test_gpu(), sim.clone()).unwrap();
+    run(1..=2, &mut second);
+    let (saved, _) = second.checkpoint_state().unwrap();
+    run(3..=4, &mut second);
+    let mut resumed = GpuSimulation::new(test_gpu(), sim.clone()).unwrap();
+    resumed.load_state(saved, None).unwrap();
+    run(3..=4, &mut resumed);
+    let a = first.checkpoint_state().unwrap().0;
+    let b = second.checkpoint_state().unwrap().0;
+    let c = resumed.checkpoint_state().unwrap().0;
+    assert!(bits(&a) == bits(&b), "two runs differ");
+    assert!(bits(&a) == bits(&c), "the resumed run differs");
+    assert_eq!((a.time, a.substep), (c.time, c.substep));
+}
+
+#[test]
+fn a_cpu_checkpoint_continues_on_the_gpu_within_the_tolerance() {
+    let sim = ball(Model::FixedCorotated, walls(), vec![]);
+    let mut cpu = CpuSimulation::new(sim.clone());
+    for frame in 1..=2 {
+        cpu.advance_frame(frame).unwrap();
+    }
+    let (saved, _) = cpu.checkpoint_state().unwrap();
+    let mut gpu = GpuSimulation::new(test_gpu(), sim.clone()).unwrap();
+    gpu.load_state(saved, None).unwrap();
+    for frame in 3..=4 {
+        cpu.advance_frame(frame).unwrap();
+        gpu.advance_frame(frame).unwrap();
+    }
+    let g = gap(
+        &cpu.checkpoint_state().unwrap().0,
+        &gpu.checkpoint_state().unwrap().0,
+        sim.params.grid.dx,
+        2.0 * sim.params.materials[0].mu,
+    );
+    assert_close("CPU checkpoint on the GPU", &g);
+}
+
+#[test]
+fn deformed_gaussians_match_the_cpu() {
+    let sim = ball(Model::FixedCorotated, walls(), vec![]);
+    let mut cpu = CpuSimulation::new(sim.clone());
+    let mut gpu = GpuSimulation::new(test_gpu(), sim.clone()).unwrap();
+    cpu.advance_frame(1).unwrap();
+    gpu.advance_frame(1).unwrap();
+    let count = 50;
+    let (mut a, mut b) = Default::default();
+    cpu.deformed_gaussians(count, &mut a).unwrap();
+    gpu.deformed_gaussians(count, &mut b).unwrap();
+    assert_eq!(b.len(), count);
+    let dx = sim.params.grid.dx;
+    for i in 0..count {
+        assert!((a.positions[i] - b.positions[i]).abs().max_element() < 2e-5 * dx, "{i}");
+    }
+}
+
+#[test]
+fn non_finite_state_is_reported_as_unstable() {
+    let mut sim = ball(Model::FixedCorotated, walls(), vec![]);
+    sim.state.particles.v[7] = Vec3::new(f32::NAN, 0.0, 0.0);
+    let mut gpu = GpuSimulation::new(test_gpu(), sim).unwrap();
+    match gpu.advance_frame(1) {
+        Err(FrameError::Unstable(Unstable::NonFinite { frame: 1, substep: 1, count })) => {
+            assert!(count >= 1)
+        }
+        other => panic!("{other:?}"),
+    }
+}
+
+#[test]
+fn a_runaway_particle_is_reported_as_unstable() {
+    let mut sim = ball(Model::FixedCorotated, vec![], vec![]);
+    let dx = sim.params.grid.dx;
+    // Faster than a cell a substep.
+    let fast = Vec3::new(0.0, 2.0 * dx / sim.params.dt, 0.0);
+    sim.state.particles.v.iter_mut().for_each(|v| *v = fast);
+    let mut gpu = GpuSimulation::new(test_gpu(), sim).unwrap();
+    match gpu.advance_frame(1) {
+        Err(FrameError::Unstable(Unstable::Runaway { frame: 1, substep: 1, .. })) => {}
+        other => panic!("{other:?}"),
+    }
+}
