@@ -81,6 +81,12 @@ pub enum JobError {
     },
     #[error(transparent)]
     Checkpoint(#[from] CheckpointError),
+    /// The thread that writes `sim/` stopped without saying why (it panicked, or got a message
+    /// out of order); the files it finished are whole, and the run resumes from them.
+    #[error(
+        "the thread writing the simulation's files stopped unexpectedly; run the job again to resume"
+    )]
+    Writer,
     #[error(
         "interrupted by a signal; checkpoint written at frame {frame}, resume with the same command"
     )]
@@ -227,6 +233,7 @@ impl ExitClass for JobError {
             OutputNotWritable { .. }
             | Io { .. }
             | Checkpoint(_)
+            | Writer
             | FramesMissing { .. }
             | Video(_) => Exit::Transient,
         }

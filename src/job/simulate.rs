@@ -72,7 +72,8 @@ pub fn simulate_stage(
     let rendered = setup.rendered();
     let setup_sizes = (rendered as u64, setup.simulation.state.particles.len() as u64);
     let map = setup.map;
-    let mut sim = backend::simulation_backend(backends.simulation, backends.device, setup.simulation)?;
+    let mut sim =
+        backend::simulation_backend(backends.simulation, backends.device, setup.simulation)?;
     let info = sim.info();
     let mut next_frame = 0;
     match checkpoint::latest_valid_checkpoint(dir, owner).map(|r| r.checkpoint) {
@@ -119,44 +120,62 @@ pub fn simulate_stage(
     let (mut clamped, mut substeps) = (0usize, 0u64);
     let mut clamp_watch = ClampWatch::default();
     let mut frame = next_frame;
-    while frame < frames {
-        let mut segment = SegmentWriter::create(dir, frame, &run)?;
-        let last = (frame / every * every + every - 1).min(frames - 1);
-        let mut interrupted = false;
-        while frame <= last {
-            let mut stats = json!({});
-            if frame > 0 {
-                let s = sim.advance_frame(frame)?;
-                clamp_watch.observe(frame, &s).map_err(FrameError::from)?;
-                clamped += s.clamped;
-                substeps += s.substeps as u64;
-                stats = json!({ "substeps": s.substeps, "max_speed": s.max_speed, "clamped": s.clamped });
+    // The files are written on their own thread, a frame or two behind the simulation, so MCAP
+    // encoding and compression overlap the next frames' compute. It writes in the order sent:
+    // a segment is finished before the checkpoint of its last frame, as a resume requires.
+    let outcome = std::thread::scope(|scope| -> Result<Option<u32>, JobError> {
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Write>(2);
+        let writer = scope.spawn(|| write_outputs(rx, dir, &run, &colours, keep, owner));
+        let mut simulate = || -> Result<Option<u32>, JobError> {
+            let send = |w: Write| tx.send(w).map_err(|_| JobError::Writer);
+            while frame < frames {
+                send(Write::Begin { first: frame })?;
+                let last = (frame / every * every + every - 1).min(frames - 1);
+                let mut interrupted = false;
+                while frame <= last {
+                    let mut stats = json!({});
+                    if frame > 0 {
+                        let s = sim.advance_frame(frame)?;
+                        clamp_watch.observe(frame, &s).map_err(FrameError::from)?;
+                        clamped += s.clamped;
+                        substeps += s.substeps as u64;
+                        stats = json!({ "substeps": s.substeps, "max_speed": s.max_speed, "clamped": s.clamped });
+                    }
+                    sim.deformed_gaussians(rendered, &mut deformed)?;
+                    let state = frame_state(&deformed, &map, frame, sim.time());
+                    send(Write::Frame { state, stats })?;
+                    let secs = started.elapsed().as_secs_f64();
+                    if substeps > 0 && secs > 0.0 {
+                        progress.message(format!("{:.0} substeps/s", substeps as f64 / secs));
+                    }
+                    progress.set(frame as u64 + 1);
+                    frame += 1;
+                    if stop.load(Ordering::Relaxed) && frame <= last {
+                        interrupted = true;
+                        break;
+                    }
+                }
+                let done = frame - 1;
+                let (state, incremental) = sim.checkpoint_state()?;
+                send(Write::End {
+                    checkpoint: SolverCheckpoint { frame: done, state, incremental },
+                })?;
+                if interrupted || (stop.load(Ordering::Relaxed) && frame < frames) {
+                    return Ok(Some(done));
+                }
             }
-            sim.deformed_gaussians(rendered, &mut deformed)?;
-            let state = frame_state(&deformed, &map, frame, sim.time());
-            segment.write_frame(&state, &colours, &stats)?;
-            let secs = started.elapsed().as_secs_f64();
-            if substeps > 0 && secs > 0.0 {
-                progress.message(format!("{:.0} substeps/s", substeps as f64 / secs));
-            }
-            progress.set(frame as u64 + 1);
-            frame += 1;
-            if stop.load(Ordering::Relaxed) && frame <= last {
-                interrupted = true;
-                break;
-            }
-        }
-        segment.finish()?;
-        let done = frame - 1;
-        let (state, incremental) = sim.checkpoint_state()?;
-        let ckpt = SolverCheckpoint { frame: done, state, incremental };
-        checkpoint::write_checkpoint(dir, &ckpt, &run)?;
-        drop(ckpt);
-        checkpoint::prune_states(dir, keep, owner)?;
-        if interrupted || (stop.load(Ordering::Relaxed) && frame < frames) {
-            progress.end();
-            return Ok(SimulateOutcome::Interrupted { frame: done, info });
-        }
+            Ok(None)
+        };
+        let simulated = simulate();
+        drop(tx);
+        let written = writer.join().unwrap_or(Err(JobError::Writer));
+        // A failed write stops the simulation (its channel closes): report the write's error.
+        written?;
+        simulated
+    })?;
+    if let Some(done) = outcome {
+        progress.end();
+        return Ok(SimulateOutcome::Interrupted { frame: done, info });
     }
     progress.end();
     let secs = started.elapsed().as_secs_f64();
@@ -170,6 +189,45 @@ pub fn simulate_stage(
         tracing::info!("no particle left the grid's safe region");
     }
     Ok(SimulateOutcome::Done { substeps, clamped, info })
+}
+
+/// What the simulation hands the writer thread, in order.
+enum Write {
+    /// Start a segment at this frame.
+    Begin { first: u32 },
+    /// A frame of the current segment.
+    Frame { state: FrameState, stats: serde_json::Value },
+    /// Finish the segment, then write this checkpoint of its last frame and prune old ones.
+    End { checkpoint: SolverCheckpoint },
+}
+
+/// Writes what `rx` brings until the simulation hangs up; the first error stops it (and, as
+/// the channel closes, the simulation).
+fn write_outputs(
+    rx: std::sync::mpsc::Receiver<Write>,
+    dir: &std::path::Path,
+    run: &RunInfo,
+    colours: &[[u8; 4]],
+    keep: usize,
+    owner: Owner,
+) -> Result<(), JobError> {
+    let mut segment = None;
+    for w in rx {
+        match w {
+            Write::Begin { first } => segment = Some(SegmentWriter::create(dir, first, run)?),
+            Write::Frame { state, stats } => {
+                let s = segment.as_mut().ok_or(JobError::Writer)?;
+                s.write_frame(&state, colours, &stats)?;
+            }
+            Write::End { checkpoint } => {
+                segment.take().ok_or(JobError::Writer)?.finish()?;
+                checkpoint::write_checkpoint(dir, &checkpoint, run)?;
+                drop(checkpoint);
+                checkpoint::prune_states(dir, keep, owner)?;
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Logs a resume from a checkpoint another backend or device wrote: the run goes on, within
