@@ -3,8 +3,12 @@
 #
 #   ci/gpu-check.sh --prepare   # here: builds the release binary and the library's test binary
 #                               # into target/gpu-check/ (about 60 MiB together), to carry
-#   ci/gpu-check.sh             # there: GPU tests on the real GPU, the render benchmark against
-#                               # the CPU, an end-to-end 1M-Gaussian job; prints one table
+#   ci/gpu-check.sh             # there: GPU tests on the real GPU, the solver and render
+#                               # benchmarks against the CPU, an end-to-end 1M-Gaussian job
+#                               # (simulated and rendered on the GPU); prints one table
+#
+# The Taichi and Warp peers (../shared/peers) are not run here: their wheels exceed what a
+# device machine can be sent beside the binaries.
 #
 # There: a Vulkan loader must be installed (libvulkan1); the device machines of this project
 # bring it as .deb files unpacked before the script runs. PHYSSPLAT_ADAPTER names the adapter the
@@ -36,8 +40,11 @@ tests_bin="${LIB_TESTS:-$dir/lib-tests}"
 [ -x "$ps" ] || { echo "no $ps: run ci/gpu-check.sh --prepare first" >&2; exit 1; }
 if [ "${SIZES:-}" = "small" ]; then
     counts=(20000); width=320; height=180; job_count=20000; frames=4
+    sim_sizes=(16:32); sim_cpu=16:32
 else
     counts=(1000000 3000000); width=1920; height=1080; job_count=1000000; frames=300
+    # The peers' standard problem, then 1M, 4M and 16M particles at 8 a cell.
+    sim_sizes=(32:64 100:200 159:320 252:512); sim_cpu=100:200
 fi
 export PHYSSPLAT_ADAPTER="${PHYSSPLAT_ADAPTER:-}"
 work=$(mktemp -d)
@@ -49,7 +56,7 @@ echo "== devices"
 "$ps" devices
 
 echo "== GPU tests"
-adapter="${PHYSSPLAT_ADAPTER:-$("$ps" devices | sed -n 's/.*"gpu": adapter [0-9]*, \(.*\) (.*/\1/p' | head -1)}"
+adapter="${PHYSSPLAT_ADAPTER:-$("$ps" devices | sed -n 's/.*: adapter [0-9]*, \(.*\) (.*/\1/p' | head -1)}"
 start=$(date +%s%N)
 if PHYSSPLAT_ADAPTER="$adapter" "$tests_bin" gpu:: 2>&1 | tee "$work/tests.log" | grep -E "^test result"; then
     row "GPU tests ($adapter)" "$(grep -E '^test result' "$work/tests.log" | tail -1 | cut -c14-60)"
@@ -57,6 +64,17 @@ else
     row "GPU tests ($adapter)" "FAILED (see above)"
 fi
 row "  time" "$(elapsed "$start")"
+
+for size in "${sim_sizes[@]}"; do
+    echo "== bench sim: $size (cube side : grid nodes)"
+    with_cpu=(); [ "$size" = "$sim_cpu" ] && with_cpu=(--with-cpu)
+    PHYSSPLAT_ADAPTER="$adapter" "$ps" bench sim --sizes "$size" --backend gpu "${with_cpu[@]}" |
+        tee "$work/sim-$size.txt" || { row "sim $size" "FAILED"; continue; }
+    gpu_rate=$(awk '$1 == "gpu" {print $7; exit}' "$work/sim-$size.txt")
+    n=$(awk '$1 == "gpu" {print $2; exit}' "$work/sim-$size.txt")
+    cpu_rate=$(awk '$1 == "cpu" {print " , CPU " $7; exit}' "$work/sim-$size.txt")
+    row "sim $n particles ($size)" "GPU $gpu_rate particle-substeps/s$cpu_rate"
+done
 
 for n in "${counts[@]}"; do
     echo "== bench render: $n Gaussians at ${width}x${height}"
@@ -70,7 +88,7 @@ done
 
 # The encode needs ffmpeg; without it the frames are kept and the encode is left out.
 if command -v ffmpeg >/dev/null; then output="video = true"; else output=$'video = false\nkeep_frames = true'; fi
-echo "== end to end: $job_count Gaussians, $frames frames (render on the GPU; simulate on the CPU)"
+echo "== end to end: $job_count Gaussians, $frames frames (simulated and rendered on the GPU)"
 cat >"$work/job.toml" <<TOML
 [job]
 name = "gpu-check"

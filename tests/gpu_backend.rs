@@ -93,6 +93,42 @@ fn a_simulated_job_renders_on_lavapipe_as_on_the_cpu() {
     }
 }
 
+/// State checkpoints in the job's `sim/`.
+fn states(dir: &Path) -> usize {
+    std::fs::read_dir(dir.join("out/gpu/sim")).map_or(0, |d| {
+        d.filter(|e| {
+            e.as_ref().is_ok_and(|e| {
+                let name = e.file_name().to_string_lossy().into_owned();
+                name.starts_with("state-") && name.ends_with(".mcap")
+            })
+        })
+        .count()
+    })
+}
+
+/// Runs `simulate` on `backend` and kills it (SIGKILL) `ms` after it wrote a new checkpoint.
+fn kill_after_a_checkpoint(dir: &Path, spec: &str, backend: &str, ms: u64) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_physsplat"))
+        .env("PHYSSPLAT_ADAPTER", "llvmpipe")
+        .args(["simulate", spec, "--backend", backend])
+        .current_dir(dir)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let before = states(dir);
+    let start = std::time::Instant::now();
+    while states(dir) <= before
+        && child.try_wait().unwrap().is_none()
+        && start.elapsed() < std::time::Duration::from_secs(120)
+    {
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    std::thread::sleep(std::time::Duration::from_millis(ms));
+    let _ = child.kill();
+    let _ = child.wait();
+}
+
 fn simulate_frames(dir: &Path, backend: &str, job: &str) -> Vec<image::RgbaImage> {
     let spec = job_text_in(dir, job);
     let out = run(dir, "llvmpipe", &["run", &spec, "--backend", backend, "--fresh"]);
@@ -129,38 +165,9 @@ fn sigkill_during_a_gpu_simulation_then_resume_gives_identical_frames() {
     assert_eq!(want.len(), 10);
     let tmp = tempfile::tempdir().unwrap();
     let spec = job_text_in(tmp.path(), &long_job());
-    let states = |dir: &Path| {
-        std::fs::read_dir(dir.join("out/gpu/sim")).map_or(0, |d| {
-            d.filter(|e| {
-                e.as_ref().is_ok_and(|e| {
-                    let name = e.file_name().to_string_lossy().into_owned();
-                    name.starts_with("state-") && name.ends_with(".mcap")
-                })
-            })
-            .count()
-        })
-    };
     // Each run is killed a moment after it wrote a checkpoint, mid-way to the next one.
     for round in 0..3u64 {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_physsplat"))
-            .env("PHYSSPLAT_ADAPTER", "llvmpipe")
-            .args(["simulate", &spec, "--backend", "gpu"])
-            .current_dir(tmp.path())
-            .stdout(std::process::Stdio::null())
-            .stderr(std::process::Stdio::null())
-            .spawn()
-            .unwrap();
-        let before = states(tmp.path());
-        let start = std::time::Instant::now();
-        while states(tmp.path()) <= before
-            && child.try_wait().unwrap().is_none()
-            && start.elapsed() < std::time::Duration::from_secs(120)
-        {
-            std::thread::sleep(std::time::Duration::from_millis(5));
-        }
-        std::thread::sleep(std::time::Duration::from_millis(50 + 120 * round));
-        let _ = child.kill();
-        let _ = child.wait();
+        kill_after_a_checkpoint(tmp.path(), &spec, "gpu", 50 + 120 * round);
     }
     assert!(states(tmp.path()) > 0, "no checkpoint was written before the kills");
     let out = run(tmp.path(), "llvmpipe", &["run", &spec, "--backend", "gpu"]);
@@ -170,4 +177,20 @@ fn sigkill_during_a_gpu_simulation_then_resume_gives_identical_frames() {
     for (k, (a, b)) in want.iter().zip(&got).enumerate() {
         assert!(a == b, "frame {k} differs after resuming on the GPU");
     }
+}
+
+#[test]
+fn a_cpu_checkpoint_resumes_on_the_gpu_as_a_logged_change_of_backend() {
+    let tmp = tempfile::tempdir().unwrap();
+    let spec = job_text_in(tmp.path(), &long_job());
+    kill_after_a_checkpoint(tmp.path(), &spec, "cpu", 0);
+    assert!(states(tmp.path()) > 0, "no checkpoint was written before the kill");
+    let out = run(tmp.path(), "llvmpipe", &["run", &spec, "--backend", "gpu"]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let err = stderr(&out);
+    // Killed right after its first checkpoint, the CPU run had most frames still to go.
+    assert!(err.contains("resuming from the checkpoint"), "{err}");
+    assert!(err.contains("change of backend"), "{err}");
+    assert!(err.contains("written on cpu"), "{err}");
+    assert_eq!(frames(tmp.path()).len(), 10);
 }
