@@ -435,6 +435,13 @@ pub struct RenderSceneArgs {
     /// Write RGBA (alpha = 1 − transmittance) instead of RGB.
     #[arg(long)]
     pub alpha: bool,
+    /// The renderer: a hardware GPU when there is one (`auto`), the CPU, or the GPU (exit 76
+    /// without one).
+    #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
+    pub backend: BackendArg,
+    /// Which usable GPU to render on (`physsplat devices` lists them).
+    #[arg(long, value_name = "N")]
+    pub device: Option<usize>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]

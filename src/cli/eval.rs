@@ -6,7 +6,7 @@ use clap::Args;
 
 use super::exit::{Exit, Failure, WithExit};
 use crate::atomic_file;
-use crate::render::{CpuRenderer, Image};
+use crate::render::Image;
 use crate::scene::{load, repair};
 use crate::train::dataset::{Background, DatasetError, load_split};
 use crate::train::metrics::{Evaluation, evaluate_each};
@@ -31,6 +31,13 @@ pub struct EvalArgs {
     /// Also write each render as DIR/<image name>.png (8-bit RGB).
     #[arg(long, value_name = "DIR")]
     pub save_images: Option<PathBuf>,
+    /// The renderer. The CPU rasteriser by default: it is the reference scores are quoted
+    /// against; the GPU one agrees with it to ~1e-5 per pixel and is faster on a real GPU.
+    #[arg(long, value_enum, default_value_t = super::args::BackendArg::Cpu)]
+    pub backend: super::args::BackendArg,
+    /// Which usable GPU to render on (`physsplat devices` lists them).
+    #[arg(long, value_name = "N")]
+    pub device: Option<usize>,
 }
 
 pub fn eval(args: &EvalArgs) -> Result<(), Failure> {
@@ -57,22 +64,29 @@ pub fn eval(args: &EvalArgs) -> Result<(), Failure> {
             Failure::transient(anyhow::anyhow!("cannot create `{}`: {e}", dir.display()))
         })?;
     }
+    let mut renderer = crate::job::backend::renderer(args.backend.into(), args.device)?;
     let start = std::time::Instant::now();
     let mut write_error = None;
-    let evaluation = evaluate_each(&mut CpuRenderer, &scene, &dataset, |view, rendered, score| {
-        if !args.json {
-            println!("{}  PSNR {}  SSIM {:.4}", score.name, format_psnr(score.psnr), score.ssim);
-        }
-        if let (Some(dir), None) = (&args.save_images, &write_error) {
-            let (width, height) = (view.camera.width, view.camera.height);
-            let rgba = rendered.chunks_exact(3).flat_map(|p| [p[0], p[1], p[2], 1.0]).collect();
-            let png = Image { width, height, rgba }.encode_png(false);
-            let path = dir.join(format!("{}.png", score.name));
-            if let Err(e) = atomic_file::write(&path, &png) {
-                write_error = Some(anyhow::anyhow!("cannot write `{}`: {e}", path.display()));
+    let evaluation =
+        evaluate_each(renderer.as_mut(), &scene, &dataset, |view, rendered, score| {
+            if !args.json {
+                println!(
+                    "{}  PSNR {}  SSIM {:.4}",
+                    score.name,
+                    format_psnr(score.psnr),
+                    score.ssim
+                );
             }
-        }
-    })?;
+            if let (Some(dir), None) = (&args.save_images, &write_error) {
+                let (width, height) = (view.camera.width, view.camera.height);
+                let rgba = rendered.chunks_exact(3).flat_map(|p| [p[0], p[1], p[2], 1.0]).collect();
+                let png = Image { width, height, rgba }.encode_png(false);
+                let path = dir.join(format!("{}.png", score.name));
+                if let Err(e) = atomic_file::write(&path, &png) {
+                    write_error = Some(anyhow::anyhow!("cannot write `{}`: {e}", path.display()));
+                }
+            }
+        })?;
     if let Some(e) = write_error {
         return Err(Failure::transient(e));
     }

@@ -9,7 +9,7 @@ use super::exit::{Exit, Failure, WithExit};
 use crate::atomic_file;
 use crate::job::inputs::fitting_radius;
 use crate::render::camera_path::{CameraPath, Orbit, OrbitBasis};
-use crate::render::{CpuRenderer, RenderOptions, Renderer, SceneSplats};
+use crate::render::{RenderOptions, SceneSplats};
 use crate::scene::{load, procedural, repair};
 
 pub fn render_scene(args: &RenderSceneArgs) -> Result<(), Failure> {
@@ -70,13 +70,15 @@ pub fn render_scene(args: &RenderSceneArgs) -> Result<(), Failure> {
     let input = splats.input();
     let options =
         RenderOptions { background: Vec3::from(args.background), ..RenderOptions::default() };
+    let mut renderer = crate::job::backend::renderer(args.backend.into(), args.device)?;
     let start = std::time::Instant::now();
-    let (image, _) = CpuRenderer.render(&input, &camera, &options)?;
+    let (image, _) = renderer.render(&input, &camera, &options)?;
     tracing::info!(
-        "rendered {} Gaussians at {}×{} in {:.3} s",
+        "rendered {} Gaussians at {}×{} on {} in {:.3} s",
         scene.len(),
         args.width,
         args.height,
+        renderer.info().device,
         start.elapsed().as_secs_f64()
     );
     atomic_file::write(&args.out, &image.encode_png(args.alpha)).map_err(|e| {
