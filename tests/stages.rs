@@ -464,3 +464,56 @@ fn a_job_larger_than_the_free_space_is_refused_before_simulating() {
     let sim = tmp.path().join("out/resume/sim");
     assert!(names(&sim, "seg-").is_empty() && names(&sim, "state-").is_empty());
 }
+
+/// PSNR in dB between two 8-bit images.
+fn psnr(a: &image::RgbaImage, b: &image::RgbaImage) -> f64 {
+    let se: f64 =
+        a.as_raw().iter().zip(b.as_raw()).map(|(x, y)| (*x as f64 - *y as f64).powi(2)).sum();
+    let mse = se / a.as_raw().len() as f64;
+    if mse == 0.0 { f64::INFINITY } else { 10.0 * (255.0f64 * 255.0 / mse).log10() }
+}
+
+fn segment_bytes(sim: &Path) -> u64 {
+    std::fs::read_dir(sim)
+        .unwrap()
+        .map(|e| e.unwrap())
+        .filter(|e| e.file_name().to_string_lossy().starts_with("seg-"))
+        .map(|e| e.metadata().unwrap().len())
+        .sum()
+}
+
+#[test]
+fn f16_segments_are_smaller_and_render_within_rounding_of_f32_ones() {
+    let (exact, compact) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let mut sizes = Vec::new();
+    for (dir, set) in [
+        (&exact, "output.segment_precision=\"f32\""),
+        (&compact, "output.segment_precision=\"f16\""),
+    ] {
+        let spec = job_in(dir.path());
+        let out = run(dir.path(), &["run", spec.to_str().unwrap(), "--set", set]);
+        assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+        sizes.push(segment_bytes(&dir.path().join("out/resume/sim")));
+    }
+    let resolved =
+        std::fs::read_to_string(compact.path().join("out/resume/job.resolved.toml")).unwrap();
+    assert!(resolved.contains("segment_precision = \"f16\""), "{resolved}");
+    let (a, b) = (
+        frames_of(&exact.path().join("out/resume")),
+        frames_of(&compact.path().join("out/resume")),
+    );
+    let mut worst = f64::INFINITY;
+    for (x, y) in a.iter().zip(&b) {
+        let (x, y) = (
+            image::load_from_memory(x).unwrap().to_rgba8(),
+            image::load_from_memory(y).unwrap().to_rgba8(),
+        );
+        worst = worst.min(psnr(&x, &y));
+    }
+    println!(
+        "segments: f32 {} bytes, f16 {} bytes; lowest frame PSNR f16 vs f32 {worst:.1} dB",
+        sizes[0], sizes[1]
+    );
+    assert!(sizes[1] < sizes[0], "f16 segments are not smaller: {sizes:?}");
+    assert!(worst >= 45.0, "an f16 frame is {worst:.1} dB from the f32 one");
+}

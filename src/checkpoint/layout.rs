@@ -19,12 +19,15 @@ pub enum DType {
     U64 = 3,
     F32 = 4,
     F64 = 5,
+    /// IEEE 754 binary16, for compact frames.
+    F16 = 6,
 }
 
 impl DType {
     pub fn size(self) -> usize {
         match self {
             DType::U8 => 1,
+            DType::F16 => 2,
             DType::U32 | DType::F32 => 4,
             DType::U64 | DType::F64 => 8,
         }
@@ -37,6 +40,7 @@ impl DType {
             DType::U64 => "u64",
             DType::F32 => "f32",
             DType::F64 => "f64",
+            DType::F16 => "f16",
         }
     }
 
@@ -47,6 +51,7 @@ impl DType {
             3 => DType::U64,
             4 => DType::F32,
             5 => DType::F64,
+            6 => DType::F16,
             _ => return None,
         })
     }
@@ -350,6 +355,31 @@ pub fn put_f32s<const K: usize>(dst: &mut [u8], values: impl Iterator<Item = [f3
             dd.copy_from_slice(&x.to_le_bytes());
         }
     }
+}
+
+/// Writes `values` as little-endian f16s (rounded to nearest) into `dst`, `K` numbers per element.
+#[inline]
+pub fn put_f16s<const K: usize>(dst: &mut [u8], values: impl Iterator<Item = [f32; K]>) {
+    for (d, v) in dst.chunks_exact_mut(2 * K).zip(values) {
+        for (dd, x) in d.chunks_exact_mut(2).zip(v) {
+            dd.copy_from_slice(&half::f16::from_f32(x).to_le_bytes());
+        }
+    }
+}
+
+/// Reads little-endian f16s from `src` as f32s, `K` numbers per element, mapping each element
+/// with `f`.
+#[inline]
+pub fn get_f16s<const K: usize, T>(src: &[u8], f: impl Fn([f32; K]) -> T) -> Vec<T> {
+    src.chunks_exact(2 * K)
+        .map(|c| {
+            let mut v = [0f32; K];
+            for (x, b) in v.iter_mut().zip(c.chunks_exact(2)) {
+                *x = half::f16::from_le_bytes([b[0], b[1]]).to_f32();
+            }
+            f(v)
+        })
+        .collect()
 }
 
 /// Reads little-endian f32s from `src`, `K` numbers per element, mapping each element with `f`.

@@ -35,7 +35,7 @@ use sha2::{Digest, Sha256};
 pub use error::{CheckpointError, Unusable};
 pub use layout::PayloadError;
 pub use map::{GaussianMap, map_path, read_gaussian_map, write_gaussian_map};
-pub use payload::StateError;
+pub use payload::{Precision, StateError};
 pub use segment::{SegmentReader, SegmentWriter};
 
 use crate::atomic_file::{self, partial_path};

@@ -19,9 +19,76 @@ const FRAME_ARRAYS: [ArrayDoc; 6] = [
     ("time", DType::F64, 1, "1"),
     ("count", DType::U64, 1, "1"),
     ("positions", DType::F32, 3, "count"),
-    ("covariances", DType::F32, 6, "count"),
-    ("rotations", DType::F32, 4, "count, or 0 when the frame has no view rotations"),
+    ("covariances", DType::F32, 6, "count (f32 frames)"),
+    (
+        "rotations",
+        DType::F32,
+        4,
+        "count, or 0 when the frame has no view rotations (f16 in f16 frames)",
+    ),
 ];
+
+/// The arrays an f16 frame has instead of `covariances`: Σ = s² L Lᵀ with L lower triangular.
+const COMPACT_ARRAYS: [ArrayDoc; 2] = [
+    (
+        "covariance_scales",
+        DType::F32,
+        1,
+        "count (f16 frames): s, the largest |entry| of Σ's Cholesky factor",
+    ),
+    (
+        "covariance_factors",
+        DType::F16,
+        6,
+        "count (f16 frames): L/s as L00, L10, L11, L20, L21, L22",
+    ),
+];
+
+/// How a segment stores a frame's covariances and rotations (`output.segment_precision`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Precision {
+    /// f32 throughout: the render state exactly as simulated.
+    #[default]
+    F32,
+    /// Positions in f32; covariances as an f32 scale and an f16 Cholesky factor (so a decoded
+    /// covariance is positive semi-definite whatever the rounding), rotations in f16.
+    F16,
+}
+
+/// The Cholesky factor of a covariance as (s, L/s): s the largest |entry| of L. A matrix that is
+/// not positive definite (round-off on a flattened Gaussian) gets its failing pivots clamped to
+/// a tiny positive value, keeping what it has of width.
+pub fn cholesky_factor(c: &Covariance) -> (f32, [f32; 6]) {
+    let [xx, xy, xz, yy, yz, zz] = c.0.map(f64::from);
+    let floor = 1e-12 * xx.abs().max(yy.abs()).max(zz.abs()).max(f64::MIN_POSITIVE);
+    let l00 = xx.max(floor).sqrt();
+    let l10 = xy / l00;
+    let l11 = (yy - l10 * l10).max(floor).sqrt();
+    let l20 = xz / l00;
+    let l21 = (yz - l20 * l10) / l11;
+    let l22 = (zz - l20 * l20 - l21 * l21).max(floor).sqrt();
+    let l = [l00, l10, l11, l20, l21, l22];
+    let s = l.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+    if !(s > 0.0 && s.is_finite()) {
+        return (0.0, [0.0; 6]);
+    }
+    (s as f32, l.map(|x| (x / s) as f32))
+}
+
+/// Σ = s² L Lᵀ from a factor as [`cholesky_factor`] gives it.
+pub fn from_cholesky_factor(s: f32, l: [f32; 6]) -> Covariance {
+    let [l00, l10, l11, l20, l21, l22] = l.map(f64::from);
+    let s2 = f64::from(s) * f64::from(s);
+    let e = |v: f64| (s2 * v) as f32;
+    Covariance::new(
+        e(l00 * l00),
+        e(l10 * l00),
+        e(l20 * l00),
+        e(l10 * l10 + l11 * l11),
+        e(l20 * l10 + l21 * l11),
+        e(l20 * l20 + l21 * l21 + l22 * l22),
+    )
+}
 
 const STATE_ARRAYS: [ArrayDoc; 16] = [
     ("frame", DType::U32, 1, "1"),
@@ -64,7 +131,8 @@ pub(super) fn schema_json(kind: &str, arrays: &[ArrayDoc]) -> Vec<u8> {
 }
 
 pub fn frame_schema() -> Vec<u8> {
-    schema_json(FRAME_KIND, &FRAME_ARRAYS)
+    let arrays: Vec<ArrayDoc> = FRAME_ARRAYS.iter().chain(&COMPACT_ARRAYS).copied().collect();
+    schema_json(FRAME_KIND, &arrays)
 }
 
 pub fn state_schema() -> Vec<u8> {
@@ -75,24 +143,47 @@ fn put_scalar(buf: &mut [u8], bytes: &[u8]) {
     buf.copy_from_slice(bytes);
 }
 
-/// Encodes a frame into `buf`; the caller has checked the array lengths.
-pub fn encode_frame(buf: &mut Vec<u8>, f: &FrameState) {
+/// Encodes a frame into `buf` at `precision`; the caller has checked the array lengths.
+pub fn encode_frame(buf: &mut Vec<u8>, f: &FrameState, precision: Precision) {
     let n = f.positions.len() as u64;
-    let fields = [
+    let rotations = f.rotations.len() as u64;
+    let mut fields = vec![
         Field::new("frame", DType::U32, 1, 1),
         Field::new("time", DType::F64, 1, 1),
         Field::new("count", DType::U64, 1, 1),
         Field::new("positions", DType::F32, 3, n),
-        Field::new("covariances", DType::F32, 6, n),
-        Field::new("rotations", DType::F32, 4, f.rotations.len() as u64),
     ];
+    match precision {
+        Precision::F32 => fields.extend([
+            Field::new("covariances", DType::F32, 6, n),
+            Field::new("rotations", DType::F32, 4, rotations),
+        ]),
+        Precision::F16 => fields.extend([
+            Field::new("covariance_scales", DType::F32, 1, n),
+            Field::new("covariance_factors", DType::F16, 6, n),
+            Field::new("rotations", DType::F16, 4, rotations),
+        ]),
+    }
     let r = layout::encode_header(buf, FRAME_KIND, &fields);
     put_scalar(&mut buf[r[0].clone()], &f.frame.to_le_bytes());
     put_scalar(&mut buf[r[1].clone()], &f.time.to_le_bytes());
     put_scalar(&mut buf[r[2].clone()], &n.to_le_bytes());
     layout::put_f32s(&mut buf[r[3].clone()], f.positions.iter().map(|p| p.to_array()));
-    layout::put_f32s(&mut buf[r[4].clone()], f.covariances.iter().map(|c| c.0));
-    layout::put_f32s(&mut buf[r[5].clone()], f.rotations.iter().map(|q| [q.w, q.x, q.y, q.z]));
+    let quat = |q: &Quat| [q.w, q.x, q.y, q.z];
+    match precision {
+        Precision::F32 => {
+            layout::put_f32s(&mut buf[r[4].clone()], f.covariances.iter().map(|c| c.0));
+            layout::put_f32s(&mut buf[r[5].clone()], f.rotations.iter().map(quat));
+        }
+        Precision::F16 => {
+            use rayon::prelude::*;
+            let factors: Vec<(f32, [f32; 6])> =
+                f.covariances.par_iter().map(cholesky_factor).collect();
+            layout::put_f32s(&mut buf[r[4].clone()], factors.iter().map(|(s, _)| [*s]));
+            layout::put_f16s(&mut buf[r[5].clone()], factors.iter().map(|(_, l)| *l));
+            layout::put_f16s(&mut buf[r[6].clone()], f.rotations.iter().map(quat));
+        }
+    }
 }
 
 fn kind_is(p: &Payload, kind: &'static str) -> Result<(), PayloadError> {
@@ -107,19 +198,36 @@ pub fn decode_frame(bytes: &[u8]) -> Result<FrameState, PayloadError> {
     kind_is(&p, FRAME_KIND)?;
     let n = p.scalar_u64("count")?;
     let positions = p.array_n("positions", DType::F32, 3, n)?;
-    let covariances = p.array_n("covariances", DType::F32, 6, n)?;
-    let rotations = p.array("rotations", DType::F32, 4)?;
+    let covariances = if p.find("covariance_factors").is_some() {
+        let scales = p.array_n("covariance_scales", DType::F32, 1, n)?;
+        let factors = p.array_n("covariance_factors", DType::F16, 6, n)?;
+        let scales = layout::get_f32s::<1, _>(scales.bytes, |[s]| s);
+        let factors = layout::get_f16s::<6, _>(factors.bytes, |l| l);
+        scales.into_iter().zip(factors).map(|(s, l)| from_cholesky_factor(s, l)).collect()
+    } else {
+        let c = p.array_n("covariances", DType::F32, 6, n)?;
+        layout::get_f32s::<6, _>(c.bytes, Covariance)
+    };
+    let quat = |[w, x, y, z]: [f32; 4]| Quat::from_xyzw(x, y, z, w);
+    let rotations = match p.find("rotations") {
+        Some(a) if a.dtype == DType::F16 => p.array("rotations", DType::F16, 4)?,
+        _ => p.array("rotations", DType::F32, 4)?,
+    };
     if rotations.elements != 0 && rotations.elements != n {
         return Err(PayloadError::RotationCount { rotations: rotations.elements, gaussians: n });
     }
+    let rotations = if rotations.dtype == DType::F16 {
+        // Renormalised: rounding leaves the quaternion a few 1e-4 off unit length.
+        layout::get_f16s::<4, _>(rotations.bytes, |q| quat(q).normalize())
+    } else {
+        layout::get_f32s::<4, _>(rotations.bytes, quat)
+    };
     Ok(FrameState {
         frame: p.scalar_u32("frame")?,
         time: p.scalar_f64("time")?,
         positions: layout::get_f32s::<3, _>(positions.bytes, Vec3::from_array),
-        covariances: layout::get_f32s::<6, _>(covariances.bytes, Covariance),
-        rotations: layout::get_f32s::<4, _>(rotations.bytes, |[w, x, y, z]| {
-            Quat::from_xyzw(x, y, z, w)
-        }),
+        covariances,
+        rotations,
     })
 }
 

@@ -32,6 +32,7 @@ pub struct SegmentWriter {
     stats_channel: u16,
     log_times: Vec<u64>,
     buf: Vec<u8>,
+    precision: payload::Precision,
 }
 
 impl SegmentWriter {
@@ -76,7 +77,14 @@ impl SegmentWriter {
             stats_channel,
             log_times: Vec::new(),
             buf: Vec::new(),
+            precision: payload::Precision::F32,
         })
+    }
+
+    /// Stores this segment's frames at `precision` (f32 unless set).
+    pub fn with_precision(mut self, precision: payload::Precision) -> Self {
+        self.precision = precision;
+        self
     }
 
     /// The frame the next [`write_frame`](Self::write_frame) must carry.
@@ -131,7 +139,7 @@ impl SegmentWriter {
             log_time: t,
             publish_time: t,
         };
-        payload::encode_frame(&mut self.buf, frame);
+        payload::encode_frame(&mut self.buf, frame, self.precision);
         let (fc, pc, sc) = (self.frame_channel, self.points_channel, self.stats_channel);
         let w = self.out.writer();
         let mut result = w.write_to_known_channel(&header(fc), &self.buf);

@@ -803,3 +803,76 @@ fn point_colour_is_the_clamped_dc_colour_and_opacity() {
     assert_eq!(point_colour(Vec3::new(0.5 / c0, -0.5 / c0, 10.0), 0.0), [255, 0, 255, 0]);
     assert_eq!(point_colour(Vec3::new(f32::NAN, 0.25 / c0, 0.0), 0.5)[1..], [191, 128, 128]);
 }
+
+/// A random positive definite covariance with axis ratios up to `ratio`: R diag(s²) Rᵀ.
+fn random_covariance(rng: &mut Rng, ratio: f32) -> Covariance {
+    let q = Quat::from_xyzw(rng.unit(), rng.unit(), rng.unit(), rng.unit() + 0.1).normalize();
+    let base = 1e-3 * (1.0 + rng.unit().abs());
+    let s =
+        Vec3::new(base, base * ratio.powf(rng.unit().abs()), base / ratio.powf(rng.unit().abs()));
+    Covariance::from_scale_rotation(s, Mat3::from_quat(q))
+}
+
+/// Largest |a − b| over the entries, relative to a's largest |entry|.
+fn covariance_gap(a: &Covariance, b: &Covariance) -> f32 {
+    let scale = a.0.iter().fold(0.0f32, |m, x| m.max(x.abs()));
+    a.0.iter().zip(&b.0).fold(0.0f32, |m, (x, y)| m.max((x - y).abs() / scale))
+}
+
+#[test]
+fn f16_frames_round_to_within_their_precision_and_stay_positive_semi_definite() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut rng = Rng(11);
+    let n = 2000;
+    let (mut f, colours) = random_frame(&mut rng, 3, n, true);
+    f.covariances =
+        (0..n).map(|i| random_covariance(&mut rng, [3.0, 30.0, 300.0][i % 3])).collect();
+    // Degenerate ones: flat to round-off, and zero.
+    f.covariances[0] = Covariance::from_scale_rotation(Vec3::new(1e-3, 1e-3, 0.0), Mat3::IDENTITY);
+    f.covariances[1] = Covariance::default();
+    let mut w =
+        SegmentWriter::create(dir.path(), 3, &run_info()).unwrap().with_precision(Precision::F16);
+    w.write_frame(&f, &colours, &stats_of(3)).unwrap();
+    w.finish().unwrap();
+    let g = read_frame(dir.path(), 3, Owner::ANY).unwrap();
+    assert_eq!(g.positions, f.positions, "positions stay f32");
+    let (mut cov, mut rot) = (0.0f32, 0.0f32);
+    for i in 0..n {
+        cov = cov.max(if i == 1 {
+            0.0
+        } else {
+            covariance_gap(&f.covariances[i], &g.covariances[i])
+        });
+        let m = g.covariances[i].to_mat3().as_dmat3();
+        // Σ = s² L Lᵀ is positive semi-definite whatever the f16 rounding (up to the f32
+        // rounding of its entries).
+        let top = g.covariances[i].0.iter().fold(0.0f64, |a, x| a.max(x.abs() as f64));
+        assert!(m.x_axis.x >= 0.0 && m.determinant() >= -1e-6 * top.powi(3), "{i}: {m:?}");
+        rot = rot.max((f.rotations[i].dot(g.rotations[i]).abs() - 1.0).abs());
+        assert!((g.rotations[i].length() - 1.0).abs() < 1e-6);
+    }
+    assert_eq!(g.covariances[1], Covariance::default());
+    println!("f16 frame: covariance entries within {cov:e} of the largest, rotations {rot:e}");
+    // f16 has an 11-bit significand: half an ulp is 2.4e-4 of L's largest entry, a few of
+    // those in Σ = s² L Lᵀ (6e-4 measured).
+    assert!(cov < 2e-3, "covariances differ by {cov}");
+    assert!(rot < 1e-3, "rotations differ by {rot}");
+    // An f32 frame is still exact.
+    let exact = tempfile::tempdir().unwrap();
+    let mut w = SegmentWriter::create(exact.path(), 3, &run_info()).unwrap();
+    w.write_frame(&f, &colours, &stats_of(3)).unwrap();
+    w.finish().unwrap();
+    assert_eq!(read_frame(exact.path(), 3, Owner::ANY).unwrap(), f);
+}
+
+#[test]
+fn the_cholesky_factor_reproduces_the_covariance() {
+    let mut rng = Rng(5);
+    for _ in 0..500 {
+        let c = random_covariance(&mut rng, 100.0);
+        let (s, l) = payload::cholesky_factor(&c);
+        assert!(l.iter().all(|x| x.abs() <= 1.0));
+        let back = payload::from_cholesky_factor(s, l);
+        assert!(covariance_gap(&c, &back) < 1e-5, "{c:?} {back:?}");
+    }
+}

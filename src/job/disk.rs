@@ -14,6 +14,9 @@ use super::error::JobError;
 /// (positions 3 × f32, covariances 6 × f32, rotations 4 × f32) plus the `foxglove.PointCloud`
 /// point (x, y, z as f32 and RGBA as 4 × u8, a 16-byte stride).
 pub const SEGMENT_BYTES_PER_GAUSSIAN: u64 = (3 + 6 + 4) * 4 + 16;
+/// [`SEGMENT_BYTES_PER_GAUSSIAN`] with `output.segment_precision = "f16"`: positions and the
+/// covariance scale in f32, the covariance factor (6) and rotation (4) in f16.
+pub const SEGMENT_BYTES_PER_GAUSSIAN_F16: u64 = (3 + 1) * 4 + (6 + 4) * 2 + 16;
 /// Bytes per frame in a segment besides the Gaussians: the payload header, three MCAP message
 /// records, the stats JSON, the point cloud's header and the message index entries.
 pub const SEGMENT_BYTES_PER_FRAME: u64 = 1024;
@@ -47,6 +50,9 @@ pub struct Work {
     pub particles: u64,
     /// Whether checkpoints carry incremental kinematics (`simulation.kinematics = "incremental"`).
     pub incremental: bool,
+    /// Segment bytes per recorded Gaussian per frame ([`SEGMENT_BYTES_PER_GAUSSIAN`] or the
+    /// f16 figure).
+    pub segment_bytes_per_gaussian: u64,
     /// `simulation.checkpoint_every` (a segment per this many frames, then a checkpoint) and
     /// `simulation.keep_checkpoints` (0: all).
     pub checkpoint_every: u32,
@@ -98,7 +104,7 @@ pub fn estimate(work: &Work) -> Estimate {
     };
     let file = FILE_OVERHEAD + work.spec_bytes;
     let segments = segments_left * file
-        + frames_left * (work.recorded * SEGMENT_BYTES_PER_GAUSSIAN + SEGMENT_BYTES_PER_FRAME);
+        + frames_left * (work.recorded * work.segment_bytes_per_gaussian + SEGMENT_BYTES_PER_FRAME);
     let kept = match work.keep_checkpoints {
         0 => segments_left,
         keep => segments_left.min(u64::from(keep) + 1),
@@ -166,6 +172,7 @@ mod tests {
 
     fn work() -> Work {
         Work {
+            segment_bytes_per_gaussian: SEGMENT_BYTES_PER_GAUSSIAN,
             frames: 100,
             first_frame: 0,
             recorded: 1_000_000,

@@ -24,10 +24,11 @@ use super::progress::Progress;
 use super::setup::{self, SimulationSetup};
 use crate::backend::BackendInfo;
 use crate::checkpoint::{
-    self, FrameState, GaussianMap, Owner, RunInfo, SegmentWriter, SolverCheckpoint,
+    self, FrameState, GaussianMap, Owner, Precision, RunInfo, SegmentWriter, SolverCheckpoint,
 };
 use crate::physics::simulation::ClampWatch;
 use crate::physics::{DeformedGaussians, FrameError};
+use crate::spec::SegmentPrecision;
 use crate::spec::resolved::Physics;
 
 /// How the stage ended.
@@ -63,6 +64,10 @@ pub fn simulate_stage(
     let frames = inputs.spec.output.frames;
     let every = physics.simulation.checkpoint_every.max(1);
     let keep = physics.simulation.keep_checkpoints as usize;
+    let precision = match inputs.spec.output.segment_precision {
+        SegmentPrecision::F32 => Precision::F32,
+        SegmentPrecision::F16 => Precision::F16,
+    };
     prepare_sim_dir(inputs, layout, fresh)?;
     let dir = &layout.sim_dir;
     let owner = Owner::job(&inputs.inputs_hash);
@@ -125,7 +130,7 @@ pub fn simulate_stage(
     // a segment is finished before the checkpoint of its last frame, as a resume requires.
     let outcome = std::thread::scope(|scope| -> Result<Option<u32>, JobError> {
         let (tx, rx) = std::sync::mpsc::sync_channel::<Write>(2);
-        let writer = scope.spawn(|| write_outputs(rx, dir, &run, &colours, keep, owner));
+        let writer = scope.spawn(|| write_outputs(rx, dir, &run, &colours, keep, owner, precision));
         let mut simulate = || -> Result<Option<u32>, JobError> {
             let send = |w: Write| tx.send(w).map_err(|_| JobError::Writer);
             while frame < frames {
@@ -210,11 +215,14 @@ fn write_outputs(
     colours: &[[u8; 4]],
     keep: usize,
     owner: Owner,
+    precision: Precision,
 ) -> Result<(), JobError> {
     let mut segment = None;
     for w in rx {
         match w {
-            Write::Begin { first } => segment = Some(SegmentWriter::create(dir, first, run)?),
+            Write::Begin { first } => {
+                segment = Some(SegmentWriter::create(dir, first, run)?.with_precision(precision))
+            }
             Write::Frame { state, stats } => {
                 let s = segment.as_mut().ok_or(JobError::Writer)?;
                 s.write_frame(&state, colours, &stats)?;
@@ -306,6 +314,10 @@ pub(crate) fn remaining_work(
         recorded: sizes.0,
         particles: sizes.1,
         incremental: physics.simulation.kinematics == crate::spec::physics::Kinematics::Incremental,
+        segment_bytes_per_gaussian: match spec.output.segment_precision {
+            SegmentPrecision::F32 => disk::SEGMENT_BYTES_PER_GAUSSIAN,
+            SegmentPrecision::F16 => disk::SEGMENT_BYTES_PER_GAUSSIAN_F16,
+        },
         checkpoint_every: physics.simulation.checkpoint_every,
         keep_checkpoints: physics.simulation.keep_checkpoints,
         spec_bytes: toml::to_string(spec).map_or(0, |s| s.len() as u64),

@@ -475,6 +475,28 @@ pub struct OutputSection {
     /// x264 constant rate factor, 0..=51: 0 is lossless, 51 the worst (default 18, visually
     /// lossless).
     pub crf: u32,
+    /// How `sim/` segments store each frame's Gaussians: "f32" (default, exact) or "f16"
+    /// (positions in f32, covariances as an f16 Cholesky factor with an f32 scale, rotations in
+    /// f16: 36 bytes a Gaussian instead of 52, before compression; the frames differ from the
+    /// f32 ones by rounding, see docs/checkpoint-format.md). Written in the resolved spec only
+    /// when not "f32", so jobs made before the key existed keep their identity.
+    #[serde(skip_serializing_if = "SegmentPrecision::is_f32")]
+    pub segment_precision: SegmentPrecision,
+}
+
+/// `output.segment_precision`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum SegmentPrecision {
+    #[default]
+    F32,
+    F16,
+}
+
+impl SegmentPrecision {
+    pub fn is_f32(&self) -> bool {
+        *self == SegmentPrecision::F32
+    }
 }
 
 impl Default for OutputSection {
@@ -486,6 +508,7 @@ impl Default for OutputSection {
             keep_frames: false,
             keep_segments: true,
             crf: 18,
+            segment_precision: SegmentPrecision::F32,
         }
     }
 }
