@@ -23,19 +23,9 @@ struct Params {
     row_threads: u32,
 }
 
-// physics::Particles, one particle (144 bytes).
-struct Particle {
-    x: vec3<f32>,
-    mass: f32,
-    v: vec3<f32>,
-    volume0: f32,
-    c: mat3x3<f32>,
-    f: mat3x3<f32>,
-    yield_stress: f32,
-    log_jp: f32,
-    material: u32,
-    id: u32,
-}
+// physics::Particles as five arrays, each 16 or 48 bytes a particle so that every binding
+// holds as many particles as it can: `pos` (x, mass), `vel` (v, V⁰), `cmat` (C), `fmat` (F),
+// `aux` (bits of the yield stress and log J_P, material, id).
 
 // What P2G gathers of a particle, in cell order: fractional offset and mass, momentum, and
 // the affine matrix m C − dt V⁰ (4/dx²) τ.

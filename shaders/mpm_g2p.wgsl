@@ -5,8 +5,11 @@
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> frame: array<u32>;
 @group(0) @binding(2) var<storage, read> grid: array<vec4<f32>>;
-@group(0) @binding(3) var<storage, read_write> particles: array<Particle>;
-@group(0) @binding(4) var<storage, read_write> stats: array<atomic<u32>>;
+@group(0) @binding(3) var<storage, read_write> pos: array<vec4<f32>>;
+@group(0) @binding(4) var<storage, read_write> velocities: array<vec4<f32>>;
+@group(0) @binding(5) var<storage, read_write> cmat: array<mat3x3<f32>>;
+@group(0) @binding(6) var<storage, read_write> fmat: array<mat3x3<f32>>;
+@group(0) @binding(7) var<storage, read_write> stats: array<atomic<u32>>;
 
 @compute @workgroup_size(64)
 fn gather_particles(@builtin(global_invocation_id) gid: vec3<u32>) {
@@ -14,8 +17,8 @@ fn gather_particles(@builtin(global_invocation_id) gid: vec3<u32>) {
     if i >= p.count {
         return;
     }
-    let part = particles[i];
-    let s = stencil(part.x, p.origin, p.dx);
+    let q = pos[i];
+    let s = stencil(q.xyz, p.origin, p.dx);
     let base = vec3<u32>(clamp(s.base, vec3<i32>(0), vec3<i32>(p.n) - vec3<i32>(3)));
     var w = bspline(s.fx);
     var vel = vec3<f32>(0.0);
@@ -33,8 +36,8 @@ fn gather_particles(@builtin(global_invocation_id) gid: vec3<u32>) {
         }
     }
     let cm = b * (4.0 * p.inv_dx);
-    let f = (identity3() + p.dt * cm) * part.f;
-    let xn = part.x + p.dt * vel;
+    let f = (identity3() + p.dt * cm) * fmat[i];
+    let xn = q.xyz + p.dt * vel;
     let x = clamp_safe(xn, p.safe_lo, p.safe_hi);
     let substep = frame[FRAME_SUBSTEP];
     if any(bitcast<vec3<u32>>(x) != bitcast<vec3<u32>>(xn)) {
@@ -42,10 +45,10 @@ fn gather_particles(@builtin(global_invocation_id) gid: vec3<u32>) {
         vel = select(vel, max(vel, vec3<f32>(0.0)), xn < p.safe_lo);
         vel = select(vel, min(vel, vec3<f32>(0.0)), xn > p.safe_hi);
     }
-    particles[i].x = x;
-    particles[i].v = vel;
-    particles[i].c = cm;
-    particles[i].f = f;
+    pos[i] = vec4<f32>(x, q.w);
+    velocities[i] = vec4<f32>(vel, velocities[i].w);
+    cmat[i] = cm;
+    fmat[i] = f;
     if !(finite3(vel) && finite_mat(cm) && finite_mat(f)) {
         atomicMin(&stats[STAT_FIRST_NON_FINITE], substep);
         if substep + 1u == frame[FRAME_SUBSTEPS] {

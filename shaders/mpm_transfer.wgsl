@@ -4,8 +4,12 @@
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> materials: array<Material>;
 @group(0) @binding(2) var<storage, read> values: array<u32>;
-@group(0) @binding(3) var<storage, read_write> particles: array<Particle>;
-@group(0) @binding(4) var<storage, read_write> transfer: array<Transfer>;
+@group(0) @binding(3) var<storage, read> pos: array<vec4<f32>>;
+@group(0) @binding(4) var<storage, read> vel: array<vec4<f32>>;
+@group(0) @binding(5) var<storage, read> cmat: array<mat3x3<f32>>;
+@group(0) @binding(6) var<storage, read_write> fmat: array<mat3x3<f32>>;
+@group(0) @binding(7) var<storage, read_write> aux: array<vec4<u32>>;
+@group(0) @binding(8) var<storage, read_write> transfer: array<Transfer>;
 
 @compute @workgroup_size(64)
 fn transfer_of_particles(@builtin(global_invocation_id) gid: vec3<u32>) {
@@ -14,15 +18,15 @@ fn transfer_of_particles(@builtin(global_invocation_id) gid: vec3<u32>) {
         return;
     }
     let i = values[q];
-    let part = particles[i];
-    let mat = materials[part.material];
-    let r = project_and_stress(mat, part.f, part.yield_stress, part.log_jp, p.dt);
-    particles[i].f = r.f;
-    particles[i].yield_stress = r.yield_stress;
-    particles[i].log_jp = r.log_jp;
-    let m = part.mass;
-    let affine = m * rpic(part.c, p.rpic)
-        - (p.dt * part.volume0 * 4.0 * p.inv_dx * p.inv_dx) * r.tau;
-    let s = stencil(part.x, p.origin, p.dx);
-    transfer[q] = Transfer(vec4<f32>(s.fx, m), vec4<f32>(m * part.v, 0.0), affine);
+    let x = pos[i];
+    let u = vel[i];
+    let a = aux[i];
+    let mat = materials[a.z];
+    let r = project_and_stress(mat, fmat[i], bitcast<f32>(a.x), bitcast<f32>(a.y), p.dt);
+    fmat[i] = r.f;
+    aux[i] = vec4<u32>(bitcast<u32>(r.yield_stress), bitcast<u32>(r.log_jp), a.z, a.w);
+    let m = x.w;
+    let affine = m * rpic(cmat[i], p.rpic) - (p.dt * u.w * 4.0 * p.inv_dx * p.inv_dx) * r.tau;
+    let s = stencil(x.xyz, p.origin, p.dx);
+    transfer[q] = Transfer(vec4<f32>(s.fx, m), vec4<f32>(m * u.xyz, 0.0), affine);
 }

@@ -344,9 +344,8 @@ fn time_gpu(
     }
     let state = g.checkpoint_state()?.0;
     let nodes = params.grid.node_count();
-    // Particles (144 B), sort keys, values and scratch (16 B), P2G terms (80 B); the grid
-    // (16 B) and cell ranges (8 B) per node.
-    let bytes = n * (144 + 16 + 80) + nodes * 24;
+    let bytes =
+        n * crate::gpu::mpm::PARTICLE_BYTES as usize + nodes * crate::gpu::mpm::NODE_BYTES as usize;
     Ok(SimTiming { rates, state, bytes, sorts: "-".into() })
 }
 

@@ -77,20 +77,20 @@ struct Params {
     row_threads: u32,
 }
 
-/// The shader's `Particle`: one particle of [`Particles`], 144 bytes.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
-struct GpuParticle {
-    x: [f32; 3],
-    mass: f32,
-    v: [f32; 3],
-    volume0: f32,
-    c: [[f32; 4]; 3],
-    f: [[f32; 4]; 3],
-    yield_stress: f32,
-    log_jp: f32,
-    material: u32,
-    id: u32,
+/// Bytes a particle takes on the device: `pos`, `vel`, `cmat`, `fmat`, `aux` (the shader's
+/// arrays), P2G terms (80), sort keys, values and scratch (16).
+pub const PARTICLE_BYTES: u64 = 16 + 16 + 48 + 48 + 16 + 80 + 16;
+/// Bytes a grid node takes: velocity and mass (16), its cell's particle range (8).
+pub const NODE_BYTES: u64 = 24;
+
+/// The particle arrays as the shader's five buffers hold them.
+#[derive(Default)]
+struct GpuParticles {
+    pos: Vec<[f32; 4]>,
+    vel: Vec<[f32; 4]>,
+    c: Vec<[[f32; 4]; 3]>,
+    f: Vec<[[f32; 4]; 3]>,
+    aux: Vec<[u32; 4]>,
 }
 
 /// The shader's `Material`.
@@ -313,37 +313,42 @@ fn finite_window(start: f32, end: f32) -> [f32; 4] {
     [start.clamp(-f32::MAX, f32::MAX), end.clamp(-f32::MAX, f32::MAX), 0.0, 0.0]
 }
 
-fn particles_to_gpu(p: &Particles) -> Vec<GpuParticle> {
-    (0..p.len())
-        .map(|i| GpuParticle {
-            x: p.x[i].to_array(),
-            mass: p.mass[i],
-            v: p.v[i].to_array(),
-            volume0: p.volume0[i],
-            c: mat_to_gpu(&p.c[i]),
-            f: mat_to_gpu(&p.f[i]),
-            yield_stress: p.plastic[i].yield_stress,
-            log_jp: p.plastic[i].log_jp,
-            material: p.material[i],
-            id: p.id[i],
-        })
-        .collect()
+fn particles_to_gpu(p: &Particles) -> GpuParticles {
+    let n = p.len();
+    GpuParticles {
+        pos: (0..n).map(|i| vec4(p.x[i], p.mass[i])).collect(),
+        vel: (0..n).map(|i| vec4(p.v[i], p.volume0[i])).collect(),
+        c: p.c.iter().map(mat_to_gpu).collect(),
+        f: p.f.iter().map(mat_to_gpu).collect(),
+        aux: (0..n)
+            .map(|i| {
+                let s = p.plastic[i];
+                [s.yield_stress.to_bits(), s.log_jp.to_bits(), p.material[i], p.id[i]]
+            })
+            .collect(),
+    }
 }
 
-fn particles_from_gpu(g: &[GpuParticle]) -> Particles {
-    let mut p = Particles::default();
-    for q in g {
-        p.x.push(Vec3::from_array(q.x));
-        p.v.push(Vec3::from_array(q.v));
-        p.c.push(mat_from_gpu(&q.c));
-        p.f.push(mat_from_gpu(&q.f));
-        p.plastic.push(PlasticState { yield_stress: q.yield_stress, log_jp: q.log_jp });
-        p.volume0.push(q.volume0);
-        p.mass.push(q.mass);
-        p.material.push(q.material);
-        p.id.push(q.id);
+fn particles_from_gpu(g: &GpuParticles) -> Particles {
+    let xyz = |v: &[f32; 4]| Vec3::new(v[0], v[1], v[2]);
+    Particles {
+        x: g.pos.iter().map(xyz).collect(),
+        v: g.vel.iter().map(xyz).collect(),
+        c: g.c.iter().map(mat_from_gpu).collect(),
+        f: g.f.iter().map(mat_from_gpu).collect(),
+        plastic: g
+            .aux
+            .iter()
+            .map(|a| PlasticState {
+                yield_stress: f32::from_bits(a[0]),
+                log_jp: f32::from_bits(a[1]),
+            })
+            .collect(),
+        volume0: g.vel.iter().map(|v| v[3]).collect(),
+        mass: g.pos.iter().map(|v| v[3]).collect(),
+        material: g.aux.iter().map(|a| a[2]).collect(),
+        id: g.aux.iter().map(|a| a[3]).collect(),
     }
-    p
 }
 
 fn kin_to_gpu(inc: &IncrementalState) -> Vec<GpuKin> {
@@ -403,7 +408,8 @@ impl Kernels {
 /// The device buffers of one simulation and the bind groups over them.
 struct Buffers {
     count: u32,
-    particles: wgpu::Buffer,
+    /// `pos`, `vel`, `cmat`, `fmat`, `aux`.
+    particles: [wgpu::Buffer; 5],
     kin: wgpu::Buffer,
     keys: wgpu::Buffer,
     values: wgpu::Buffer,
@@ -474,13 +480,21 @@ impl GpuSimulation {
 
     fn read_particles(&self) -> Result<(Particles, Option<IncrementalState>), GpuError> {
         let b = &self.buffers;
-        let mut parts = vec![(&b.particles, u64::from(b.count) * 144)];
+        let n = u64::from(b.count);
+        let sizes = [16, 16, 48, 48, 16].map(|bytes| bytes * n);
+        let mut parts: Vec<(&wgpu::Buffer, u64)> = b.particles.iter().zip(sizes).collect();
         if self.incremental {
             parts.push((&b.kin, b.kin.size()));
         }
         let bytes = self.gpu.submit_and_read(self.gpu.encoder(), &parts)?;
-        let particles: Vec<GpuParticle> = bytemuck::pod_collect_to_vec(&bytes[0]);
-        let kin = match bytes.get(1) {
+        let g = GpuParticles {
+            pos: bytemuck::pod_collect_to_vec(&bytes[0]),
+            vel: bytemuck::pod_collect_to_vec(&bytes[1]),
+            c: bytemuck::pod_collect_to_vec(&bytes[2]),
+            f: bytemuck::pod_collect_to_vec(&bytes[3]),
+            aux: bytemuck::pod_collect_to_vec(&bytes[4]),
+        };
+        let kin = match bytes.get(5) {
             Some(k) => {
                 let kin: Vec<GpuKin> = bytemuck::pod_collect_to_vec(k);
                 let len = self.sim.rest_covariances.len();
@@ -488,7 +502,7 @@ impl GpuSimulation {
             }
             None => None,
         };
-        Ok((particles_from_gpu(&particles), kin))
+        Ok((particles_from_gpu(&g), kin))
     }
 
     fn encode_substep(&self, pass: &mut wgpu::ComputePass, what: Stage) {
@@ -531,7 +545,7 @@ impl Buffers {
         let spec = &params.grid;
         let count = u32::try_from(particles.len()).map_err(|_| GpuError::OverLimit {
             what: "particles".into(),
-            bytes: particles.len() as u64 * 144,
+            bytes: particles.len() as u64 * PARTICLE_BYTES,
             limit: u64::from(u32::MAX),
         })?;
         let nodes = spec.node_count() as u32;
@@ -573,12 +587,18 @@ impl Buffers {
         let grid_b = gpu.upload("mpm grid conditions", bytemuck::cast_slice(&nonempty(grid_b)))?;
         let particle_b =
             gpu.upload("mpm particle conditions", bytemuck::cast_slice(&nonempty(particle_b)))?;
-        let gpu_particles = particles_to_gpu(particles);
-        let particles_buf = if gpu_particles.is_empty() {
-            gpu.storage("mpm particles", 144)?
-        } else {
-            gpu.upload("mpm particles", bytemuck::cast_slice(&gpu_particles))?
+        let g = particles_to_gpu(particles);
+        let array = |what: &str, data: &[u8], per: u64| {
+            if data.is_empty() { gpu.storage(what, per) } else { gpu.upload(what, data) }
         };
+        let particles_buf = [
+            array("mpm positions", bytemuck::cast_slice(&g.pos), 16)?,
+            array("mpm velocities", bytemuck::cast_slice(&g.vel), 16)?,
+            array("mpm affine matrices", bytemuck::cast_slice(&g.c), 48)?,
+            array("mpm deformation gradients", bytemuck::cast_slice(&g.f), 48)?,
+            array("mpm plastic state", bytemuck::cast_slice(&g.aux), 16)?,
+        ];
+        drop(g);
         let kin_data = kin.map(kin_to_gpu).unwrap_or_default();
         let kin_buf = if kin_data.is_empty() {
             gpu.storage("mpm kinematics", 80)?
@@ -597,19 +617,20 @@ impl Buffers {
         let stats = gpu.storage("mpm frame stats", STATS as u64 * 4)?;
         let scratch = kernels.sort.scratch(gpu, count.max(1))?;
         let k = kernels;
+        let [pos, vel, cmat, fmat, aux] = &particles_buf;
         let bind = Binds {
             keys: gpu.bind(
                 &k.keys,
-                &[&particle_params, &frame, &particle_b, &particles_buf, &keys, &values, &stats],
+                &[&particle_params, &frame, &particle_b, pos, vel, cmat, &keys, &values, &stats],
             ),
             ranges: gpu.bind(&k.ranges, &[&particle_params, &keys, &cells]),
             transfer: gpu.bind(
                 &k.transfer,
-                &[&particle_params, &materials, &values, &particles_buf, &transfer],
+                &[&particle_params, &materials, &values, pos, vel, cmat, fmat, aux, &transfer],
             ),
             grid: gpu.bind(&k.grid, &[&node_params, &frame, &grid_b, &cells, &transfer, &grid]),
-            g2p: gpu.bind(&k.g2p, &[&particle_params, &frame, &grid, &particles_buf, &stats]),
-            kinematics: gpu.bind(&k.kinematics, &[&particle_params, &particles_buf, &kin_buf]),
+            g2p: gpu.bind(&k.g2p, &[&particle_params, &frame, &grid, pos, vel, cmat, fmat, &stats]),
+            kinematics: gpu.bind(&k.kinematics, &[&particle_params, cmat, aux, &kin_buf]),
             clock: gpu.bind(&k.clock, &[&frame]),
         };
         Ok(Self {
