@@ -72,7 +72,8 @@ pub fn simulate_stage(
     let rendered = setup.rendered();
     let setup_sizes = (rendered as u64, setup.simulation.state.particles.len() as u64);
     let map = setup.map;
-    let mut sim = backend::simulation_backend(backends.simulation, backends.device, setup.simulation)?;
+    let mut sim =
+        backend::simulation_backend(backends.simulation, backends.device, setup.simulation)?;
     let info = sim.info();
     let mut next_frame = 0;
     match checkpoint::latest_valid_checkpoint(dir, owner).map(|r| r.checkpoint) {
