@@ -78,6 +78,47 @@ pub enum SetupError {
     Boundary { index: usize, problem: boundary::BoundaryError },
     #[error("`material.region[{index}]` contains no particle; check its position and `frame`")]
     EmptyRegion { index: usize },
+    #[error("{}", placed_outside_message(.center, .size, .lo, .hi, .allowed))]
+    PlacedOutside {
+        center: [f32; 3],
+        /// The object's extent, m.
+        size: [f32; 3],
+        /// The grid's usable region.
+        lo: [f32; 3],
+        hi: [f32; 3],
+        /// Where the centre may go, when the object fits at all.
+        allowed: Option<[[f32; 3]; 2]>,
+    },
+}
+
+fn placed_outside_message(
+    center: &[f32; 3],
+    size: &[f32; 3],
+    lo: &[f32; 3],
+    hi: &[f32; 3],
+    allowed: &Option<[[f32; 3]; 2]>,
+) -> String {
+    let v = |a: &[f32; 3]| format!("[{:.3}, {:.3}, {:.3}]", a[0], a[1], a[2]);
+    let head = format!(
+        "`scene.center` = {center:?} puts part of the object outside the simulation domain: it \
+         is {} m across, and particles must stay within {} .. {} (the domain less half a cell \
+         at the low faces and 1.5 cells at the high ones)",
+        v(size),
+        v(lo),
+        v(hi)
+    );
+    match allowed {
+        Some([from, to]) => format!(
+            "{head}; move `scene.center` into {} .. {}, or make the object smaller \
+             (`scene.scale`, `scene.margin`)",
+            v(from),
+            v(to)
+        ),
+        None => format!(
+            "{head}, which is less than the object's size; make it smaller (`scene.scale`, \
+             `scene.margin`) or raise `simulation.domain_size`"
+        ),
+    }
 }
 
 impl ExitClass for SetupError {
@@ -292,21 +333,28 @@ pub fn build(
     }
     let mut particles = Particles::default();
     let (lo, hi) = grid.safe_bounds(0.0);
-    let motion = InitialMotion::of(scene_section, &positions);
+    if let Some(center) = scene_section.center {
+        check_placement(Vec3::from(center), bounds, lo, hi)?;
+    }
+    let motions = initial_motions(scene_section, p, &positions, &volumes, &material_ids);
     let mut moved_inside = 0;
     for (i, &x) in positions.iter().enumerate() {
-        let mat = &materials[material_ids[i] as usize];
+        let id = material_ids[i];
+        let mat = &materials[id as usize];
         let inside = x.clamp(lo, hi);
         moved_inside += usize::from(inside != x);
-        particles.push(inside, motion.velocity(x), volumes[i], material_ids[i], mat);
+        particles.push(inside, motions[id as usize].velocity(x), volumes[i], id, mat);
     }
     if moved_inside > 0 {
         tracing::warn!("{}", moved_inside_note(moved_inside, particles.len()));
     }
     // A spinning body's velocity field has the gradient [ω]×: APIC carries it in C, so the
     // first transfer moves the spin, not only each particle's centre velocity.
-    if motion.angular != Vec3::ZERO {
-        particles.c.fill(motion.gradient());
+    for (c, &id) in particles.c.iter_mut().zip(&material_ids) {
+        let motion = &motions[id as usize];
+        if motion.angular != Vec3::ZERO {
+            *c = motion.gradient();
+        }
     }
     for (p, &id) in particles.plastic.iter_mut().zip(&material_ids) {
         *p = PlasticState::initial(&materials[id as usize]);
@@ -434,8 +482,65 @@ pub fn moved_inside_note(moved: usize, total: usize) -> String {
     )
 }
 
-/// The velocity field the simulated particles start with: `scene.velocity` plus the spin
-/// `scene.angular_velocity` about the selection's bounding-box centre.
+/// Why a selection placed with `scene.center` does not fit: an error, not the edge clamp, since
+/// the job asked for that place. `bounds` are the particles' in simulation space, `lo`..`hi` the
+/// grid's usable region.
+fn check_placement(center: Vec3, bounds: Aabb, lo: Vec3, hi: Vec3) -> Result<(), SetupError> {
+    if bounds.min.cmpge(lo).all() && bounds.max.cmple(hi).all() {
+        return Ok(());
+    }
+    // The centre may move where the object's offsets from it stay inside lo..hi.
+    let (from, to) = (lo - (bounds.min - center), hi - (bounds.max - center));
+    Err(SetupError::PlacedOutside {
+        center: center.to_array(),
+        size: bounds.size().to_array(),
+        lo: lo.to_array(),
+        hi: hi.to_array(),
+        allowed: from.cmple(to).all().then(|| [from.to_array(), to.to_array()]),
+    })
+}
+
+/// The initial motion of each material id: 0 (no region) and every region without a motion of
+/// its own move with `[scene]`'s, about the selection's bounding-box centre; a region with one
+/// spins about the centre of mass of the particles it holds.
+fn initial_motions(
+    s: &SceneSection,
+    p: &Physics,
+    positions: &[Vec3],
+    volumes: &[f32],
+    material_ids: &[u32],
+) -> Vec<InitialMotion> {
+    let scene = InitialMotion {
+        velocity: s.velocity.map_or(Vec3::ZERO, Vec3::from),
+        angular: s.angular_velocity.map_or(Vec3::ZERO, Vec3::from),
+        center: if positions.is_empty() { Vec3::ZERO } else { bounds_of(positions).center() },
+    };
+    // Σ V⁰ x and Σ V⁰ per id: a region has one density, so its masses go as its volumes.
+    let mut moments = vec![(glam::DVec3::ZERO, 0.0f64); p.regions.len() + 1];
+    for ((x, &v), &id) in positions.iter().zip(volumes).zip(material_ids) {
+        let m = &mut moments[id as usize];
+        m.0 += x.as_dvec3() * v as f64;
+        m.1 += v as f64;
+    }
+    let mut motions = vec![scene];
+    for (k, region) in p.regions.iter().enumerate() {
+        motions.push(match region.motion {
+            None => scene,
+            Some(m) => {
+                let (sum, volume) = moments[k + 1];
+                InitialMotion {
+                    velocity: Vec3::from(m.velocity),
+                    angular: Vec3::from(m.angular_velocity),
+                    center: (sum / volume.max(f64::MIN_POSITIVE)).as_vec3(),
+                }
+            }
+        });
+    }
+    motions
+}
+
+/// A rigid velocity field: `velocity` plus the spin `angular` about `center`.
+#[derive(Debug, Clone, Copy, PartialEq)]
 struct InitialMotion {
     velocity: Vec3,
     angular: Vec3,
@@ -443,15 +548,6 @@ struct InitialMotion {
 }
 
 impl InitialMotion {
-    fn of(s: &SceneSection, positions: &[Vec3]) -> Self {
-        let center = if positions.is_empty() { Vec3::ZERO } else { bounds_of(positions).center() };
-        Self {
-            velocity: s.velocity.map_or(Vec3::ZERO, Vec3::from),
-            angular: s.angular_velocity.map_or(Vec3::ZERO, Vec3::from),
-            center,
-        }
-    }
-
     fn velocity(&self, x: Vec3) -> Vec3 {
         self.velocity + self.angular.cross(x - self.center)
     }
@@ -749,13 +845,133 @@ mod tests {
     }
 
     #[test]
-    fn particles_placed_outside_the_grid_are_counted() {
+    fn particles_scaled_past_the_grid_are_counted() {
         assert_eq!(thrown("").moved_inside, 0);
-        // Half the ball past the domain's low x face.
-        let past = thrown("center = [0.05, 1.0, 1.0]\n");
+        // A ball wider than the domain, centred: its outer shell is moved onto the edge.
+        let past = thrown("scale = 2.4\n");
         let n = past.simulation.state.particles.len();
-        assert!(past.moved_inside > n / 3 && past.moved_inside < n, "{} of {n}", past.moved_inside);
+        assert!(past.moved_inside > 0 && past.moved_inside < n, "{} of {n}", past.moved_inside);
         assert!(moved_inside_note(3, 10).contains("move `scene.center`"));
+    }
+
+    /// The set-up error of `text`.
+    fn set_up_error(text: &str) -> SetupError {
+        let spec = crate::spec::parse(text, "job.toml").unwrap();
+        let inputs =
+            super::super::JobInputs::from_spec(std::path::Path::new("job.toml"), spec).unwrap();
+        build(&inputs.spec.scene, inputs.physics.as_ref().unwrap(), &inputs.scene).unwrap_err()
+    }
+
+    #[test]
+    fn a_selection_placed_past_the_domain_is_refused_with_where_it_fits() {
+        let ball = |keys: &str| {
+            format!(
+                "[job]\nname = \"a\"\n[scene]\nbuiltin = \"ball\"\ncount = 3000\n{keys}\
+                 [material]\nmodel = \"elastic\"\n[simulation]\ngrid_resolution = 32\n"
+            )
+        };
+        // Half the ball (0.6 across) past the domain's low x face.
+        let e = set_up_error(&ball("margin = 0.35\ncenter = [0.05, 1.0, 1.0]\n"));
+        assert!(matches!(e, SetupError::PlacedOutside { allowed: Some(_), .. }), "{e:?}");
+        assert_eq!(e.exit(), Exit::InvalidSpec);
+        let text = e.to_string();
+        assert!(text.starts_with("`scene.center` = [0.05, 1.0, 1.0] puts part of"), "{text}");
+        // The ball's radius is 0.3 and the low faces keep half a cell (1/32 m) free.
+        assert!(text.contains("move `scene.center` into [0.33"), "{text}");
+        // Just inside is fine.
+        let setup = set_up(&ball("margin = 0.35\ncenter = [0.34, 1.0, 1.0]\n"));
+        assert_eq!(setup.moved_inside, 0);
+        // An object wider than the domain fits nowhere.
+        let e = set_up_error(&ball("scale = 2.4\ncenter = [1.0, 1.0, 1.0]\n"));
+        assert!(matches!(e, SetupError::PlacedOutside { allowed: None, .. }), "{e:?}");
+        assert!(e.to_string().contains("raise `simulation.domain_size`"), "{e}");
+    }
+
+    /// A ball (radius 0.3 at the domain's centre) thrown and spun by `[scene]`, with a metal
+    /// sphere at its bottom that moves with it and its upper half as a region of its own.
+    const REGIONS: &str = "velocity = [1.0, 0.0, 0.5]\nangular_velocity = [0.0, 0.0, 2.0]\n\
+        [material]\nmodel = \"elastic\"\n\
+        [[material.region]]\ncenter = [1.0, 1.0, 0.8]\nradius = 0.12\nmodel = \"metal\"\n\
+        [[material.region]]\ncenter = [1.0, 1.0, 1.2]\nhalf_size = [0.5, 0.5, 0.2]\n\
+        velocity = [-1.0, 0.0, 2.0]\nangular_velocity = [3.0, 0.0, 0.0]\n";
+
+    fn thrown_with_regions(regions: &str) -> SimulationSetup {
+        set_up(&format!(
+            "[job]\nname = \"a\"\n[scene]\nbuiltin = \"ball\"\ncount = 3000\nmargin = 0.35\n\
+             {regions}[simulation]\ngrid_resolution = 32\ngravity = [0, 0, 0]\n"
+        ))
+    }
+
+    #[test]
+    fn a_region_starts_with_its_own_motion_and_the_rest_with_the_scenes() {
+        let setup = thrown_with_regions(REGIONS);
+        let p = &setup.simulation.state.particles;
+        let (v_s, w_s) = (Vec3::new(1.0, 0.0, 0.5), Vec3::new(0.0, 0.0, 2.0));
+        let (v_r, w_r) = (Vec3::new(-1.0, 0.0, 2.0), Vec3::new(3.0, 0.0, 0.0));
+        let c_s = bounds_of(&p.x).center();
+        // The region spins about the centre of mass of its own particles.
+        let own: Vec<usize> = (0..p.len()).filter(|&i| p.material[i] == 2).collect();
+        let mass: f32 = own.iter().map(|&i| p.mass[i]).sum();
+        let c_r = own.iter().fold(Vec3::ZERO, |s, &i| s + p.x[i] * p.mass[i]) / mass;
+        assert!(c_r.z > 1.05 && (c_r.x - 1.0).abs() < 0.02, "{c_r}");
+        let counts = [0, 1, 2].map(|m| p.material.iter().filter(|&&k| k == m).count());
+        assert!(counts.iter().all(|&n| n > 50), "{counts:?}");
+        let cross = |w: Vec3| Mat3::from_cols(w.cross(Vec3::X), w.cross(Vec3::Y), w.cross(Vec3::Z));
+        for i in 0..p.len() {
+            let (want, c) = match p.material[i] {
+                2 => (v_r + w_r.cross(p.x[i] - c_r), cross(w_r)),
+                // Outside any region, and in the region without a motion of its own.
+                _ => (v_s + w_s.cross(p.x[i] - c_s), cross(w_s)),
+            };
+            assert!((p.v[i] - want).length() < 1e-5, "particle {i}: {} vs {want}", p.v[i]);
+            assert!(p.c[i].abs_diff_eq(c, 1e-6), "particle {i}: {}", p.c[i]);
+        }
+        // The region's momentum is its mass times `velocity`: c is its centre of mass.
+        let momentum = own.iter().fold(Vec3::ZERO, |s, &i| s + p.v[i] * p.mass[i]);
+        assert!((momentum / mass - v_r).length() < 1e-4, "{}", momentum / mass);
+    }
+
+    #[test]
+    fn a_region_that_sets_one_part_of_its_motion_takes_the_other_from_the_scene() {
+        let setup = thrown_with_regions(
+            "velocity = [1.0, 0.0, 0.5]\nangular_velocity = [0.0, 0.0, 2.0]\n\
+             [material]\nmodel = \"elastic\"\n\
+             [[material.region]]\ncenter = [1.0, 1.0, 1.2]\nhalf_size = [0.5, 0.5, 0.2]\n\
+             velocity = [0.0, 0.0, 0.0]\n",
+        );
+        let p = &setup.simulation.state.particles;
+        let w = Vec3::new(0.0, 0.0, 2.0);
+        let own: Vec<usize> = (0..p.len()).filter(|&i| p.material[i] == 1).collect();
+        let mass: f32 = own.iter().map(|&i| p.mass[i]).sum();
+        let c_r = own.iter().fold(Vec3::ZERO, |s, &i| s + p.x[i] * p.mass[i]) / mass;
+        for &i in &own {
+            assert!((p.v[i] - w.cross(p.x[i] - c_r)).length() < 1e-5, "particle {i}");
+        }
+    }
+
+    #[test]
+    fn the_cfl_bound_counts_the_fastest_region() {
+        let at_rest = thrown_with_regions("[material]\nmodel = \"elastic\"\n");
+        // Only the upper half spins, at 40 rad/s about its centre of mass; the rest is at rest.
+        let spun = thrown_with_regions(
+            "[material]\nmodel = \"elastic\"\n\
+             [[material.region]]\ncenter = [1.0, 1.0, 1.2]\nhalf_size = [0.5, 0.5, 0.2]\n\
+             angular_velocity = [0.0, 0.0, 40.0]\n",
+        );
+        assert_eq!(at_rest.simulation.cfl.max_speed, 0.0);
+        let p = &spun.simulation.state.particles;
+        let own: Vec<usize> = (0..p.len()).filter(|&i| p.material[i] == 1).collect();
+        let mass: f32 = own.iter().map(|&i| p.mass[i]).sum();
+        let c_r = own.iter().fold(Vec3::ZERO, |s, &i| s + p.x[i] * p.mass[i]) / mass;
+        // |ω| · r_max, r the distance from the spin axis through c.
+        let r_max = own.iter().map(|&i| (p.x[i] - c_r).truncate().length()).fold(0.0f32, f32::max);
+        let max_speed = spun.simulation.cfl.max_speed;
+        assert!((max_speed - 40.0 * r_max).abs() < 1e-3 * max_speed, "{max_speed} vs {r_max}");
+        assert!(r_max > 0.25, "{r_max}");
+        // The step makes room for it.
+        let (calm, fast) = (at_rest.simulation.clock, spun.simulation.clock);
+        assert!(fast.substep_dt < calm.substep_dt, "{fast:?} vs {calm:?}");
+        assert!(fast.substep_dt as f64 <= spun.simulation.cfl.max_dt() * (1.0 + 1e-6));
     }
 
     #[test]

@@ -130,16 +130,18 @@ pub struct SceneSection {
     pub margin: f32,
     /// Simulation only: where the selection's bounding-box centre is placed in simulation space,
     /// m, inside the domain (default: the domain's centre). Works with `scale` and with the
-    /// `margin` fit (which then only sets the size).
+    /// `margin` fit (which then only sets the size). The whole object must then lie inside the
+    /// grid's usable region; setting up refuses a place past it and says where the centre fits.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub center: Option<[f32; 3]>,
-    /// Simulation only: the velocity every simulated particle starts with, m/s in simulation
-    /// space (default [0, 0, 0]).
+    /// Simulation only: the velocity the simulated particles start with, m/s in simulation
+    /// space, finite (default [0, 0, 0]); a `[[material.region]]` with a `velocity` or
+    /// `angular_velocity` of its own gives its particles that motion instead.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub velocity: Option<[f32; 3]>,
     /// Simulation only: the spin the selection starts with about its bounding-box centre, rad/s
-    /// in simulation space, as an axis scaled by the rate (right-handed; default [0, 0, 0]). A
-    /// particle at r from the centre starts with `velocity` + ω × r.
+    /// in simulation space, as an axis scaled by the rate (right-handed), finite (default [0, 0,
+    /// 0]). A particle at r from the centre starts with `velocity` + ω × r.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub angular_velocity: Option<[f32; 3]>,
     /// Internal filling of solid objects (paper Sec. 3.7; default off).

@@ -146,6 +146,19 @@ pub struct MaterialSpec {
     /// Region only: coordinates of `center`, `half_size`, `radius` (default `sim`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub frame: Option<SpaceFrame>,
+    /// Region only: the velocity its particles' centre of mass starts with, m/s in simulation
+    /// space whatever `frame`, finite. A region that sets this or `angular_velocity` starts as a
+    /// body of its own, instead of with `[scene]`'s motion: a particle at x starts with
+    /// `velocity` + ω × (x − c), c the centre of mass of the region's particles; the key it
+    /// leaves unset takes `[scene]`'s value (default: a region that sets neither moves with the
+    /// whole selection).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub velocity: Option<[f32; 3]>,
+    /// Region only: the spin its particles start with about their centre of mass, rad/s in
+    /// simulation space whatever `frame`, as an axis scaled by the rate (right-handed), finite
+    /// (default: `scene.angular_velocity` when the region sets `velocity`; see `velocity`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub angular_velocity: Option<[f32; 3]>,
     /// Section only: regions with their own material; later regions win where they overlap
     /// (default none).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]

@@ -5,7 +5,7 @@ use super::JobSpec;
 use super::physics::{
     BoundaryKind, BoundarySpec, MaterialModel, MaterialSpec, SpaceFrame, SurfaceKind,
 };
-use super::resolved::{self, Physics, Region, RegionShape};
+use super::resolved::{self, Physics, Region, RegionMotion, RegionShape};
 use crate::physics::boundary::Surface;
 use crate::physics::material::{Material, Model};
 
@@ -117,7 +117,17 @@ pub fn resolve(spec: &mut JobSpec) {
     material.density.get_or_insert(DEFAULT_DENSITY);
     fill_model_parameters(material, model);
     let parent = MaterialSpec { region: Vec::new(), ..material.clone() };
+    let scene_motion = [spec.scene.velocity, spec.scene.angular_velocity];
     for region in &mut material.region {
+        // A region with a motion of its own states both parts; one that sets neither moves with
+        // the whole selection and is left as written (its hash does not change).
+        if region.velocity.is_some() || region.angular_velocity.is_some() {
+            for (slot, from) in
+                [&mut region.velocity, &mut region.angular_velocity].into_iter().zip(scene_motion)
+            {
+                slot.get_or_insert(from.unwrap_or_default());
+            }
+        }
         let region_model = *region.model.get_or_insert(model);
         region.youngs_modulus = region.youngs_modulus.or(parent.youngs_modulus);
         region.poisson_ratio = region.poisson_ratio.or(parent.poisson_ratio);
@@ -180,6 +190,13 @@ pub fn physics(spec: &JobSpec) -> Option<Physics> {
             shape: match (r.half_size, r.radius) {
                 (Some(half_size), _) => RegionShape::Box { half_size },
                 (None, radius) => RegionShape::Sphere { radius: radius.unwrap_or(0.0) },
+            },
+            motion: match (r.velocity, r.angular_velocity) {
+                (None, None) => None,
+                (velocity, angular_velocity) => Some(RegionMotion {
+                    velocity: velocity.unwrap_or_default(),
+                    angular_velocity: angular_velocity.unwrap_or_default(),
+                }),
             },
         })
         .collect();
@@ -351,6 +368,44 @@ mod tests {
         assert_eq!(spec.boundary[0].surface, Some(SurfaceKind::Slip));
         // Resolving is idempotent: the resolved text parses to the same spec.
         assert_eq!(parse(&toml::to_string(&spec).unwrap(), "r").unwrap(), spec);
+    }
+
+    #[test]
+    fn a_region_with_a_motion_of_its_own_states_both_parts() {
+        use crate::spec::resolved::RegionMotion;
+        let text = "[job]\nname = \"a\"\n[scene]\nbuiltin = \"ball\"\n\
+                    velocity = [1.0, 0.0, 0.5]\nangular_velocity = [0.0, 0.0, 2.0]\n\
+                    [material]\nmodel = \"elastic\"\n\
+                    [[material.region]]\ncenter = [1, 1, 1]\nradius = 0.2\n\
+                    [[material.region]]\ncenter = [1, 1, 1]\nradius = 0.2\nvelocity = [0, 0, 3]\n\
+                    [[material.region]]\ncenter = [1, 1, 1]\nradius = 0.2\n\
+                    angular_velocity = [4, 0, 0]\n";
+        let spec = parse(text, "j").unwrap();
+        let regions = &spec.material.as_ref().unwrap().region;
+        // Moving with the whole selection is stated by `[scene]`; nothing is added.
+        assert_eq!((regions[0].velocity, regions[0].angular_velocity), (None, None));
+        // The part a region leaves unset is the scene's.
+        assert_eq!(regions[1].velocity, Some([0.0, 0.0, 3.0]));
+        assert_eq!(regions[1].angular_velocity, Some([0.0, 0.0, 2.0]));
+        assert_eq!(regions[2].velocity, Some([1.0, 0.0, 0.5]));
+        assert_eq!(regions[2].angular_velocity, Some([4.0, 0.0, 0.0]));
+        let resolved = toml::to_string(&spec).unwrap();
+        assert!(resolved.contains("angular_velocity = [0.0, 0.0, 2.0]"), "{resolved}");
+        assert_eq!(parse(&resolved, "r").unwrap(), spec);
+        let physics = super::physics(&spec).unwrap();
+        assert_eq!(physics.regions[0].motion, None);
+        assert_eq!(
+            physics.regions[1].motion,
+            Some(RegionMotion { velocity: [0.0, 0.0, 3.0], angular_velocity: [0.0, 0.0, 2.0] })
+        );
+        // Without `[scene]` motion the unset part is at rest.
+        let still = parse(
+            "[job]\nname = \"a\"\n[scene]\nbuiltin = \"ball\"\n[material]\nmodel = \"elastic\"\n\
+             [[material.region]]\ncenter = [1, 1, 1]\nradius = 0.2\nvelocity = [0, 0, 3]\n",
+            "j",
+        )
+        .unwrap();
+        assert_eq!(still.material.unwrap().region[0].angular_velocity, Some([0.0; 3]));
     }
 
     #[test]

@@ -23,12 +23,24 @@ pub struct Physics {
     pub fill: FillSection,
 }
 
-/// A `[[material.region]]`: where its material applies.
+/// A `[[material.region]]`: where its material applies, and how its particles start to move.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Region {
     pub frame: SpaceFrame,
     pub center: [f32; 3],
     pub shape: RegionShape,
+    /// `None`: the region's particles move with the whole selection (`[scene]`'s motion).
+    pub motion: Option<RegionMotion>,
+}
+
+/// A region's own initial motion, in simulation space: its particles start with
+/// `velocity` + `angular_velocity` × (x − c), c their centre of mass.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RegionMotion {
+    /// m/s.
+    pub velocity: [f32; 3],
+    /// rad/s, an axis scaled by the rate.
+    pub angular_velocity: [f32; 3],
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -531,11 +531,20 @@ fn validate_material(
         ("half_size", m.half_size.is_some()),
         ("radius", m.radius.is_some()),
         ("frame", m.frame.is_some()),
+        ("velocity", m.velocity.is_some()),
+        ("angular_velocity", m.angular_velocity.is_some()),
     ];
     if top {
         for (key, set) in region_keys {
             if set {
-                let hint = Some("put it in a `[[material.region]]`".into());
+                let hint = Some(if key.ends_with("velocity") {
+                    format!(
+                        "`scene.{key}` sets the whole selection's initial motion; put it in a \
+                         `[[material.region]]` to move a part"
+                    )
+                } else {
+                    "put it in a `[[material.region]]`".into()
+                });
                 f.push(
                     SpecErrorKind::Invalid,
                     at(key),
@@ -576,6 +585,11 @@ fn validate_material(
         }
         if let Some(c) = m.center {
             f.finite3(at("center"), c);
+        }
+        for (key, v) in [("velocity", m.velocity), ("angular_velocity", m.angular_velocity)] {
+            if let Some(v) = v {
+                f.finite3(at(key), v);
+            }
         }
     }
 }
@@ -825,6 +839,26 @@ mod tests {
         let ok = format!(
             "{HEAD}[material]\nmodel = \"elastic\"\n[[material.region]]\ncenter = [1.0, 1.0, 1.0]\nhalf_size = [0.2, 0.2, 0.2]\nmodel = \"metal\"\nyield_stress = 1e4\n"
         );
+        assert!(parse(&ok, "j").is_ok());
+    }
+
+    #[test]
+    fn region_motion_is_finite_and_belongs_to_a_region() {
+        let region = "[material]\nmodel = \"elastic\"\n[[material.region]]\n\
+                      center = [1.0, 1.0, 1.0]\nradius = 0.2\n";
+        let e = errors(&format!("{region}velocity = [1.0, nan, 0.0]\n"));
+        assert!(
+            e.contains("`material.region[0].velocity` must hold finite numbers at job.toml:10:"),
+            "{e}"
+        );
+        let e = errors(&format!("{region}angular_velocity = [0.0, 0.0, inf]\n"));
+        assert!(e.contains("`material.region[0].angular_velocity` must hold finite"), "{e}");
+        let e = errors("[material]\nmodel = \"elastic\"\nvelocity = [1.0, 0.0, 0.0]\n");
+        assert!(e.contains("`material.velocity` belongs to a region"), "{e}");
+        assert!(e.contains("`scene.velocity` sets the whole selection's initial motion"), "{e}");
+        let e = errors(&format!("{region}angular_velocty = [0.0, 0.0, 1.0]\n"));
+        assert!(e.contains("did you mean `angular_velocity`?"), "{e}");
+        let ok = format!("{HEAD}{region}velocity = [1.0, 0.0, 2.0]\n");
         assert!(parse(&ok, "j").is_ok());
     }
 
