@@ -657,3 +657,31 @@ fn a_gpu_only_render_waits_for_a_worker_with_a_gpu() {
     let manifest: serde_json::Value = serde_json::from_str(&manifest).unwrap();
     assert_eq!(manifest["stages"]["render"]["backend"], "gpu", "{manifest}");
 }
+
+#[test]
+fn a_gpu_only_simulation_waits_for_a_worker_with_a_gpu() {
+    let tmp = tempfile::tempdir().unwrap();
+    let queue = tmp.path().join("queue");
+    let spec = write_spec(tmp.path(), "simgpu", "sim");
+    let id = submit(tmp.path(), &queue, &spec, &["--set", "simulation.backend=gpu"]);
+    assert!(job(&queue, &id).simulate_needs_gpu && !job(&queue, &id).needs_gpu);
+    let out = worker_cmd(&queue, &["--once"])
+        .env("PHYSSPLAT_ADAPTER", "no-such-adapter")
+        .current_dir(tmp.path())
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    assert!(text(&out.stderr).contains("simulates on the GPU only"), "{}", text(&out.stderr));
+    assert_eq!(job(&queue, &id).state, JobState::Queued);
+    // A worker with lavapipe named and `--gpus 0` simulates it there, on the device it was given.
+    let out = worker_cmd(&queue, &["--once", "--gpus", "0"])
+        .env("PHYSSPLAT_ADAPTER", "llvmpipe")
+        .current_dir(tmp.path())
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    assert_eq!(job(&queue, &id).state, JobState::Done);
+    let manifest = std::fs::read_to_string(tmp.path().join("out/simgpu/manifest.json")).unwrap();
+    let manifest: serde_json::Value = serde_json::from_str(&manifest).unwrap();
+    assert_eq!(manifest["stages"]["simulate"]["backend"], "gpu", "{manifest}");
+}

@@ -156,6 +156,10 @@ fn plan(args: &ExportArgs) -> Result<Plan, Failure> {
         encode: spec.output.video,
         keep_frames: spec.output.keep_frames,
         render_on_gpu: spec.render.backend == crate::spec::Backend::Gpu,
+        simulate_on_gpu: spec
+            .simulation
+            .as_ref()
+            .is_some_and(|s| s.backend == crate::spec::Backend::Gpu),
         spec_args: overrides.stage_args(),
     })
 }

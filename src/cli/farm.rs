@@ -68,9 +68,9 @@ pub struct WorkerArgs {
     /// Render and encode stages at once.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
     pub render_slots: u32,
-    /// GPUs for render stages, as `--device` indices (`physsplat devices`): one render stage
-    /// per listed GPU at once, each given `--device N`, e.g. `--gpus 0,1,2,3` with
-    /// `--render-slots 4`.
+    /// GPUs for render and simulate stages, as `--device` indices (`physsplat devices`): each
+    /// such stage is given a listed GPU no other stage holds (`--device N`), and render stages
+    /// wait for one, e.g. `--gpus 0,1,2,3` with `--render-slots 4`.
     #[arg(long, value_delimiter = ',', value_name = "N,...")]
     pub gpus: Vec<usize>,
     /// Seconds between scans of the queue folder.

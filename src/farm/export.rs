@@ -31,6 +31,8 @@ pub struct Plan {
     pub keep_frames: bool,
     /// `render.backend = "gpu"`: each render task asks for a GPU unless told otherwise.
     pub render_on_gpu: bool,
+    /// `simulation.backend = "gpu"`: the simulate job asks for a GPU unless `--gres` says what.
+    pub simulate_on_gpu: bool,
     /// Arguments every stage gets after the spec: the export's `--set KEY.PATH=VALUE` overrides
     /// and `--preview`.
     pub spec_args: Vec<String>,
@@ -398,7 +400,8 @@ fn simulate_sbatch(plan: &Plan, opts: &SlurmOptions, paths: &Paths) -> String {
     );
     s.push_str(&sbatch_header(plan, opts, paths, "simulate", "slurm-simulate-%j.log"));
     let _ = writeln!(s, "#SBATCH --signal=B:USR1@{}", opts.signal_lead);
-    if let Some(g) = &opts.gres {
+    let gres = opts.gres.clone().or_else(|| plan.simulate_on_gpu.then(|| "gpu:1".into()));
+    if let Some(g) = gres {
         let _ = writeln!(s, "#SBATCH --gres={g}");
     }
     s.push_str("\nset -u\n");
@@ -785,6 +788,7 @@ mod tests {
             encode: true,
             keep_frames: true,
             render_on_gpu: false,
+            simulate_on_gpu: false,
             spec_args: vec![],
         }
     }
@@ -873,6 +877,19 @@ mod tests {
         let two = SlurmOptions { render_gres: Some("gpu:a100:2".into()), ..opts.clone() };
         let files = slurm(&on_gpu, &two, Path::new("/shared/export")).unwrap();
         assert!(file(&files, "render.sbatch").contains("#SBATCH --gres=gpu:a100:2\n"));
+        // A spec that simulates on the GPU asks for one for the simulate job, unless --gres
+        // says what.
+        let cpu_opts = SlurmOptions { gres: None, ..opts.clone() };
+        let files = slurm(&plan(25, 8), &cpu_opts, Path::new("/shared/export")).unwrap();
+        assert!(
+            !file(&files, "simulate.sbatch").contains("--gres"),
+            "a CPU simulation asks for no GPU"
+        );
+        let sim_gpu = Plan { simulate_on_gpu: true, ..plan(25, 8) };
+        let files = slurm(&sim_gpu, &cpu_opts, Path::new("/shared/export")).unwrap();
+        assert!(file(&files, "simulate.sbatch").contains("#SBATCH --gres=gpu:1\n"));
+        let files = slurm(&sim_gpu, &opts, Path::new("/shared/export")).unwrap();
+        assert_eq!(file(&files, "simulate.sbatch").matches("--gres").count(), 1);
         assert!(render.contains("frames=25\nframes_per_task=8\n"));
         let submit = file(&files, "submit.sh");
         assert!(submit.contains("--dependency=afterok:\"$simulate\""), "{submit}");

@@ -301,6 +301,10 @@ pub fn submit_with(
         overrides: overrides.set.iter().map(|o| o.arg().to_string()).collect(),
         preview: overrides.preview,
         needs_gpu: spec.render.backend == crate::spec::Backend::Gpu,
+        simulate_needs_gpu: spec
+            .simulation
+            .as_ref()
+            .is_some_and(|s| s.backend == crate::spec::Backend::Gpu),
         spec_dir,
         out,
         job_dir,

@@ -164,6 +164,10 @@ pub struct JobRecord {
     /// a usable adapter takes its render stage.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub needs_gpu: bool,
+    /// The spec insists on the GPU for simulating (`simulation.backend = "gpu"`): only a worker
+    /// with a usable adapter takes its simulate stage.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub simulate_needs_gpu: bool,
     /// The spec's folder: its relative paths resolve against it.
     pub spec_dir: PathBuf,
     /// Absolute folder given to every stage as `--out`.
@@ -546,6 +550,7 @@ mod tests {
             overrides: vec![],
             preview: false,
             needs_gpu: false,
+            simulate_needs_gpu: false,
             spec_dir: "/s".into(),
             out: "/s/out".into(),
             job_dir: "/s/out/j".into(),

@@ -285,11 +285,16 @@ impl Worker {
                     wake(job.not_before_ms);
                     continue;
                 }
-                if job.needs_gpu && job.stage == Some(Stage::Render) && !self.opts.has_gpu {
+                let gpu_only = match job.stage {
+                    Some(Stage::Render) => job.needs_gpu.then_some("renders"),
+                    Some(Stage::Simulate) => job.simulate_needs_gpu.then_some("simulates"),
+                    _ => None,
+                };
+                if let Some(what) = gpu_only.filter(|_| !self.opts.has_gpu) {
                     // Left for a worker with a GPU; not pending here, so `--once` can end.
                     if self.waiting_for_gpu.insert(job.id.clone()) {
                         tracing::info!(
-                            "job {} ({}) renders on the GPU only; this worker has none, so it is left for another",
+                            "job {} ({}) {what} on the GPU only; this worker has none, so it is left for another",
                             job.id,
                             job.name
                         );
@@ -414,7 +419,9 @@ impl Worker {
             let _ = self.queue.remove_lease(&id);
             return;
         }
-        let device = if stage == Stage::Render { self.free_gpu() } else { None };
+        // Both stages that can run on a GPU get one of the listed ones that no stage holds.
+        let device =
+            if matches!(stage, Stage::Render | Stage::Simulate) { self.free_gpu() } else { None };
         let child = match self.spawn(&job, stage, run, device, &lock, &log) {
             Ok(c) => c,
             Err(e) => {
