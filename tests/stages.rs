@@ -510,9 +510,15 @@ fn f16_segments_are_smaller_and_render_within_rounding_of_f32_ones() {
         );
         worst = worst.min(psnr(&x, &y));
     }
+    // The job's 6000 Gaussians over its 24 frames.
+    let per = |b: u64| b as f64 / (6000.0 * 24.0);
     println!(
-        "segments: f32 {} bytes, f16 {} bytes; lowest frame PSNR f16 vs f32 {worst:.1} dB",
-        sizes[0], sizes[1]
+        "segments: f32 {} bytes ({:.1} a Gaussian a frame), f16 {} bytes ({:.1}); lowest frame \
+         PSNR f16 vs f32 {worst:.1} dB",
+        sizes[0],
+        per(sizes[0]),
+        sizes[1],
+        per(sizes[1])
     );
     assert!(sizes[1] < sizes[0], "f16 segments are not smaller: {sizes:?}");
     assert!(worst >= 45.0, "an f16 frame is {worst:.1} dB from the f32 one");

@@ -222,14 +222,7 @@ fn grid_boundary_to_gpu(b: &GridBoundary) -> GpuBoundary {
             layers,
             start_time,
             end_time,
-        } => GpuBoundary {
-            kind: 4,
-            count: layers,
-            a: [start_position, end_position, 0.0, 0.0],
-            b: vec4(normal, 0.0),
-            d: window(start_time, end_time),
-            ..Default::default()
-        },
+        } => release_to_gpu(normal, (start_position, end_position), layers, (start_time, end_time)),
     }
 }
 
@@ -296,14 +289,19 @@ fn particle_boundary_to_gpu(b: &ParticleBoundary) -> GpuBoundary {
             layers,
             start_time,
             end_time,
-        } => GpuBoundary {
-            kind: 4,
-            count: layers,
-            a: [start_position, end_position, 0.0, 0.0],
-            b: vec4(normal, 0.0),
-            d: window(start_time, end_time),
-            ..Default::default()
-        },
+        } => release_to_gpu(normal, (start_position, end_position), layers, (start_time, end_time)),
+    }
+}
+
+/// A sequential release, grid or particle half (the same fields, kind 4 in both lists).
+fn release_to_gpu(normal: Vec3, span: (f32, f32), layers: u32, window: (f32, f32)) -> GpuBoundary {
+    GpuBoundary {
+        kind: 4,
+        count: layers,
+        a: [span.0, span.1, 0.0, 0.0],
+        b: vec4(normal, 0.0),
+        d: finite_window(window.0, window.1),
+        ..Default::default()
     }
 }
 
@@ -439,6 +437,8 @@ pub struct GpuSimulation {
     gpu: Gpu,
     kernels: Kernels,
     buffers: Buffers,
+    /// Parameters, clock and rest covariances; its particle arrays are left empty (the state
+    /// is on the device).
     sim: Simulation,
     incremental: bool,
     /// Bits of the sort key: ⌈log2 nodes⌉.
@@ -459,7 +459,7 @@ impl std::fmt::Debug for GpuSimulation {
 impl GpuSimulation {
     /// Loads `sim` (at rest, or as set up) onto `gpu`. Fails when a buffer would exceed the
     /// adapter's limits or the grid has more nodes than a u32 counts.
-    pub fn new(gpu: Gpu, sim: Simulation) -> Result<Self, GpuError> {
+    pub fn new(gpu: Gpu, mut sim: Simulation) -> Result<Self, GpuError> {
         let nodes = sim.params.grid.node_count() as u64;
         if nodes >= u64::from(u32::MAX) / 2 {
             return Err(GpuError::OverLimit {
@@ -474,6 +474,8 @@ impl GpuSimulation {
         let buffers = Buffers::new(&gpu, &kernels, &sim, &sim.state.particles, kin.as_ref())?;
         let key_bits = 32 - (nodes.max(2) as u32 - 1).leading_zeros();
         let (time, substep) = (sim.state.time, sim.state.substep);
+        // The state lives on the device from here on; a host copy would only double the memory.
+        sim.state.particles = Particles::default();
         gpu.check()?;
         Ok(Self { gpu, kernels, buffers, sim, incremental, key_bits, time, substep })
     }

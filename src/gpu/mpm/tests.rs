@@ -6,10 +6,11 @@
 //! elastic solver carries such differences along without amplifying them much over the short
 //! runs here (tens of substeps, a fraction of the material's wave-crossing time). The bounds
 //! below (positions to 2e-5 dx, F to 1e-4, C to 5e-4 of its largest entry, velocities to 1e-4
-//! of the largest speed, yield stresses to 1e-3 of 2μ) are ~10× what lavapipe measures
-//! (`cargo test --lib gpu::mpm -- --nocapture` prints each gap: ≤ 2.4e-6 dx, 5.4e-6, 2.9e-5
-//! with PIC, 2.3e-6, 6.5e-5), and far below anything physical: a mistake in a kernel (a wrong
-//! weight, a missed condition, a sign) shows at 1e-2 or more.
+//! of the largest speed, yield stresses to 1e-3 of 2μ) are 3–20× what lavapipe measures
+//! (`cargo test --lib gpu::mpm -- --nocapture` prints each gap: ≤ 7.2e-6 dx (fluid; 2.4e-6 for
+//! the rest), 5.4e-6, 2.9e-5 with PIC, 9.6e-6, 1.1e-4 of 2μ for plasticine), and far below
+//! anything physical: a mistake in a kernel (a wrong weight, a missed condition, a sign) shows
+//! at 1e-2 or more.
 
 use glam::{Mat3, Vec3};
 
