@@ -2,13 +2,15 @@
 # Installs the Debian/Ubuntu packages physsplat and its tests need, when they are missing:
 # ffmpeg (video encoding) and Mesa's lavapipe Vulkan driver with the loader (GPU tests on the CPU).
 # With `--tests`, also a one-node Slurm (slurmctld, slurmd, the client commands, munge) for the
-# test that runs exported batch scripts on a real cluster (tests/slurm.rs, ci/slurm/start.sh).
+# test that runs exported batch scripts on a real cluster (tests/slurm.rs, ci/slurm/start.sh), and
+# Chromium with chromedriver for the dashboard's browser test.
 # Runs apt-get through sudo when not root. Safe to run again: it does nothing when all are present.
 set -euo pipefail
 
 packages=(ffmpeg mesa-vulkan-drivers libvulkan1 libegl1 libegl-mesa0 libgl1-mesa-dri)
 if [ "${1:-}" = "--tests" ]; then
-    packages+=(slurmctld slurmd slurm-client munge)
+    # Headless Chromium and its WebDriver for the dashboard's browser test (tests/dashboard.rs).
+    packages+=(slurmctld slurmd slurm-client munge chromium chromium-driver)
 fi
 missing=()
 for p in "${packages[@]}"; do

@@ -5,6 +5,8 @@ cd "$(dirname "$0")/.."
 ci/install-deps.sh --tests
 # Quiet Mesa's window-system noise on machines without a display.
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp}"
+# The browser test fails here, instead of skipping, when Chromium is missing.
+export PHYSSPLAT_REQUIRE_BROWSER=1
 cargo fmt --all -- --check
 cargo clippy --all-targets --locked -- -D warnings
 cargo test --locked

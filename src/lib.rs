@@ -9,6 +9,7 @@ pub mod backend;
 pub mod bench;
 pub mod checkpoint;
 pub mod cli;
+pub mod dashboard;
 pub mod exit;
 pub mod farm;
 pub mod gpu;

@@ -77,6 +77,17 @@ pub enum Command {
     Status(crate::cli::farm::StatusArgs),
     /// Cancel a queued job, or stop a running one and mark it cancelled.
     Cancel(crate::cli::farm::CancelArgs),
+    /// Queue a failed or cancelled job again, at the stage it stopped at.
+    Retry(crate::cli::farm::RetryArgs),
+    /// Change the priority of a queued job.
+    Priority(crate::cli::farm::PriorityArgs),
+    /// Serve the queue as a web page and a JSON API (queue, jobs, workers, notifications;
+    /// cancel, retry, priority, submit).
+    ///
+    /// Listens on 127.0.0.1:8750 by default; any other address needs --token-file, and every
+    /// request then needs the token (open `http://HOST:PORT/?token=TOKEN` once in a browser, or
+    /// send `Authorization: Bearer TOKEN`). The API is listed at `/api` and in the README.
+    Dashboard(crate::cli::dashboard::DashboardArgs),
     /// Check job specs without running them: syntax, unknown keys, types, ranges, input files.
     Validate(ValidateArgs),
     /// Print the JSON Schema of the job spec, for editor completion and validation.

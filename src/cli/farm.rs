@@ -116,6 +116,25 @@ pub struct CancelArgs {
     pub queue: QueueArg,
 }
 
+#[derive(Debug, Args)]
+pub struct RetryArgs {
+    /// The job's ID (or a unique beginning of it).
+    pub id: String,
+    #[command(flatten)]
+    pub queue: QueueArg,
+}
+
+#[derive(Debug, Args)]
+pub struct PriorityArgs {
+    /// The job's ID (or a unique beginning of it).
+    pub id: String,
+    /// The new priority: higher runs first.
+    #[arg(allow_negative_numbers = true)]
+    pub priority: i32,
+    #[command(flatten)]
+    pub queue: QueueArg,
+}
+
 /// Parses a positive number of seconds, fractions allowed.
 fn parse_seconds(s: &str) -> Result<Duration, String> {
     let bad = || format!("`{s}` is not a number of seconds: give e.g. 2 or 0.5");
@@ -327,4 +346,35 @@ pub fn cancel(args: &CancelArgs) -> Result<(), Failure> {
         }
     }
     Ok(())
+}
+
+pub fn retry(args: &RetryArgs) -> Result<(), Failure> {
+    let queue = Queue::at(&args.queue.dir()).map_err(failure)?;
+    let (id, outcome) = farm::retry(&queue, &args.id, farm::time::now_ms()).map_err(failure)?;
+    match outcome {
+        farm::RetryOutcome::Queued(stage) => {
+            let stage = stage.map_or("first".to_string(), |s| s.to_string());
+            println!("{id} queued again at its {stage} stage");
+            Ok(())
+        }
+        farm::RetryOutcome::NotRetryable(state) => Err(Failure::spec(anyhow::anyhow!(
+            "{id} is {state}: only failed and cancelled jobs are retried"
+        ))),
+    }
+}
+
+pub fn priority(args: &PriorityArgs) -> Result<(), Failure> {
+    let queue = Queue::at(&args.queue.dir()).map_err(failure)?;
+    let now = farm::time::now_ms();
+    let (id, outcome) =
+        farm::set_priority(&queue, &args.id, args.priority, now).map_err(failure)?;
+    match outcome {
+        farm::PriorityOutcome::Changed { from, to } => {
+            println!("{id}: priority {from} → {to}");
+            Ok(())
+        }
+        farm::PriorityOutcome::NotQueued(state) => Err(Failure::spec(anyhow::anyhow!(
+            "{id} is {state}: only a queued job's priority changes"
+        ))),
+    }
 }

@@ -16,23 +16,34 @@ static LOG_FILE: Mutex<Option<File>> = Mutex::new(None);
 /// The progress bar on screen, so log lines print above it instead of through it.
 static ACTIVE_BAR: Mutex<Option<ProgressBar>> = Mutex::new(None);
 
+/// The target of the progress records (stage, done, total, elapsed seconds) that go to the
+/// job's JSON-lines log only, whatever the level.
+pub const PROGRESS_TARGET: &str = "physsplat::progress";
+
 /// Sets up the global subscriber. `level` is used unless RUST_LOG is set.
 pub fn init(level: &str) -> Result<(), String> {
-    let filter = match std::env::var("RUST_LOG") {
-        Ok(v) if !v.is_empty() => EnvFilter::try_new(v),
-        _ => EnvFilter::try_new(format!("warn,physsplat={level}")),
-    }
-    .map_err(|e| {
-        format!("invalid log level `{level}`: {e}; use error, warn, info, debug or trace")
-    })?;
+    let filter = |progress: &str| {
+        match std::env::var("RUST_LOG") {
+            Ok(v) if !v.is_empty() => {
+                EnvFilter::try_new(format!("{v},{PROGRESS_TARGET}={progress}"))
+            }
+            _ => EnvFilter::try_new(format!("warn,physsplat={level},{PROGRESS_TARGET}={progress}")),
+        }
+        .map_err(|e| {
+            format!("invalid log level `{level}`: {e}; use error, warn, info, debug or trace")
+        })
+    };
     let stderr_layer = tracing_subscriber::fmt::layer()
         .with_writer(StderrWriter)
         .with_ansi(io::stderr().is_terminal())
-        .with_target(false);
-    let file_layer =
-        tracing_subscriber::fmt::layer().json().with_writer(FileWriter).with_ansi(false);
+        .with_target(false)
+        .with_filter(filter("off")?);
+    let file_layer = tracing_subscriber::fmt::layer()
+        .json()
+        .with_writer(FileWriter)
+        .with_ansi(false)
+        .with_filter(filter("debug")?);
     tracing_subscriber::registry()
-        .with(filter)
         .with(stderr_layer)
         .with(file_layer)
         .try_init()

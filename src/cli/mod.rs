@@ -3,6 +3,7 @@
 
 pub mod args;
 pub mod bench;
+pub mod dashboard;
 pub mod devices;
 pub mod eval;
 pub mod exit;
@@ -68,6 +69,9 @@ pub fn main() -> ExitCode {
         Command::Worker(a) => farm::worker(a, &cli.global),
         Command::Status(a) => farm::status(a),
         Command::Cancel(a) => farm::cancel(a),
+        Command::Retry(a) => farm::retry(a),
+        Command::Priority(a) => farm::priority(a),
+        Command::Dashboard(a) => dashboard::dashboard(a),
         Command::Validate(a) => validate::validate(a),
         Command::Schema => validate::schema(),
         Command::Devices => devices::devices(),

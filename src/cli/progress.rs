@@ -22,7 +22,15 @@ pub struct Progress {
     message: String,
     /// The count last reported, so a repeated final count prints no second line.
     reported: Option<u64>,
+    /// The count when the stage began (a resumed stage starts past 0), and when the last
+    /// progress record went to the job's log.
+    first: Option<u64>,
+    last_record: Option<Instant>,
 }
+
+/// Progress records in the job's JSON-lines log at most this often: the wall-clock rates a
+/// dashboard plots come from them (never from the outputs, which must stay byte-identical).
+const RECORD_INTERVAL: Duration = Duration::from_secs(1);
 
 /// Plain progress lines at most this often.
 const PLAIN_INTERVAL: Duration = Duration::from_secs(5);
@@ -58,6 +66,8 @@ impl Progress {
             last_line: now,
             message: String::new(),
             reported: None,
+            first: None,
+            last_record: None,
         }
     }
 
@@ -72,6 +82,20 @@ impl Progress {
         self.reported = Some(done);
         let now = Instant::now();
         let last = done >= self.total;
+        let first = *self.first.get_or_insert(done);
+        if last || self.last_record.is_none_or(|t| now - t >= RECORD_INTERVAL) {
+            let elapsed_s = (now - self.started).as_secs_f64();
+            tracing::debug!(
+                target: logging::PROGRESS_TARGET,
+                stage = self.label,
+                done,
+                total = self.total,
+                first,
+                elapsed_s,
+                "progress"
+            );
+            self.last_record = Some(now);
+        }
         if self.plain && (now - self.last_line >= PLAIN_INTERVAL || last) {
             let secs = (now - self.started).as_secs_f64();
             let rate = if secs > 0.0 { done as f64 / secs } else { 0.0 };

@@ -28,7 +28,10 @@
 //!
 //! States: `queued` → `running` (a stage) → `queued` (the next stage, a retry after its backoff, or
 //! a requeue) … → `done` | `failed` | `cancelled`. Only the holder of a job's lock writes its
-//! `job.json`; a new job's folder appears complete by rename.
+//! `job.json`; a new job's folder appears complete by rename. A `failed` or `cancelled` job goes
+//! back to `queued` only by hand ([`queue::retry`], from the dashboard), at the stage it stopped
+//! at; `done` is for good. The priority of a queued job may change ([`queue::set_priority`]),
+//! under its lock like every other write.
 //!
 //! # Exit codes
 //!
@@ -94,7 +97,10 @@ pub mod sys;
 pub mod time;
 pub mod worker;
 
-pub use queue::{CancelOutcome, FarmError, Queue, Submitted, cancel, submit, submit_with};
+pub use queue::{
+    CancelOutcome, FarmError, PriorityOutcome, Queue, RetryOutcome, Submitted, cancel, retry,
+    set_priority, submit, submit_with,
+};
 pub use state::{JobRecord, JobState, Lease, RetryPolicy, RunRecord, Stage, StageExit};
 pub use status::{JobStatus, QueueStatus, UnreadableJob, queue_status};
 pub use worker::{WorkerOptions, WorkerReport};

@@ -426,6 +426,70 @@ pub fn cancel(queue: &Queue, id: &str, now: u64) -> Result<(String, CancelOutcom
     Ok((id, CancelOutcome::Cancelled))
 }
 
+/// What `retry` did.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum RetryOutcome {
+    /// Queued again at this stage.
+    Queued(Option<Stage>),
+    /// Only failed and cancelled jobs are retried.
+    NotRetryable(JobState),
+}
+
+/// Queues the failed or cancelled job `id` (or a unique prefix) again, at the stage it stopped
+/// at, with a fresh count of attempts; its cancel request, if any, is withdrawn. Under the job's
+/// lock, as every record write; a job whose lock is held is running, so not retryable.
+pub fn retry(queue: &Queue, id: &str, now: u64) -> Result<(String, RetryOutcome), FarmError> {
+    let id = queue.resolve(id)?;
+    let Some(_lock) = queue.try_lock(&id)? else {
+        return Ok((id, RetryOutcome::NotRetryable(JobState::Running)));
+    };
+    let mut job = queue.read_job(&id)?;
+    if !job.retry(now) {
+        return Ok((id, RetryOutcome::NotRetryable(job.state)));
+    }
+    // The old request goes first, so no worker sees the job queued and cancelled at once.
+    let cancel = queue.job_dir(&id).join(CANCEL_FILE);
+    match fs::remove_file(&cancel) {
+        Err(e) if e.kind() != io::ErrorKind::NotFound => return Err(io_err(&cancel)(e)),
+        _ => {}
+    }
+    queue.write_job(&job)?;
+    Ok((id, RetryOutcome::Queued(job.stage)))
+}
+
+/// Why a priority was not changed.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum PriorityOutcome {
+    Changed {
+        from: i32,
+        to: i32,
+    },
+    /// Only a queued job's priority changes (a running stage would keep its slot anyway).
+    NotQueued(JobState),
+}
+
+/// Sets the priority of the queued job `id` (or a unique prefix), under its lock.
+pub fn set_priority(
+    queue: &Queue,
+    id: &str,
+    priority: i32,
+    now: u64,
+) -> Result<(String, PriorityOutcome), FarmError> {
+    let id = queue.resolve(id)?;
+    let Some(_lock) = queue.try_lock(&id)? else {
+        return Ok((id, PriorityOutcome::NotQueued(JobState::Running)));
+    };
+    let mut job = queue.read_job(&id)?;
+    if job.state != JobState::Queued {
+        return Ok((id, PriorityOutcome::NotQueued(job.state)));
+    }
+    let from = job.priority;
+    job.priority = priority;
+    job.updated_ms = now;
+    queue.write_job(&job)?;
+    Ok((id, PriorityOutcome::Changed { from, to: priority }))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -516,6 +580,39 @@ mod tests {
         assert_eq!(log_progress(&log), Some(33.3));
         fs::write(&log, "INFO a\nthread panicked\nopenjd_progress: 1\n").unwrap();
         assert_eq!(log_errors(&log).as_deref(), Some("thread panicked"));
+    }
+
+    #[test]
+    fn retry_requeues_a_cancelled_job_and_priority_changes_only_while_queued() {
+        let dir = tempfile::tempdir().unwrap();
+        let spec = dir.path().join("job.toml");
+        fs::write(&spec, SPEC).unwrap();
+        let q = Queue::create(&dir.path().join("queue")).unwrap();
+        let a = submit(&q, &spec, None, 0, 0).unwrap().record.id;
+        assert_eq!(retry(&q, &a, 1).unwrap().1, RetryOutcome::NotRetryable(JobState::Queued));
+        assert_eq!(
+            set_priority(&q, &a, 7, 2).unwrap().1,
+            PriorityOutcome::Changed { from: 0, to: 7 }
+        );
+        assert_eq!(q.read_job(&a).unwrap().priority, 7);
+        cancel(&q, &a, 3).unwrap();
+        assert!(q.cancel_requested(&a));
+        assert_eq!(
+            set_priority(&q, &a, 1, 4).unwrap().1,
+            PriorityOutcome::NotQueued(JobState::Cancelled)
+        );
+        assert_eq!(retry(&q, &a, 5).unwrap().1, RetryOutcome::Queued(Some(Stage::Render)));
+        let job = q.read_job(&a).unwrap();
+        assert_eq!((job.state, job.priority, job.updated_ms), (JobState::Queued, 7, 5));
+        assert!(!q.cancel_requested(&a), "the old cancel request would cancel the retry");
+        // A held lock means a stage runs: nothing changes.
+        let lock = q.try_lock(&a).unwrap().unwrap();
+        assert_eq!(
+            set_priority(&q, &a, 2, 6).unwrap().1,
+            PriorityOutcome::NotQueued(JobState::Running)
+        );
+        drop(lock);
+        assert_eq!(q.read_job(&a).unwrap().priority, 7);
     }
 
     #[test]

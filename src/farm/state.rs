@@ -29,7 +29,8 @@ pub enum Slot {
     Render,
 }
 
-/// Where a job is. `Running` always has a current stage; final states never change.
+/// Where a job is. `Running` always has a current stage; final states change only by a retry
+/// by hand ([`JobRecord::retry`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum JobState {
@@ -297,6 +298,25 @@ impl JobRecord {
         self.state = JobState::Cancelled;
         self.updated_ms = now;
         self.last_error = Some("cancelled".to_string());
+    }
+
+    /// Queues a failed or cancelled job again, by hand (`physsplat retry`, the dashboard): from
+    /// the stage it stopped at (its first stage if it never started one), with a fresh count of
+    /// attempts. The only way out of a final state; a done job stays done. Returns whether it
+    /// changed anything.
+    pub fn retry(&mut self, now: u64) -> bool {
+        if !matches!(self.state, JobState::Failed | JobState::Cancelled) {
+            return false;
+        }
+        self.state = JobState::Queued;
+        if self.stage.is_none() {
+            self.stage = self.stages.first().copied();
+        }
+        self.attempts = 0;
+        self.not_before_ms = 0;
+        self.last_error = None;
+        self.updated_ms = now;
+        true
     }
 }
 
@@ -781,6 +801,33 @@ mod tests {
         unknown.child_pid = None;
         let a = orphan_action(&unknown, "me", "w2", false, None, 50, 200);
         assert_eq!(a, OrphanAction::Leave, "no pid to signal: the lock keeps it exclusive");
+    }
+
+    #[test]
+    fn a_failed_or_cancelled_job_retries_from_its_stage_and_a_done_one_stays_done() {
+        let mut j = job(&[Stage::Simulate, Stage::Render]);
+        j.stage = Some(Stage::Render);
+        j.state = JobState::Failed;
+        j.attempts = 3;
+        j.not_before_ms = 99;
+        j.last_error = Some("render: exit 3".into());
+        assert!(j.retry(500));
+        assert_eq!(
+            (j.state, j.stage, j.attempts, j.not_before_ms),
+            (JobState::Queued, Some(Stage::Render), 0, 0)
+        );
+        assert_eq!((j.last_error.as_deref(), j.updated_ms), (None, 500));
+        assert!(!j.retry(600), "a queued job is not retried");
+        let mut c = job(&[Stage::Simulate, Stage::Render]);
+        c.stage = None;
+        c.cancel(7);
+        assert!(c.retry(8));
+        assert_eq!((c.state, c.stage), (JobState::Queued, Some(Stage::Simulate)));
+        let mut d = job(&[Stage::Render]);
+        d.state = JobState::Done;
+        d.stage = None;
+        assert!(!d.retry(9));
+        assert_eq!(d.state, JobState::Done);
     }
 
     #[test]

@@ -12,6 +12,7 @@ pub mod load;
 pub mod overrides;
 pub mod physgaussian;
 pub mod physics;
+pub mod relocate;
 pub mod resolve;
 pub mod resolved;
 pub mod validate;
