@@ -685,3 +685,213 @@ fn a_gpu_only_simulation_waits_for_a_worker_with_a_gpu() {
     let manifest: serde_json::Value = serde_json::from_str(&manifest).unwrap();
     assert_eq!(manifest["stages"]["simulate"]["backend"], "gpu", "{manifest}");
 }
+
+/// The smallest job that succeeds: a few Gaussians, a tiny image, two frames, no video.
+fn write_tiny_spec(dir: &Path, name: &str) -> PathBuf {
+    let p = dir.join(format!("{name}.toml"));
+    let text = format!(
+        "[job]\nname = \"{name}\"\n[scene]\nbuiltin = \"ball\"\ncount = 100\n[camera]\nwidth = 16\n\
+         height = 12\n[output]\nframes = 2\nfps = 2\nvideo = false\nkeep_frames = true\n"
+    );
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// Whether a process exists and is not a zombie.
+fn process_alive(pid: u32) -> bool {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    !stat.is_empty() && !stat.rsplit(')').next().unwrap_or("").trim_start().starts_with('Z')
+}
+
+#[test]
+fn worker_registry_and_notifications_on_done_and_on_fail() {
+    use physsplat::farm::{WorkerState, read_notifications, read_workers};
+    let tmp = tempfile::tempdir().unwrap();
+    let queue = tmp.path().join("queue");
+    let q = Queue::at(&queue).unwrap();
+    let ok_id = submit(tmp.path(), &queue, &write_tiny_spec(tmp.path(), "ok"), &[]);
+    // A scene that passes the checks at submit, then becomes a FIFO: the render stage blocks on
+    // it (so the registry can be seen listing it) until garbage is written to it, which it
+    // refuses as bad input (exit 3, failed at once).
+    let scene = physsplat::scene::procedural::generate(
+        physsplat::scene::procedural::Builtin::Ball,
+        50,
+        0,
+        1,
+    );
+    let ply = tmp.path().join("scene.ply");
+    physsplat::scene::load::save_ply(&ply, &scene).unwrap();
+    let bad = tmp.path().join("bad.toml");
+    let bad_text = std::fs::read_to_string(write_tiny_spec(tmp.path(), "bad"))
+        .unwrap()
+        .replace("builtin = \"ball\"\ncount = 100", "path = \"scene.ply\"");
+    std::fs::write(&bad, bad_text).unwrap();
+    let bad_id = submit(tmp.path(), &queue, &bad, &["--priority", "1"]);
+    std::fs::remove_file(&ply).unwrap();
+    let c = std::ffi::CString::new(ply.to_str().unwrap()).unwrap();
+    // SAFETY: a valid NUL-terminated path.
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0, "mkfifo");
+
+    let log = tmp.path().join("notified.txt");
+    let on_done = format!(
+        "echo \"$PHYSSPLAT_JOB_ID $PHYSSPLAT_JOB_STATE\" >> '{0}'; \
+         test -d \"$PHYSSPLAT_JOB_DIR/frames\" && test -f \"$PHYSSPLAT_JOB_QUEUE_DIR/job.json\" \
+         && echo \"dir $PHYSSPLAT_JOB_NAME $PHYSSPLAT_JOB_SPEC [$PHYSSPLAT_JOB_ERROR]\" >> '{0}'",
+        log.display()
+    );
+    let on_fail = format!(
+        "echo \"$PHYSSPLAT_JOB_ID $PHYSSPLAT_JOB_STATE\" >> '{}'; echo \"to the log\"; \
+         echo \"$PHYSSPLAT_JOB_ERROR\" >&2; test \"$PHYSSPLAT_QUEUE\" = '{}' && exit 7",
+        log.display(),
+        q.root().display()
+    );
+    let worker_log = tmp.path().join("worker.log");
+    let args = ["--once", "--render-slots", "2", "--on-done", &on_done, "--on-fail", &on_fail];
+    let mut w = spawn_worker(&queue, &args, &worker_log);
+    let pid = w.id();
+
+    // While the bad job's render blocks, the worker's file lists it.
+    let mut seen = None;
+    let start = Instant::now();
+    while seen.is_none() && start.elapsed() < Duration::from_secs(30) {
+        if let Ok(list) = read_workers(&q) {
+            seen = list.workers.into_iter().find(|i| i.running.iter().any(|r| r.job == bad_id));
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    // Garbage for every reader of the FIFO until the job has ended.
+    let feed = Instant::now();
+    while !job(&queue, &bad_id).state.is_final() && feed.elapsed() < Duration::from_secs(30) {
+        use std::os::unix::fs::OpenOptionsExt;
+        if let Ok(mut f) =
+            std::fs::OpenOptions::new().write(true).custom_flags(libc::O_NONBLOCK).open(&ply)
+        {
+            let _ = std::io::Write::write_all(&mut f, b"not a ply file\n");
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let seen = seen.expect("the registry lists the running stage");
+    assert_eq!(seen.state, WorkerState::Running);
+    assert_eq!(seen.pid, pid);
+    let r = seen.running.iter().find(|r| r.job == bad_id).unwrap();
+    assert_eq!((r.stage, r.run, r.device), (Stage::Render, 1, None));
+
+    let code = wait_for(&mut w, Duration::from_secs(60), "the worker");
+    let worker_text = std::fs::read_to_string(&worker_log).unwrap();
+    assert_eq!(code, 0, "{worker_text}");
+    let (ok, bad) = (job(&queue, &ok_id), job(&queue, &bad_id));
+    assert_eq!(ok.state, JobState::Done, "{:?}", ok.last_error);
+    assert_eq!(bad.state, JobState::Failed);
+    assert_eq!(bad.history.len(), 1, "failed at once: {:?}", bad.history);
+    assert_eq!(bad.history[0].exit, Some(StageExit::Code(3)), "{:?}", bad.last_error);
+
+    // Each command ran once, with its job's environment.
+    let mut lines: Vec<String> =
+        std::fs::read_to_string(&log).unwrap().lines().map(str::to_string).collect();
+    lines.sort();
+    let spec = std::fs::canonicalize(tmp.path().join("ok.toml")).unwrap();
+    let mut want = vec![
+        format!("{ok_id} done"),
+        format!("{bad_id} failed"),
+        format!("dir ok {} []", spec.display()),
+    ];
+    want.sort();
+    assert_eq!(lines, want, "{worker_text}");
+
+    // The registry: one file, the worker as it left.
+    let files: Vec<_> = std::fs::read_dir(q.workers_dir()).unwrap().flatten().collect();
+    assert_eq!(files.len(), 1, "{files:?}");
+    let list = read_workers(&q).unwrap();
+    assert!(list.unreadable.is_empty(), "{:?}", list.unreadable);
+    let me = &list.workers[0];
+    assert_eq!(me.id, seen.id);
+    assert_eq!(me.state, WorkerState::Stopped);
+    assert!(me.running.is_empty(), "{:?}", me.running);
+    assert_eq!((me.sim_slots, me.render_slots, me.pid), (1, 2, pid));
+    assert!(me.gpus.is_empty());
+    assert_eq!(me.ttl_ms, 600, "--lease-ttl 0.6");
+    assert!(me.started_ms <= seen.heartbeat_ms && seen.heartbeat_ms <= me.heartbeat_ms);
+    assert!(!me.is_dead(u64::MAX), "stopped is not dead");
+    assert!(ok.history.iter().chain(&bad.history).all(|r| r.worker == me.id));
+
+    // The records, newest first, each ended.
+    let (notes, unreadable) = read_notifications(&q, 10).unwrap();
+    assert!(unreadable.is_empty(), "{unreadable:?}");
+    assert_eq!(notes.len(), 2, "{notes:?}");
+    assert!(notes[0].started_ms >= notes[1].started_ms);
+    for n in &notes {
+        assert_eq!(n.worker, me.id);
+        assert!(n.ended_ms.is_some_and(|e| e >= n.started_ms), "{n:?}");
+        assert!(!n.timed_out);
+        assert!(q.notifications_dir().join(&n.log).is_file(), "{n:?}");
+    }
+    let done = notes.iter().find(|n| n.job == ok_id).unwrap();
+    assert_eq!((done.state, done.name.as_str()), (JobState::Done, "ok"));
+    assert_eq!(done.command, on_done);
+    assert_eq!(done.exit, Some(StageExit::Code(0)));
+    let failed = notes.iter().find(|n| n.job == bad_id).unwrap();
+    assert_eq!((failed.state, failed.name.as_str()), (JobState::Failed, "bad"));
+    assert_eq!(failed.command, on_fail);
+    assert_eq!(failed.exit, Some(StageExit::Code(7)), "PHYSSPLAT_QUEUE is the queue's root");
+    assert!(failed.log.ends_with(&format!("-{bad_id}-failed.log")), "{}", failed.log);
+    let out = std::fs::read_to_string(q.notifications_dir().join(&failed.log)).unwrap();
+    assert!(out.contains("to the log") && out.contains("exit 3"), "stdout and stderr: {out}");
+}
+
+#[test]
+fn a_notification_past_its_timeout_is_killed_with_its_group_and_waited_for() {
+    use physsplat::farm::read_notifications;
+    let tmp = tempfile::tempdir().unwrap();
+    let queue = tmp.path().join("queue");
+    let q = Queue::at(&queue).unwrap();
+    let id = submit(tmp.path(), &queue, &write_tiny_spec(tmp.path(), "slow"), &[]);
+    let pid_file = tmp.path().join("sleep.pid");
+    // A child of the shell that would outlive it: the whole group is killed.
+    let on_done = format!("echo started; sleep 30 & echo $! > '{}'; wait", pid_file.display());
+    let args = ["--once", "--on-done", &on_done, "--on-fail", "exit 1", "--notify-timeout", "0.5"];
+    let started = Instant::now();
+    let out = worker_cmd(&queue, &args).output().unwrap();
+    let took = started.elapsed();
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    assert!(took < Duration::from_secs(20), "the timeout ended it: {took:?}");
+    assert_eq!(job(&queue, &id).state, JobState::Done);
+    let (notes, _) = read_notifications(&q, 10).unwrap();
+    assert_eq!(notes.len(), 1, "{notes:?}");
+    let n = &notes[0];
+    assert!(n.timed_out, "{n:?}");
+    assert_eq!(n.exit, Some(StageExit::Signal(9)));
+    let ran = n.ended_ms.expect("the worker waited for it") - n.started_ms;
+    assert!((500..20_000).contains(&ran), "ran {ran} ms");
+    let log = std::fs::read_to_string(q.notifications_dir().join(&n.log)).unwrap();
+    assert_eq!(log.trim(), "started");
+    let sleep: u32 = std::fs::read_to_string(&pid_file).unwrap().trim().parse().unwrap();
+    wait_until(Duration::from_secs(5), "the group's sleep to die", || !process_alive(sleep));
+    assert!(text(&out.stderr).contains("was killed"), "{}", text(&out.stderr));
+}
+
+#[test]
+fn a_worker_stopped_by_sigterm_waits_for_its_running_notification() {
+    use physsplat::farm::{WorkerState, read_notifications, read_workers};
+    let tmp = tempfile::tempdir().unwrap();
+    let queue = tmp.path().join("queue");
+    let q = Queue::at(&queue).unwrap();
+    let id = submit(tmp.path(), &queue, &write_tiny_spec(tmp.path(), "late"), &[]);
+    let log = tmp.path().join("notified.txt");
+    let on_done = format!("sleep 2; echo \"$PHYSSPLAT_JOB_ID late\" >> '{}'", log.display());
+    let worker_log = tmp.path().join("worker.log");
+    let mut w = spawn_worker(&queue, &["--on-done", &on_done], &worker_log);
+    wait_until(Duration::from_secs(30), "the notification to start", || {
+        read_notifications(&q, 1).is_ok_and(|(n, _)| n.len() == 1)
+    });
+    let _ = Command::new("kill").arg("-TERM").arg(w.id().to_string()).status();
+    let code = wait_for(&mut w, Duration::from_secs(30), "the stopping worker");
+    let worker_text = std::fs::read_to_string(&worker_log).unwrap();
+    assert_eq!(code, 0, "{worker_text}");
+    // It left only once the command had ended.
+    assert_eq!(std::fs::read_to_string(&log).unwrap(), format!("{id} late\n"), "{worker_text}");
+    let (notes, _) = read_notifications(&q, 10).unwrap();
+    assert_eq!(notes[0].exit, Some(StageExit::Code(0)), "{:?}", notes[0]);
+    let workers = read_workers(&q).unwrap().workers;
+    assert_eq!(workers.len(), 1);
+    assert_eq!(workers[0].state, WorkerState::Stopped);
+}

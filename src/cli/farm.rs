@@ -97,6 +97,24 @@ pub struct WorkerArgs {
     /// The longest wait between retries, in seconds.
     #[arg(long, default_value = "300", value_parser = parse_seconds, value_name = "SECONDS")]
     pub backoff_max: Duration,
+    /// Shell command run (`sh -c CMD`, in its own process group) when a job this worker runs is
+    /// done, with the job in its environment: PHYSSPLAT_JOB_ID, PHYSSPLAT_JOB_NAME,
+    /// PHYSSPLAT_JOB_STATE (done or failed), PHYSSPLAT_JOB_DIR (the job's output folder),
+    /// PHYSSPLAT_JOB_SPEC (the spec's path), PHYSSPLAT_JOB_ERROR (its last error, empty when
+    /// done), PHYSSPLAT_QUEUE (the queue folder) and PHYSSPLAT_JOB_QUEUE_DIR (the job's folder in
+    /// the queue). Its output goes to `QUEUE/notifications/<stamp>-<job id>-<state>.log`, with
+    /// a record beside it (`.json`). Not run for cancelled jobs or requeues.
+    #[arg(long, value_name = "CMD")]
+    pub on_done: Option<String>,
+    /// As --on-done, for a job that failed for good (after its retries, or at once for exit 2,
+    /// 3 or 4).
+    #[arg(long, value_name = "CMD")]
+    pub on_fail: Option<String>,
+    /// Seconds a --on-done or --on-fail command may run before its process group is killed. The
+    /// worker waits for running ones before it leaves (--once, SIGTERM; a second signal leaves
+    /// at once).
+    #[arg(long, default_value = "60", value_parser = parse_seconds, value_name = "SECONDS")]
+    pub notify_timeout: Duration,
 }
 
 #[derive(Debug, Args)]
@@ -248,6 +266,9 @@ pub fn worker(args: &WorkerArgs, global: &GlobalArgs) -> Result<(), Failure> {
         },
         exe,
         stage_args,
+        on_done: args.on_done.clone().filter(|c| !c.trim().is_empty()),
+        on_fail: args.on_fail.clone().filter(|c| !c.trim().is_empty()),
+        notify_timeout: args.notify_timeout,
     };
     farm::worker::run(options).map_err(failure)?;
     Ok(())

@@ -14,15 +14,26 @@
 //!                    cancel     present once `cancel` was asked for
 //!                    logs/<stage>-<run>.log   stdout and stderr of each run of each stage
 //! QUEUE/jobs/.new-<id>/         a submit in progress, renamed to jobs/<id>/ once complete
+//! QUEUE/workers/<worker id>.json
+//!                               the registry (registry::WorkerInfo): a worker's host, pid,
+//!                               slots, GPUs, state (running, stopping, stopped), running stages
+//!                               and heartbeat; written at start, every renew_every, when a stage
+//!                               starts or ends, and on exit; never deleted (dead: not stopped
+//!                               and its heartbeat older than its ttl)
+//! QUEUE/notifications/<stamp>-<job id>-<state>.json
+//!                               a run of a `--on-done`/`--on-fail` command
+//!                               (notify::Notification): command, worker, start, end, exit;
+//!                               stamp: YYYYMMDD-HHMMSS-mmm of its start, UTC
+//!                    <stamp>-<job id>-<state>.log   its stdout and stderr
 //! ```
 //!
 //! IDs are `YYYYMMDD-HHMMSS-xxxx` (UTC submit time, four random characters), so they sort by
 //! submit time to the second; the scheduler orders by the millisecond time in the record.
-//! `job.json` and `lease.json` are replaced by atomic rename (`crate::atomic_file`), so a crash
-//! never leaves half a record. The spec file stays where it was submitted from: the record keeps
-//! its absolute path (relative paths in it still resolve against its own folder) and an absolute
-//! output folder that every stage gets as `--out`, and the `--set` overrides and `--preview` of
-//! the submit, which every stage gets too. Editing the spec after submitting changes what runs;
+//! `job.json`, `lease.json` and the worker and notification records are replaced by atomic
+//! rename (`crate::atomic_file`), so a crash never leaves half a record. The spec file stays
+//! where it was submitted from: the record keeps its absolute path (relative paths in it still
+//! resolve against its own folder) and an absolute output folder that every stage gets as
+//! `--out`, and the `--set` overrides and `--preview` of the submit, which every stage gets too. Editing the spec after submitting changes what runs;
 //! the stage list (simulate when it has `[material]`, render, encode when `video`) is fixed at
 //! submit time.
 //!
@@ -82,19 +93,36 @@
 //! lock; on a running one it leaves the `cancel` file, and the worker sends SIGTERM at its next
 //! lease renewal and ends the job `cancelled` (unless its last stage finished anyway).
 //!
+//! # Notifications
+//!
+//! `worker --on-done CMD` / `--on-fail CMD`: when a job that this worker runs ends `done` (its
+//! last stage exited 0) or `failed` (for good), the worker runs `sh -c CMD` in its own process
+//! group with the job in `PHYSSPLAT_JOB_*` variables ([`notify::job_env`]), without waiting for
+//! it in the scheduler loop, and kills the group after `--notify-timeout` (60 s). Cancelled jobs
+//! and requeues run nothing. A worker leaves (`--once`, or after SIGTERM) only once its
+//! notifications have ended, which the timeout bounds; a second signal leaves at once and leaves
+//! them running, their records without an end.
+//!
 //! The decisions are pure functions in [`state`] (`next_action`, `on_exit`, `orphan_action`),
 //! tested without processes; [`worker`] is the tokio glue around them. [`export`] writes the
 //! files that run the same stages on Slurm or an Open Job Description farm instead.
 
 pub mod export;
+pub mod notify;
 pub mod queue;
+pub mod registry;
 pub mod state;
 pub mod status;
 pub mod sys;
 pub mod time;
 pub mod worker;
 
+pub use notify::{NOTIFY_FORMAT, Notification, read_notifications};
 pub use queue::{CancelOutcome, FarmError, Queue, Submitted, cancel, submit, submit_with};
+pub use registry::{
+    REGISTRY_FORMAT, RunningStage, UnreadableWorker, WorkerInfo, WorkerList, WorkerState,
+    read_workers, write_worker,
+};
 pub use state::{JobRecord, JobState, Lease, RetryPolicy, RunRecord, Stage, StageExit};
 pub use status::{JobStatus, QueueStatus, UnreadableJob, queue_status};
 pub use worker::{WorkerOptions, WorkerReport};

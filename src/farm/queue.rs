@@ -22,6 +22,8 @@ const LEASE_FILE: &str = "lease.json";
 const LOCK_FILE: &str = "lock";
 const CANCEL_FILE: &str = "cancel";
 const LOGS: &str = "logs";
+const WORKERS: &str = "workers";
+const NOTIFICATIONS: &str = "notifications";
 /// Prefix of a job folder being created; it is renamed into place when complete.
 const NEW_PREFIX: &str = ".new-";
 
@@ -79,6 +81,17 @@ impl Queue {
 
     pub fn job_dir(&self, id: &str) -> PathBuf {
         self.root.join(JOBS).join(id)
+    }
+
+    /// `workers/`: one `<worker id>.json` per worker seen on the queue ([`super::registry`]).
+    pub fn workers_dir(&self) -> PathBuf {
+        self.root.join(WORKERS)
+    }
+
+    /// `notifications/`: the records and logs of `--on-done`/`--on-fail` commands
+    /// ([`super::notify`]).
+    pub fn notifications_dir(&self) -> PathBuf {
+        self.root.join(NOTIFICATIONS)
     }
 
     /// Every job ID, in ID order (which is submit order to the second).
@@ -232,13 +245,13 @@ impl Queue {
     }
 }
 
-fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T, FarmError> {
+pub(super) fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T, FarmError> {
     let bytes = fs::read(path).map_err(io_err(path))?;
     serde_json::from_slice(&bytes)
         .map_err(|source| FarmError::Record { path: path.to_path_buf(), source })
 }
 
-fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), FarmError> {
+pub(super) fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), FarmError> {
     let bytes = serde_json::to_vec_pretty(value)
         .map_err(|source| FarmError::Record { path: path.to_path_buf(), source })?;
     atomic_file::write(path, &bytes).map_err(io_err(path))

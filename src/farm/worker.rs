@@ -1,6 +1,8 @@
 //! The worker: runs queued jobs stage by stage as child processes (`physsplat simulate|render|
 //! encode SPEC --out OUT`), holding each job's lock and renewing its lease while a stage runs.
-//! Decisions come from `state`; this file is the process, file and tokio glue around them.
+//! Decisions come from `state`; this file is the process, file and tokio glue around them. It
+//! also keeps the worker's registry file (`registry`) and runs the `--on-done`/`--on-fail`
+//! notification commands (`notify`).
 
 use std::collections::{HashMap, HashSet};
 use std::ffi::OsString;
@@ -15,7 +17,9 @@ use tokio::signal::unix::{SignalKind, signal};
 use tokio::sync::mpsc;
 use tokio::time::Instant;
 
+use super::notify::{self, Notification};
 use super::queue::{FarmError, Queue, log_errors};
+use super::registry::{REGISTRY_FORMAT, RunningStage, WorkerInfo, WorkerState, write_worker};
 use super::state::{
     Action, ExitContext, JobRecord, JobState, Lease, OrphanAction, RECORD_FORMAT, RetryPolicy,
     Slot, Stage, StageExit, Transition, lease_view, next_action, on_exit, orphan_action,
@@ -52,6 +56,12 @@ pub struct WorkerOptions {
     pub exe: PathBuf,
     /// Global flags given to every stage before its subcommand.
     pub stage_args: Vec<OsString>,
+    /// Shell command (`sh -c`) run when a job this worker runs is done ([`notify`]).
+    pub on_done: Option<String>,
+    /// Shell command run when a job this worker runs has failed for good.
+    pub on_fail: Option<String>,
+    /// A notification command still running after this long has its process group killed.
+    pub notify_timeout: Duration,
 }
 
 /// What a worker did, once it exits.
@@ -85,6 +95,7 @@ struct Identity {
 struct Running {
     stage: Stage,
     run: u32,
+    started_ms: u64,
     /// Held for the whole stage; the child holds it too (it inherited the descriptor).
     lock: FileLock,
     lease: Lease,
@@ -100,6 +111,15 @@ struct Running {
 
 type Exited = (String, std::io::Result<ExitStatus>);
 
+/// How a process ended, as the records keep it.
+fn exit_of(status: ExitStatus) -> StageExit {
+    match (status.code(), status.signal()) {
+        (Some(c), _) => StageExit::Code(c),
+        (None, Some(sig)) => StageExit::Signal(sig),
+        (None, None) => StageExit::Code(1),
+    }
+}
+
 struct Worker {
     opts: WorkerOptions,
     queue: Queue,
@@ -114,7 +134,16 @@ struct Worker {
     /// When SIGTERM was sent to an orphaned stage, per job.
     orphans: HashMap<String, u64>,
     tx: mpsc::UnboundedSender<Exited>,
+    /// Notification commands that run, by the stem of their files; each sends its record back
+    /// on `notified` when it ends.
+    notifying: HashSet<String>,
+    notified: mpsc::UnboundedSender<Notification>,
     stopping: bool,
+    /// What the registry file says.
+    state: WorkerState,
+    started_ms: u64,
+    /// A registry write failed and was reported; later failures are not.
+    registry_warned: bool,
     report: WorkerReport,
 }
 
@@ -138,6 +167,7 @@ async fn run_async(opts: WorkerOptions) -> Result<WorkerReport, FarmError> {
     let id = format!("{host}-{pid}-{}", time::random_suffix(u64::from(pid)));
     let me = Identity { id: id.clone(), host, pid, start: sys::process_start(pid) };
     let (tx, mut rx) = mpsc::unbounded_channel::<Exited>();
+    let (notified, mut notified_rx) = mpsc::unbounded_channel::<Notification>();
     let signals = |kind: SignalKind| {
         signal(kind).map_err(|e| FarmError::Runtime(format!("cannot listen for signals: {e}")))
     };
@@ -153,7 +183,12 @@ async fn run_async(opts: WorkerOptions) -> Result<WorkerReport, FarmError> {
         waiting_for_gpu: HashSet::new(),
         orphans: HashMap::new(),
         tx,
+        notifying: HashSet::new(),
+        notified,
         stopping: false,
+        state: WorkerState::Running,
+        started_ms: now_ms(),
+        registry_warned: false,
         report: WorkerReport { worker: id, ..Default::default() },
     };
     tracing::info!(
@@ -163,34 +198,46 @@ async fn run_async(opts: WorkerOptions) -> Result<WorkerReport, FarmError> {
         w.opts.sim_slots,
         w.opts.render_slots
     );
+    w.announce();
     let mut next_scan = Instant::now();
     let mut next_renew = Instant::now() + w.opts.renew_every;
     loop {
         let now = Instant::now();
         if now >= next_renew {
             w.renew();
+            w.announce();
             next_renew = now + w.opts.renew_every;
         }
         if !w.stopping && now >= next_scan {
+            let started = w.report.stages_started;
             let scan = w.scan();
+            if w.report.stages_started != started {
+                w.announce();
+            }
             next_scan = now + w.opts.poll;
             if let Some(at) = scan.wake_at_ms {
                 let wait = Duration::from_millis(at.saturating_sub(now_ms()));
                 next_scan = next_scan.min(now + wait);
             }
-            if w.opts.once && scan.idle && w.running.is_empty() {
+            if w.opts.once && scan.idle && w.running.is_empty() && w.notifying.is_empty() {
                 tracing::info!("the queue is empty");
                 break;
             }
         }
-        if w.stopping && w.running.is_empty() {
+        if w.stopping && w.running.is_empty() && w.notifying.is_empty() {
             break;
         }
         let deadline = if w.stopping { next_renew } else { next_scan.min(next_renew) };
         tokio::select! {
             Some((job, status)) = rx.recv() => {
                 w.finish(&job, status);
+                w.announce();
                 // A slot is free: look for work at once.
+                next_scan = Instant::now();
+            }
+            Some(n) = notified_rx.recv() => {
+                w.notification_ended(n);
+                // With `--once`, the last one may be all the worker waited for.
                 next_scan = Instant::now();
             }
             _ = term.recv() => if w.on_signal("SIGTERM") { break },
@@ -198,6 +245,8 @@ async fn run_async(opts: WorkerOptions) -> Result<WorkerReport, FarmError> {
             () = tokio::time::sleep_until(deadline) => {}
         }
     }
+    w.state = WorkerState::Stopped;
+    w.announce();
     tracing::info!(
         "worker {} leaves: {} stage run(s) started, {} finished",
         w.me.id,
@@ -433,6 +482,10 @@ impl Worker {
                 job.apply(exit, &t, Some(&detail), now);
                 if self.queue.write_job(&job).is_ok() {
                     let _ = self.queue.remove_lease(&id);
+                    if job.state.is_final() {
+                        self.finished.insert(id.clone());
+                        self.notify(&job);
+                    }
                 }
                 return;
             }
@@ -461,6 +514,7 @@ impl Worker {
             Running {
                 stage,
                 run,
+                started_ms: now,
                 lock,
                 lease,
                 pgid,
@@ -518,11 +572,7 @@ impl Worker {
         let Some(r) = self.running.remove(id) else { return };
         self.report.stages_finished += 1;
         let exit = match status {
-            Ok(s) => match (s.code(), s.signal()) {
-                (Some(c), _) => StageExit::Code(c),
-                (None, Some(sig)) => StageExit::Signal(sig),
-                (None, None) => StageExit::Code(1),
-            },
+            Ok(s) => exit_of(s),
             Err(e) => {
                 tracing::warn!("job {id}: cannot wait for its {}: {e}", r.stage);
                 StageExit::Lost
@@ -576,6 +626,145 @@ impl Worker {
         }
         if job.state.is_final() {
             self.finished.insert(id.to_string());
+            self.notify(&job);
+        }
+    }
+
+    /// Runs the notification command for `job`, which has just reached a final state, if the
+    /// worker has one for that state: `sh -c CMD` in its own process group, its output in
+    /// `notifications/<stem>.log`, its record beside it. Its end comes back on `notified`.
+    fn notify(&mut self, job: &JobRecord) {
+        let Some(command) = notify::command_for(
+            job.state,
+            self.opts.on_done.as_deref(),
+            self.opts.on_fail.as_deref(),
+        ) else {
+            return;
+        };
+        let id = &job.id;
+        let mut n = Notification::new(job, command, &self.me.id, now_ms());
+        if let Err(e) = notify::write_notification(&self.queue, &n) {
+            tracing::warn!("job {id}: cannot record its notification: {e}");
+        }
+        let log = self.queue.notifications_dir().join(&n.log);
+        // Without its log the command still runs: the notification matters more than its output.
+        let (out, err) = match File::create(&log).and_then(|f| Ok((f.try_clone()?, f))) {
+            Ok((o, e)) => (Stdio::from(o), Stdio::from(e)),
+            Err(e) => {
+                tracing::warn!("job {id}: cannot create `{}`: {e}", log.display());
+                (Stdio::null(), Stdio::null())
+            }
+        };
+        let mut cmd = std::process::Command::new("sh");
+        cmd.arg("-c")
+            .arg(command)
+            .envs(notify::job_env(&self.queue, job))
+            .stdin(Stdio::null())
+            .stdout(out)
+            .stderr(err)
+            // Its own group: the timeout kills what it started too, and a terminal's Ctrl-C
+            // reaches only the worker.
+            .process_group(0);
+        let mut child = match tokio::process::Command::from(cmd).spawn() {
+            Ok(c) => c,
+            Err(e) => {
+                tracing::warn!("job {id}: cannot start its notification `{command}`: {e}");
+                n.ended_ms = Some(now_ms());
+                n.exit = Some(StageExit::SpawnFailed);
+                if let Err(e) = notify::write_notification(&self.queue, &n) {
+                    tracing::warn!("job {id}: cannot record its notification: {e}");
+                }
+                return;
+            }
+        };
+        tracing::info!("job {id} ({}) {}: running `{command}`", job.name, job.state);
+        self.notifying.insert(n.stem());
+        let pgid = child.id();
+        let timeout = self.opts.notify_timeout;
+        let tx = self.notified.clone();
+        tokio::spawn(async move {
+            let (status, timed_out) = match tokio::time::timeout(timeout, child.wait()).await {
+                Ok(status) => (status, false),
+                Err(_) => {
+                    if let Some(p) = pgid {
+                        let _ = sys::signal_group(p, sys::SIGKILL);
+                    }
+                    (child.wait().await, true)
+                }
+            };
+            n.ended_ms = Some(now_ms());
+            n.exit = status.ok().map(exit_of);
+            n.timed_out = timed_out;
+            let _ = tx.send(n);
+        });
+    }
+
+    /// A notification command ended: rewrites its record.
+    fn notification_ended(&mut self, n: Notification) {
+        self.notifying.remove(&n.stem());
+        if let Err(e) = notify::write_notification(&self.queue, &n) {
+            tracing::warn!("job {}: cannot record its notification: {e}", n.job);
+        }
+        let how = n.exit.map_or_else(|| "ended".to_string(), |e| e.to_string());
+        let log = self.queue.notifications_dir().join(&n.log);
+        if n.timed_out {
+            tracing::warn!(
+                "job {}: notification `{}` ran past {:?} and was killed (log: {})",
+                n.job,
+                n.command,
+                self.opts.notify_timeout,
+                log.display()
+            );
+        } else if n.exit == Some(StageExit::Code(0)) {
+            tracing::info!("job {}: notification `{}` {how}", n.job, n.command);
+        } else {
+            tracing::warn!(
+                "job {}: notification `{}` {how} (log: {})",
+                n.job,
+                n.command,
+                log.display()
+            );
+        }
+    }
+
+    /// Writes this worker's registry file; a failure is reported once and never stops the worker.
+    fn announce(&mut self) {
+        let mut running: Vec<RunningStage> = self
+            .running
+            .iter()
+            .map(|(job, r)| RunningStage {
+                job: job.clone(),
+                stage: r.stage,
+                run: r.run,
+                started_ms: r.started_ms,
+                device: r.device,
+            })
+            .collect();
+        running.sort_by(|a, b| a.job.cmp(&b.job));
+        let info = WorkerInfo {
+            format: REGISTRY_FORMAT,
+            id: self.me.id.clone(),
+            host: self.me.host.clone(),
+            pid: self.me.pid,
+            started_ms: self.started_ms,
+            heartbeat_ms: now_ms(),
+            ttl_ms: ms(self.opts.lease_ttl),
+            sim_slots: u32::try_from(self.opts.sim_slots).unwrap_or(u32::MAX),
+            render_slots: u32::try_from(self.opts.render_slots).unwrap_or(u32::MAX),
+            gpus: self.opts.gpus.clone(),
+            has_gpu: self.opts.has_gpu,
+            state: self.state,
+            running,
+        };
+        match write_worker(&self.queue, &info) {
+            Ok(()) => {}
+            Err(e) if !self.registry_warned => {
+                self.registry_warned = true;
+                tracing::warn!(
+                    "cannot write this worker's registry file (the worker runs on; further failures are not reported): {e}"
+                );
+            }
+            Err(e) => tracing::debug!("registry: {e}"),
         }
     }
 
@@ -661,10 +850,19 @@ impl Worker {
             return true;
         }
         self.stopping = true;
+        self.state = WorkerState::Stopping;
+        self.announce();
         tracing::info!(
             "{name}: asking {} running stage(s) to checkpoint and stop",
             self.running.len()
         );
+        if !self.notifying.is_empty() {
+            tracing::info!(
+                "waiting for {} notification command(s) to end (at most {:?})",
+                self.notifying.len(),
+                self.opts.notify_timeout
+            );
+        }
         for r in self.running.values_mut() {
             r.stop_sent = true;
             if let Some(p) = r.pgid {
