@@ -235,6 +235,7 @@ fn a_job_submitted_through_the_api_runs_with_a_worker_and_its_states_appear_in_o
         .arg("--queue")
         .arg(&queue)
         .args(["--once", "--poll", "0.1", "--renew", "0.1"])
+        .args(["--on-done", "echo \"$PHYSSPLAT_JOB_ID is $PHYSSPLAT_JOB_STATE\""])
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
@@ -302,6 +303,79 @@ fn a_job_submitted_through_the_api_runs_with_a_worker_and_its_states_appear_in_o
     let rates = stats["rates"].as_array().unwrap();
     assert!(!rates.is_empty(), "the simulate stage's progress records give a rate: {stats}");
     assert!(rates.iter().all(|r| r["frames_per_s"].as_f64().unwrap() > 0.0));
+
+    // The worker that ran it, stopped, and the command it ran when the job was done.
+    let workers = server.json("/api/workers");
+    let w = &workers["workers"][0];
+    assert_eq!((w["state"].as_str(), w["dead"].as_bool()), (Some("stopped"), Some(false)));
+    assert_eq!((w["sim_slots"].as_u64(), w["render_slots"].as_u64()), (Some(1), Some(1)));
+    assert!(
+        w["running"].as_array().unwrap().is_empty()
+            && w["left_jobs"].as_array().unwrap().is_empty()
+    );
+    assert_eq!(runs[0]["worker"], w["id"]);
+    let n = server.json("/api/notifications");
+    let note = &n["notifications"][0];
+    assert_eq!((note["job"].as_str(), note["state"].as_str()), (Some(id.as_str()), Some("done")));
+    assert_eq!(note["exit"], "exit 0");
+    assert_eq!(note["log_tail"], json!([format!("{id} is done")]));
+}
+
+#[test]
+fn a_killed_worker_shows_as_dead_with_the_job_it_left() {
+    let dir = tempfile::tempdir().unwrap();
+    let queue = dir.path().join("queue");
+    let spec = dir.path().join("long.toml");
+    // Long enough to be running when its worker is killed.
+    let text = spec_text("long", "")
+        .replace("frames = 3\nfps = 3", "frames = 400\nfps = 24")
+        .replace("count = 300", "count = 4000");
+    std::fs::write(&spec, text).unwrap();
+    let id = cli_submit(dir.path(), &queue, &spec);
+    let server = Server::start(&queue, dir.path(), &[]);
+    let mut worker = bin()
+        .arg("worker")
+        .arg("--queue")
+        .arg(&queue)
+        .args(["--poll", "0.1", "--renew", "0.1", "--lease-ttl", "0.6"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    let worker_id = loop {
+        let w = server.json("/api/workers");
+        let running = &w["workers"][0]["running"];
+        if running[0]["job"] == id.as_str() {
+            assert_eq!(w["workers"][0]["dead"], false);
+            assert!(running[0]["lease_age_s"].as_f64().is_some(), "{w}");
+            break w["workers"][0]["id"].as_str().unwrap().to_string();
+        }
+        assert!(start.elapsed() < Duration::from_secs(30), "the worker did not take the job: {w}");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let lease: Value = serde_json::from_slice(
+        &std::fs::read(queue.join(format!("jobs/{id}/lease.json"))).unwrap(),
+    )
+    .unwrap();
+    worker.kill().unwrap();
+    worker.wait().unwrap();
+    let start = Instant::now();
+    let w = loop {
+        let w = server.json("/api/workers");
+        if w["workers"][0]["dead"] == true {
+            break w;
+        }
+        assert!(start.elapsed() < Duration::from_secs(30), "never dead: {w}");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    // Its stage runs on, orphaned, holding the job's lock.
+    let row = &w["workers"][0];
+    assert_eq!(row["id"], worker_id.as_str());
+    assert_eq!(row["left_jobs"], json!([id]));
+    assert_eq!(job_row(&server, &id)["state"], "running");
+    let group = lease["child_pid"].as_i64().unwrap();
+    let _ = Command::new("kill").args(["-KILL", "--", &format!("-{group}")]).status();
 }
 
 #[test]
@@ -324,20 +398,35 @@ fn cancel_retry_and_priority_act_through_the_scheduler() {
     assert_eq!(job_row(&server, &id)["state"], "cancelled");
     let r = server.post(&format!("/api/jobs/{id}/priority"), &json!({ "priority": 1 }));
     assert_eq!(r.status, 409, "{}", r.text());
-    let r = server.post(&format!("/api/jobs/{id}/retry"), &json!({}));
-    assert_eq!(r.status, 200, "{}", r.text());
-    let row = job_row(&server, &id);
-    assert_eq!((row["state"].as_str(), row["priority"].as_i64()), (Some("queued"), Some(5)));
-    assert_eq!(row["cancel_requested"], false);
-    // The retried job runs to the end.
-    let out = bin()
+    // A worker that already saw the job cancelled takes it again once it is retried.
+    let mut worker = bin()
         .arg("worker")
         .arg("--queue")
         .arg(&queue)
-        .args(["--once", "--poll", "0.1"])
-        .output()
+        .args(["--poll", "0.1"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
         .unwrap();
-    assert!(out.status.success());
+    let registered =
+        || std::fs::read_dir(queue.join("workers")).map(|d| d.count() > 0).unwrap_or(false);
+    let start = Instant::now();
+    while !registered() || start.elapsed() < Duration::from_millis(500) {
+        assert!(start.elapsed() < Duration::from_secs(30), "the worker did not start");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let r = server.post(&format!("/api/jobs/{id}/retry"), &json!({}));
+    assert_eq!(r.status, 200, "{}", r.text());
+    let row = job_row(&server, &id);
+    assert_eq!(row["priority"].as_i64(), Some(5));
+    assert_eq!(row["cancel_requested"], false);
+    let start = Instant::now();
+    while job_row(&server, &id)["state"] != "done" {
+        assert!(start.elapsed() < Duration::from_secs(60), "the retried job did not run");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let _ = worker.kill();
+    let _ = worker.wait();
     assert_eq!(job_row(&server, &id)["state"], "done");
     let r = server.post(&format!("/api/jobs/{id}/cancel"), &json!({}));
     assert_eq!(r.json()["outcome"], "already_finished");

@@ -151,6 +151,8 @@ fn router(app: App) -> Router {
         .route("/api/jobs/{id}/stats", get(stats_api))
         .route("/api/jobs/{id}/thumbnail", get(thumbnail_api))
         .route("/api/jobs/{id}/files/{*path}", get(file_api))
+        .route("/api/workers", get(workers_api))
+        .route("/api/notifications", get(notifications_api))
         .route("/api/jobs/{id}/cancel", post(cancel_api))
         .route("/api/jobs/{id}/retry", post(retry_api))
         .route("/api/jobs/{id}/priority", post(priority_api))
@@ -168,6 +170,8 @@ const ENDPOINTS: &[(&str, &str)] = &[
     ("GET /api/jobs/{id}/stats", "per-frame substeps, max speed, clamped particles; rates"),
     ("GET /api/jobs/{id}/thumbnail", "the newest rendered frame (PNG)"),
     ("GET /api/jobs/{id}/files/{path}", "a file of the job's output folder (ranges served)"),
+    ("GET /api/workers", "every worker seen: host, slots, GPUs, stages, heartbeat; dead ones"),
+    ("GET /api/notifications", "the newest --on-done/--on-fail commands, with their output"),
     ("POST /api/jobs/{id}/cancel", "cancel a job"),
     ("POST /api/jobs/{id}/retry", "queue a failed or cancelled job again"),
     ("POST /api/jobs/{id}/priority", "{\"priority\": N}: change a queued job's priority"),
@@ -293,6 +297,19 @@ fn now() -> u64 {
 
 async fn queue_api(State(app): State<App>) -> ApiResult {
     let view = blocking(move || Ok(views::queue_view(&app.queue, now())?)).await?;
+    Ok(axum::Json(view).into_response())
+}
+
+async fn workers_api(State(app): State<App>) -> ApiResult {
+    let view = blocking(move || Ok(views::workers_view(&app.queue, now())?)).await?;
+    Ok(axum::Json(view).into_response())
+}
+
+/// Notifications a page lists at most.
+const NOTIFICATIONS: usize = 200;
+
+async fn notifications_api(State(app): State<App>) -> ApiResult {
+    let view = blocking(move || Ok(views::notifications_view(&app.queue, NOTIFICATIONS)?)).await?;
     Ok(axum::Json(view).into_response())
 }
 

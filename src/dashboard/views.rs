@@ -12,7 +12,10 @@ use serde_json::Value;
 use crate::checkpoint::{Owner, SegmentReader};
 use crate::farm::status::job_status;
 use crate::farm::time::format_utc;
-use crate::farm::{FarmError, JobRecord, JobState, JobStatus, Queue, RunRecord, Stage};
+use crate::farm::{
+    FarmError, JobRecord, JobState, JobStatus, Queue, RunRecord, Stage, WorkerInfo, WorkerState,
+    read_notifications, read_workers,
+};
 
 /// The logging target of the progress records in a job's `logs/run.jsonl`.
 const PROGRESS_TARGET: &str = "physsplat::progress";
@@ -392,6 +395,146 @@ pub fn simulate_rates(records: &[ProgressRecord], frames: &[FrameStats]) -> Vec<
         });
     }
     out
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct RunningView {
+    pub job: String,
+    pub stage: Stage,
+    pub run: u32,
+    pub started: String,
+    pub device: Option<usize>,
+    /// Since the job's lease was last renewed by this worker.
+    pub lease_age_s: Option<f64>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct WorkerRow {
+    pub id: String,
+    pub host: String,
+    pub pid: u32,
+    pub started: String,
+    pub state: WorkerState,
+    /// Neither stopped nor heard from within its lease ttl.
+    pub dead: bool,
+    pub heartbeat_age_s: f64,
+    pub sim_slots: u32,
+    pub render_slots: u32,
+    pub gpus: Vec<usize>,
+    pub has_gpu: bool,
+    pub running: Vec<RunningView>,
+    /// Jobs a dead (or stopped) worker left running: their records still name its run.
+    pub left_jobs: Vec<String>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct WorkersView {
+    pub now_ms: u64,
+    pub workers: Vec<WorkerRow>,
+    pub unreadable: Vec<UnreadableRow>,
+}
+
+/// Every worker that announced itself on the queue, newest heartbeat first.
+pub fn workers_view(queue: &Queue, now: u64) -> Result<WorkersView, FarmError> {
+    let list = read_workers(queue)?;
+    let mut workers: Vec<WorkerRow> =
+        list.workers.iter().map(|w| worker_row(queue, w, now)).collect();
+    workers.sort_by(|a, b| a.heartbeat_age_s.total_cmp(&b.heartbeat_age_s).then(a.id.cmp(&b.id)));
+    let unreadable =
+        list.unreadable.into_iter().map(|u| UnreadableRow { id: u.id, error: u.error }).collect();
+    Ok(WorkersView { now_ms: now, workers, unreadable })
+}
+
+fn worker_row(queue: &Queue, w: &WorkerInfo, now: u64) -> WorkerRow {
+    let dead = w.is_dead(now);
+    let running: Vec<RunningView> = w
+        .running
+        .iter()
+        .map(|r| {
+            let lease = queue.read_lease(&r.job).ok().flatten().filter(|l| l.worker == w.id);
+            RunningView {
+                job: r.job.clone(),
+                stage: r.stage,
+                run: r.run,
+                started: format_utc(r.started_ms),
+                device: r.device,
+                lease_age_s: lease.map(|l| now.saturating_sub(l.renewed_ms) as f64 / 1000.0),
+            }
+        })
+        .collect();
+    // A live worker's stages are its own business; a silent one's are left behind while their
+    // records still say this worker runs them.
+    let left_jobs = if dead || w.state == WorkerState::Stopped {
+        w.running
+            .iter()
+            .filter(|r| {
+                queue.read_job(&r.job).is_ok_and(|j| {
+                    j.state == JobState::Running
+                        && j.open_run().is_some_and(|o| o.worker == w.id && o.run == r.run)
+                })
+            })
+            .map(|r| r.job.clone())
+            .collect()
+    } else {
+        vec![]
+    };
+    WorkerRow {
+        id: w.id.clone(),
+        host: w.host.clone(),
+        pid: w.pid,
+        started: format_utc(w.started_ms),
+        state: w.state,
+        dead,
+        heartbeat_age_s: now.saturating_sub(w.heartbeat_ms) as f64 / 1000.0,
+        sim_slots: w.sim_slots,
+        render_slots: w.render_slots,
+        gpus: w.gpus.clone(),
+        has_gpu: w.has_gpu,
+        running,
+        left_jobs,
+    }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct NotificationRow {
+    pub job: String,
+    pub name: String,
+    pub state: JobState,
+    pub command: String,
+    pub worker: String,
+    pub started: String,
+    pub ended: Option<String>,
+    pub exit: Option<String>,
+    pub timed_out: bool,
+    pub log_tail: Vec<String>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct NotificationsView {
+    pub notifications: Vec<NotificationRow>,
+    pub unreadable: Vec<String>,
+}
+
+/// The newest notifications the workers ran (`worker --on-done/--on-fail`).
+pub fn notifications_view(queue: &Queue, limit: usize) -> Result<NotificationsView, FarmError> {
+    let (list, unreadable) = read_notifications(queue, limit)?;
+    let dir = queue.notifications_dir();
+    let notifications = list
+        .into_iter()
+        .map(|n| NotificationRow {
+            log_tail: last_lines(&dir.join(&n.log), 20),
+            job: n.job,
+            name: n.name,
+            state: n.state,
+            command: n.command,
+            worker: n.worker,
+            started: format_utc(n.started_ms),
+            ended: n.ended_ms.map(format_utc),
+            exit: n.exit.map(|e| e.to_string()),
+            timed_out: n.timed_out,
+        })
+        .collect();
+    Ok(NotificationsView { notifications, unreadable })
 }
 
 #[cfg(test)]

@@ -22,6 +22,8 @@ const LEASE_FILE: &str = "lease.json";
 const LOCK_FILE: &str = "lock";
 const CANCEL_FILE: &str = "cancel";
 const LOGS: &str = "logs";
+const WORKERS: &str = "workers";
+const NOTIFICATIONS: &str = "notifications";
 /// Prefix of a job folder being created; it is renamed into place when complete.
 const NEW_PREFIX: &str = ".new-";
 
@@ -81,6 +83,17 @@ impl Queue {
         self.root.join(JOBS).join(id)
     }
 
+    /// `workers/`: one `<worker id>.json` per worker seen on the queue ([`super::registry`]).
+    pub fn workers_dir(&self) -> PathBuf {
+        self.root.join(WORKERS)
+    }
+
+    /// `notifications/`: the records and logs of `--on-done`/`--on-fail` commands
+    /// ([`super::notify`]).
+    pub fn notifications_dir(&self) -> PathBuf {
+        self.root.join(NOTIFICATIONS)
+    }
+
     /// Every job ID, in ID order (which is submit order to the second).
     pub fn ids(&self) -> Result<Vec<String>, FarmError> {
         let dir = self.root.join(JOBS);
@@ -120,6 +133,13 @@ impl Queue {
 
     pub fn read_job(&self, id: &str) -> Result<JobRecord, FarmError> {
         read_json(&self.job_dir(id).join(JOB_FILE))
+    }
+
+    /// The modification time and length of `job.json`: what tells a worker that a final record
+    /// was rewritten (by a retry) without reading it.
+    pub fn job_file_stamp(&self, id: &str) -> Option<(std::time::SystemTime, u64)> {
+        let m = fs::metadata(self.job_dir(id).join(JOB_FILE)).ok()?;
+        Some((m.modified().ok()?, m.len()))
     }
 
     /// Replaces `job.json` by atomic rename. Callers hold the job's lock (or created the job).
@@ -232,13 +252,13 @@ impl Queue {
     }
 }
 
-fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T, FarmError> {
+pub(super) fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T, FarmError> {
     let bytes = fs::read(path).map_err(io_err(path))?;
     serde_json::from_slice(&bytes)
         .map_err(|source| FarmError::Record { path: path.to_path_buf(), source })
 }
 
-fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), FarmError> {
+pub(super) fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), FarmError> {
     let bytes = serde_json::to_vec_pretty(value)
         .map_err(|source| FarmError::Record { path: path.to_path_buf(), source })?;
     atomic_file::write(path, &bytes).map_err(io_err(path))
