@@ -38,8 +38,24 @@ pub enum ClockError {
          {bound:e} or to \"auto\""
     )]
     AboveCfl { requested: f64, bound: f64, cfl: f32, dx: f32, max_speed: f32, wave_speed: f32 },
-    #[error("a frame would need {0} substeps; lower the stiffness, raise dx or shorten frame_dt")]
-    TooManySubsteps(u64),
+    #[error(
+        "a frame would need {substeps} substeps of {dt:.3e} s (at most {max} are allowed): the CFL \
+         bound is {cfl} · dx {dx} / (max speed {max_speed} + wave speed {wave_speed:.1}) m/s; {fix}",
+        max = MAX_SUBSTEPS_PER_FRAME,
+        fix = too_many_fix(*max_speed, *wave_speed)
+    )]
+    TooManySubsteps { substeps: u64, dt: f64, cfl: f32, dx: f32, max_speed: f32, wave_speed: f32 },
+}
+
+/// What to change when a frame needs too many substeps: the larger of the two speeds.
+fn too_many_fix(max_speed: f32, wave_speed: f32) -> &'static str {
+    if max_speed > wave_speed {
+        "the initial or prescribed speed dominates: lower `scene.velocity`, a region's `velocity` \
+         or `angular_velocity`, or a boundary's speed"
+    } else {
+        "the material's wave speed dominates: lower the stiffness (`youngs_modulus`), use a \
+         coarser grid (larger dx) or a higher frame rate (shorter frame_dt)"
+    }
 }
 
 /// Most substeps a frame may take before the job is refused as impractical.
@@ -65,7 +81,14 @@ pub fn plan(frame_dt: f64, requested: Option<f64>, bound: &CflBound) -> Result<C
     // Round the count up so frames land exactly on multiples of frame_dt with dt ≤ the request.
     let substeps = (frame_dt / dt - 1e-9).ceil().max(1.0);
     if substeps > MAX_SUBSTEPS_PER_FRAME as f64 {
-        return Err(ClockError::TooManySubsteps(substeps as u64));
+        return Err(ClockError::TooManySubsteps {
+            substeps: substeps as u64,
+            dt,
+            cfl: bound.cfl,
+            dx: bound.dx,
+            max_speed: bound.max_speed,
+            wave_speed: bound.wave_speed,
+        });
     }
     let substeps = substeps as u32;
     Ok(Clock {
@@ -101,6 +124,16 @@ mod tests {
         assert!(text.contains("exceeds the CFL bound 4.28") && text.contains("\"auto\""), "{text}");
         let ok = plan(0.01, Some(1e-4), &bound()).unwrap();
         assert_eq!((ok.substeps_per_frame, ok.substep_dt), (100, 1e-4));
+    }
+
+    #[test]
+    fn too_many_substeps_name_the_speed_that_dominates() {
+        let fast = CflBound { max_speed: 1e6, ..bound() };
+        let text = plan(1.0, None, &fast).unwrap_err().to_string();
+        assert!(text.contains("max speed 1000000") && text.contains("`scene.velocity`"), "{text}");
+        let stiff = CflBound { wave_speed: 1e6, ..bound() };
+        let text = plan(1.0, None, &stiff).unwrap_err().to_string();
+        assert!(text.contains("wave speed dominates") && text.contains("youngs_modulus"), "{text}");
     }
 
     #[test]
