@@ -9,14 +9,17 @@ use glam::DVec3;
 use physsplat::bench::lattice::{self, Interpolation};
 use physsplat::scene::ply::parse_points;
 
+/// The shared lattice datasets, or where they are absent the small subset of them committed as a
+/// fixture (`tests/fixtures/lattice_small/make.py`: every 7th mesh vertex, 16 training views and 4
+/// of each test split of `suzanne`), so the tests run everywhere.
 fn data_dir() -> Option<PathBuf> {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/lattice");
     if dir.is_dir() {
-        Some(dir)
-    } else {
-        eprintln!("skipped: {} is absent (the shared lattice datasets)", dir.display());
-        None
+        return Some(dir);
     }
+    let small = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/lattice_small");
+    eprintln!("{} is absent: using {}", dir.display(), small.display());
+    Some(small)
 }
 
 fn fixture(name: &str) -> PathBuf {
@@ -77,7 +80,8 @@ fn gradient_equals_central_differences_on_the_shipped_lattices() {
         let lat = lattice::load(&root.join(format!("lattice_{op}.json"))).unwrap();
         let h = 1e-6;
         let mut checked = 0;
-        for x in rest.iter().step_by(37) {
+        // About 500 points, whether the mesh is the full one or the fixture's subset.
+        for x in rest.iter().step_by((rest.len() / 500).max(1)) {
             let f = lat.gradient_f64(*x);
             let mut worst = 0.0f64;
             for axis in 0..3 {
@@ -290,7 +294,7 @@ fn mistakes_in_the_command_name_what_is_wrong() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("DATASET=PLY"));
     let Some(dir) = data_dir() else { return };
-    let dataset = dir.join("knot");
+    let dataset = dir.join("suzanne");
     let out = physsplat(
         tmp.path(),
         &["bench", "lattice", dataset.to_str().unwrap(), "--out", "r", "--ops", "squash"],
