@@ -16,6 +16,21 @@ fn bin() -> Command {
     c
 }
 
+/// The address in the line a dashboard prints on stdout once it listens.
+fn printed_address(child: &mut Child) -> SocketAddr {
+    let mut out = child.stdout.take().unwrap();
+    let mut line = Vec::new();
+    let mut byte = [0u8; 1];
+    while out.read(&mut byte).unwrap_or(0) == 1 && byte[0] != b'\n' {
+        line.push(byte[0]);
+    }
+    let line = String::from_utf8_lossy(&line).into_owned();
+    line.strip_prefix("dashboard on http://")
+        .and_then(|r| r.split('/').next())
+        .and_then(|a| a.parse().ok())
+        .unwrap_or_else(|| panic!("no address in {line:?}"))
+}
+
 /// A dashboard process, killed when dropped.
 struct Server {
     child: Child,
@@ -45,19 +60,7 @@ impl Server {
             .stderr(Stdio::null())
             .spawn()
             .expect("the dashboard starts");
-        let mut out = child.stdout.take().unwrap();
-        let mut line = Vec::new();
-        let mut byte = [0u8; 1];
-        while out.read(&mut byte).unwrap_or(0) == 1 && byte[0] != b'\n' {
-            line.push(byte[0]);
-        }
-        let line = String::from_utf8_lossy(&line).into_owned();
-        let addr = line
-            .strip_prefix("dashboard on http://")
-            .and_then(|r| r.split('/').next())
-            .unwrap_or_else(|| panic!("no address in {line:?}"))
-            .parse()
-            .unwrap();
+        let addr = printed_address(&mut child);
         let mut server = Server { child, addr, csrf: String::new(), token: None };
         server.csrf = server.page_csrf();
         server
@@ -588,14 +591,8 @@ fn off_loopback_every_route_needs_the_token() {
             .stderr(Stdio::null())
             .spawn()
             .unwrap();
-        let mut out = child.stdout.take().unwrap();
-        let mut line = Vec::new();
-        let mut byte = [0u8; 1];
-        while out.read(&mut byte).unwrap_or(0) == 1 && byte[0] != b'\n' {
-            line.push(byte[0]);
-        }
-        let line = String::from_utf8_lossy(&line).into_owned();
-        let port: u16 = line.split(':').nth(2).unwrap().split('/').next().unwrap().parse().unwrap();
+        // It listens on every address; the test reaches it on loopback.
+        let port = printed_address(&mut child).port();
         let addr: SocketAddr = format!("127.0.0.1:{port}").parse().unwrap();
         Server { child, addr, csrf: String::new(), token: None }
     };

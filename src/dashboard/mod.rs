@@ -322,20 +322,19 @@ async fn job_api(State(app): State<App>, UrlPath(id): UrlPath<String>) -> ApiRes
     Ok(axum::Json(view).into_response())
 }
 
+/// The record of job `id` (or a unique prefix of it).
+fn record(queue: &Queue, id: &str) -> Result<farm::JobRecord, ApiError> {
+    Ok(queue.read_job(&queue.resolve(id)?)?)
+}
+
 async fn stats_api(State(app): State<App>, UrlPath(id): UrlPath<String>) -> ApiResult {
-    let view = blocking(move || {
-        let id = app.queue.resolve(&id)?;
-        let job = app.queue.read_job(&id)?;
-        Ok(views::stats_view(&job.job_dir))
-    })
-    .await?;
+    let view = blocking(move || Ok(views::stats_view(&record(&app.queue, &id)?.job_dir))).await?;
     Ok(axum::Json(view).into_response())
 }
 
 async fn thumbnail_api(State(app): State<App>, UrlPath(id): UrlPath<String>) -> ApiResult {
     let bytes = blocking(move || {
-        let id = app.queue.resolve(&id)?;
-        let job = app.queue.read_job(&id)?;
+        let job = record(&app.queue, &id)?;
         let missing = || ApiError::new(StatusCode::NOT_FOUND, "no frame rendered yet");
         let k = views::newest_frame(&job.job_dir.join("frames"), job.frames).ok_or_else(missing)?;
         let rel = format!("frames/{k:05}.png");
@@ -361,8 +360,7 @@ async fn file_api(
 ) -> ApiResult {
     let range = headers.get(header::RANGE).and_then(|v| v.to_str().ok()).map(str::to_string);
     blocking(move || {
-        let id = app.queue.resolve(&id)?;
-        let job = app.queue.read_job(&id)?;
+        let job = record(&app.queue, &id)?;
         let path = files::resolve(&job.job_dir, &rel).map_err(refused)?;
         let io =
             |e: std::io::Error| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, e.to_string());

@@ -10,11 +10,12 @@ use serde::Serialize;
 use serde_json::Value;
 
 use crate::checkpoint::{Owner, SegmentReader};
-use crate::farm::status::job_status;
+use crate::farm;
+use crate::farm::status::{job_status, read_records};
 use crate::farm::time::format_utc;
 use crate::farm::{
-    FarmError, JobRecord, JobState, JobStatus, Queue, RunRecord, Stage, WorkerInfo, WorkerState,
-    read_notifications, read_workers,
+    FarmError, JobRecord, JobState, JobStatus, Queue, RunRecord, Stage, UnreadableJob, WorkerInfo,
+    WorkerState, read_notifications, read_workers,
 };
 
 /// The logging target of the progress records in a job's `logs/run.jsonl`.
@@ -44,30 +45,16 @@ pub struct Rate {
 }
 
 #[derive(Debug, Clone, Serialize)]
-pub struct UnreadableRow {
-    pub id: String,
-    pub error: String,
-}
-
-#[derive(Debug, Clone, Serialize)]
 pub struct QueueView {
     pub queue: String,
     pub now_ms: u64,
     pub jobs: Vec<JobRow>,
-    pub unreadable: Vec<UnreadableRow>,
+    pub unreadable: Vec<UnreadableJob>,
 }
 
 /// Every job of the queue, oldest first, and a row for each record that cannot be read.
 pub fn queue_view(queue: &Queue, now: u64) -> Result<QueueView, FarmError> {
-    let mut jobs = Vec::new();
-    let mut unreadable = Vec::new();
-    for id in queue.ids()? {
-        match queue.read_job(&id) {
-            Ok(job) => jobs.push(job),
-            Err(e) => unreadable.push(UnreadableRow { id, error: e.to_string() }),
-        }
-    }
-    jobs.sort_by(|a, b| a.submitted_ms.cmp(&b.submitted_ms).then_with(|| a.id.cmp(&b.id)));
+    let (jobs, unreadable) = read_records(queue)?;
     let jobs = jobs.iter().map(|j| job_row(queue, j, now)).collect();
     Ok(QueueView { queue: queue.root().display().to_string(), now_ms: now, jobs, unreadable })
 }
@@ -431,7 +418,7 @@ pub struct WorkerRow {
 pub struct WorkersView {
     pub now_ms: u64,
     pub workers: Vec<WorkerRow>,
-    pub unreadable: Vec<UnreadableRow>,
+    pub unreadable: Vec<farm::UnreadableWorker>,
 }
 
 /// Every worker that announced itself on the queue, newest heartbeat first.
@@ -440,9 +427,7 @@ pub fn workers_view(queue: &Queue, now: u64) -> Result<WorkersView, FarmError> {
     let mut workers: Vec<WorkerRow> =
         list.workers.iter().map(|w| worker_row(queue, w, now)).collect();
     workers.sort_by(|a, b| a.heartbeat_age_s.total_cmp(&b.heartbeat_age_s).then(a.id.cmp(&b.id)));
-    let unreadable =
-        list.unreadable.into_iter().map(|u| UnreadableRow { id: u.id, error: u.error }).collect();
-    Ok(WorkersView { now_ms: now, workers, unreadable })
+    Ok(WorkersView { now_ms: now, workers, unreadable: list.unreadable })
 }
 
 fn worker_row(queue: &Queue, w: &WorkerInfo, now: u64) -> WorkerRow {

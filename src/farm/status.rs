@@ -155,8 +155,8 @@ pub struct QueueStatus {
     pub unreadable: Vec<UnreadableJob>,
 }
 
-/// Every job of the queue, oldest first, and the jobs whose records cannot be read.
-pub fn queue_status(queue: &Queue) -> Result<QueueStatus, FarmError> {
+/// Every record of the queue, oldest first, and the jobs whose records cannot be read.
+pub fn read_records(queue: &Queue) -> Result<(Vec<JobRecord>, Vec<UnreadableJob>), FarmError> {
     let mut jobs: Vec<JobRecord> = Vec::new();
     let mut unreadable = Vec::new();
     for id in queue.ids()? {
@@ -166,6 +166,12 @@ pub fn queue_status(queue: &Queue) -> Result<QueueStatus, FarmError> {
         }
     }
     jobs.sort_by(|a, b| a.submitted_ms.cmp(&b.submitted_ms).then_with(|| a.id.cmp(&b.id)));
+    Ok((jobs, unreadable))
+}
+
+/// Every job of the queue, oldest first, and the jobs whose records cannot be read.
+pub fn queue_status(queue: &Queue) -> Result<QueueStatus, FarmError> {
+    let (jobs, unreadable) = read_records(queue)?;
     let jobs = jobs.iter().map(|j| job_status(queue, j)).collect();
     Ok(QueueStatus { jobs, unreadable })
 }
