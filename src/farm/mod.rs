@@ -1,7 +1,8 @@
 //! The embedded local scheduler: a queue folder, and workers that run its jobs stage by stage as
 //! child processes. No server: `physsplat submit` adds a job, `physsplat worker` runs them (any
-//! number of workers, on one machine or on machines sharing the folder), `physsplat status` and
-//! `physsplat cancel` read and steer it.
+//! number of workers, on one machine or on machines sharing the folder), `physsplat status`,
+//! `cancel`, `retry` and `priority` read and steer it, and `physsplat dashboard` does all that
+//! from a browser (`crate::dashboard`).
 //!
 //! # The queue folder
 //!
@@ -25,6 +26,9 @@
 //!                               (notify::Notification): command, worker, start, end, exit;
 //!                               stamp: YYYYMMDD-HHMMSS-mmm of its start, UTC
 //!                    <stamp>-<job id>-<state>.log   its stdout and stderr
+//! QUEUE/dashboard/specs/<stamp>-<name>.toml
+//!                               specs submitted through `physsplat dashboard` (its own folder;
+//!                               relative paths made absolute under its --specs-root)
 //! ```
 //!
 //! IDs are `YYYYMMDD-HHMMSS-xxxx` (UTC submit time, four random characters), so they sort by
