@@ -357,6 +357,21 @@ fn a_killed_worker_shows_as_dead_with_the_job_it_left() {
         assert!(start.elapsed() < Duration::from_secs(30), "the worker did not take the job: {w}");
         std::thread::sleep(Duration::from_millis(50));
     };
+    // The running stage's progress records give the queue row a rate and the time left.
+    let start = Instant::now();
+    loop {
+        let row = job_row(&server, &id);
+        if let Some(fps) = row["rate"]["frames_per_s"].as_f64() {
+            assert!(fps > 0.0 && row["rate"]["eta_s"].as_f64().unwrap() > 0.0, "{row}");
+            assert_eq!(
+                (row["state"].as_str(), row["stage"].as_str()),
+                (Some("running"), Some("simulate"))
+            );
+            break;
+        }
+        assert!(start.elapsed() < Duration::from_secs(30), "no rate while running: {row}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
     let lease: Value = serde_json::from_slice(
         &std::fs::read(queue.join(format!("jobs/{id}/lease.json"))).unwrap(),
     )
