@@ -131,7 +131,7 @@ fn plan(args: &ExportArgs) -> Result<Plan, Failure> {
     // The farm would run what `validate` refuses and fail on every node: refuse it here.
     let overrides = args.spec.overrides();
     let spec =
-        super::validate::check_file(&args.job, args.job_out.as_deref(), &overrides)?.inputs.spec;
+        crate::job::check::check_file(&args.job, args.job_out.as_deref(), &overrides)?.inputs.spec;
     let spec_path = absolute(&args.job)?;
     let job_out = match &args.job_out {
         Some(dir) => absolute(dir)?,

@@ -179,7 +179,7 @@ pub fn submit(args: &SubmitArgs) -> Result<(), Failure> {
     // What `validate` refuses would fail at once in a worker: refuse it here, with its message,
     // and for a sweep before any of its jobs is queued.
     for overrides in &jobs {
-        super::validate::check_file(&args.job, args.out.as_deref(), overrides)?;
+        crate::job::check::check_file(&args.job, args.out.as_deref(), overrides)?;
     }
     let queue = Queue::create(&args.queue.dir()).map_err(failure)?;
     for overrides in &jobs {

@@ -134,7 +134,7 @@ pub fn import_physgaussian(args: &ImportArgs) -> Result<(), Failure> {
 /// placed at `spec_path`; `output` checks its output folder too.
 fn check_text(text: &str, name: &str, spec_path: &Path, output: bool) -> Result<Checked, JobError> {
     let spec = spec::parse(text, name)?;
-    super::validate::check_spec(spec_path, spec, None, output)
+    crate::job::check::check_spec(spec_path, spec, None, output)
 }
 
 #[cfg(test)]

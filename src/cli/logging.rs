@@ -11,23 +11,19 @@ use tracing_subscriber::EnvFilter;
 use tracing_subscriber::fmt::MakeWriter;
 use tracing_subscriber::prelude::*;
 
+use crate::job::progress::RECORD_TARGET;
+
 /// The JSON-lines log file of the current job, once `attach_file` has opened it.
 static LOG_FILE: Mutex<Option<File>> = Mutex::new(None);
 /// The progress bar on screen, so log lines print above it instead of through it.
 static ACTIVE_BAR: Mutex<Option<ProgressBar>> = Mutex::new(None);
 
-/// The target of the progress records (stage, done, total, elapsed seconds) that go to the
-/// job's JSON-lines log only, whatever the level.
-pub const PROGRESS_TARGET: &str = "physsplat::progress";
-
 /// Sets up the global subscriber. `level` is used unless RUST_LOG is set.
 pub fn init(level: &str) -> Result<(), String> {
     let filter = |progress: &str| {
         match std::env::var("RUST_LOG") {
-            Ok(v) if !v.is_empty() => {
-                EnvFilter::try_new(format!("{v},{PROGRESS_TARGET}={progress}"))
-            }
-            _ => EnvFilter::try_new(format!("warn,physsplat={level},{PROGRESS_TARGET}={progress}")),
+            Ok(v) if !v.is_empty() => EnvFilter::try_new(format!("{v},{RECORD_TARGET}={progress}")),
+            _ => EnvFilter::try_new(format!("warn,physsplat={level},{RECORD_TARGET}={progress}")),
         }
         .map_err(|e| {
             format!("invalid log level `{level}`: {e}; use error, warn, info, debug or trace")

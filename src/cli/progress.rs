@@ -86,7 +86,7 @@ impl Progress {
         if last || self.last_record.is_none_or(|t| now - t >= RECORD_INTERVAL) {
             let elapsed_s = (now - self.started).as_secs_f64();
             tracing::debug!(
-                target: logging::PROGRESS_TARGET,
+                target: crate::job::progress::RECORD_TARGET,
                 stage = self.label,
                 done,
                 total = self.total,

@@ -1,16 +1,14 @@
-//! `physsplat validate` and `physsplat schema`, and [`check`], the checks of `validate` that
-//! `submit`, `export` and `import-physgaussian` run too.
+//! `physsplat validate` and `physsplat schema`. The checks themselves are
+//! `job::check::check_file`, which `submit`, `export`, `import-physgaussian` and the dashboard
+//! run too.
 
 use std::io::Write;
 
-use std::path::Path;
-
 use super::args::ValidateArgs;
 use super::exit::{Exit, Failure};
-use crate::job::check::{self, Checked};
+use crate::job::check::{Checked, check_file};
 use crate::job::setup::ImpulseStep;
-use crate::job::{JobError, OutputLayout, load_spec_with};
-use crate::spec::{self, JobSpec, Overrides};
+use crate::spec::{self, Overrides};
 
 /// Validates each spec and its input files; prints `ok` lines on stdout, problems on stderr. The exit
 /// code is that of the first failure.
@@ -103,31 +101,6 @@ pub fn overrides_note(overrides: &Overrides) -> String {
         words.push("--preview".into());
     }
     words.join(" ")
-}
-
-/// The checks of `validate` on the spec file at `path` with `overrides`; `out` replaces its
-/// `job.output_dir`.
-pub fn check_file(
-    path: &Path,
-    out: Option<&Path>,
-    overrides: &Overrides,
-) -> Result<Checked, JobError> {
-    check_spec(path, load_spec_with(path, overrides)?, out, true)
-}
-
-/// The checks of `validate` on `spec`, read from (or to be written to) `spec_path`: its inputs,
-/// its simulation set-up and camera path and, with `output`, its output folder (under `out` when
-/// given).
-pub fn check_spec(
-    spec_path: &Path,
-    spec: JobSpec,
-    out: Option<&Path>,
-    output: bool,
-) -> Result<Checked, JobError> {
-    if output {
-        check::output_folder(&OutputLayout::for_spec(spec_path, &spec, out).job_dir)?;
-    }
-    check::check(spec_path, spec)
 }
 
 /// Prints the JSON Schema of the job spec.

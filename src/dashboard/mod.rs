@@ -87,6 +87,7 @@ struct App {
     specs_root: PathBuf,
     policy: Arc<Policy>,
     index: Arc<String>,
+    stats: Arc<views::StatsCache>,
 }
 
 /// A bound dashboard, ready to serve.
@@ -120,7 +121,8 @@ impl Dashboard {
         let index = Arc::new(INDEX_HTML.replace("{{CSRF}}", &csrf));
         let specs_root = std::path::absolute(&opts.specs_root)
             .map_err(|source| DashboardError::Io { path: opts.specs_root.clone(), source })?;
-        let app = App { queue, specs_root, policy, index };
+        let stats = Arc::default();
+        let app = App { queue, specs_root, policy, index, stats };
         Ok(Self { listener, router: router(app), addr })
     }
 
@@ -328,7 +330,9 @@ fn record(queue: &Queue, id: &str) -> Result<farm::JobRecord, ApiError> {
 }
 
 async fn stats_api(State(app): State<App>, UrlPath(id): UrlPath<String>) -> ApiResult {
-    let view = blocking(move || Ok(views::stats_view(&record(&app.queue, &id)?.job_dir))).await?;
+    let view =
+        blocking(move || Ok(views::stats_view(&record(&app.queue, &id)?.job_dir, &app.stats)))
+            .await?;
     Ok(axum::Json(view).into_response())
 }
 

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::farm::{self, Queue};
-use crate::job::{OutputLayout, check};
+use crate::job::check;
 use crate::spec::relocate::{absolute_override, absolute_paths};
 use crate::spec::{self, Override, Overrides, SpecErrors};
 
@@ -149,11 +149,7 @@ pub fn submit(
 
 /// What `validate` checks beyond the text: the inputs it names, the set-up, the output folder.
 fn check_saved(path: &Path, overrides: &Overrides) -> Result<(), SubmitError> {
-    let spec = spec::load_file_with(path, overrides).map_err(|e| SubmitError::spec(&e))?;
-    let job_dir = OutputLayout::for_spec(path, &spec, None).job_dir;
-    let checked =
-        check::output_folder(&job_dir).and_then(|()| check::check(path, spec).map(|_| ()));
-    checked.map_err(|e| match e {
+    check::check_file(path, None, overrides).map(|_| ()).map_err(|e| match e {
         crate::job::JobError::Spec(errors) => SubmitError::spec(&errors),
         e => SubmitError::one(e.to_string()),
     })

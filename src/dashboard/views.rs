@@ -2,24 +2,26 @@
 //! module's own types and from the jobs' output folders. Reading only: nothing here takes a lock
 //! or writes a file, so the views are safe while workers run.
 
+use std::collections::HashMap;
 use std::fs;
 use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use crate::checkpoint::{Owner, SegmentReader};
 use crate::farm;
-use crate::farm::status::{job_status, read_records};
+use crate::farm::queue::{FileStamp, file_stamp};
+use crate::farm::status::{frame_numbers, job_status, read_records};
 use crate::farm::time::format_utc;
 use crate::farm::{
     FarmError, JobRecord, JobState, JobStatus, Queue, RunRecord, Stage, UnreadableJob, WorkerInfo,
     WorkerState, read_notifications, read_workers,
 };
+use crate::job::progress::RECORD_TARGET;
 
-/// The logging target of the progress records in a job's `logs/run.jsonl`.
-const PROGRESS_TARGET: &str = "physsplat::progress";
 /// How much of the end of a log file is read for its last lines.
 const TAIL_BYTES: u64 = 64 * 1024;
 /// How much of `run.jsonl` is read for rates (the newest records are at its end).
@@ -41,7 +43,8 @@ pub struct JobRow {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Rate {
     pub frames_per_s: f64,
-    pub eta_s: Option<f64>,
+    /// Seconds left at that rate.
+    pub eta_s: f64,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -93,28 +96,22 @@ impl ProgressRecord {
         }
         let frames_per_s = frames / self.elapsed_s;
         let left = self.total.saturating_sub(self.done) as f64;
-        Some(Rate { frames_per_s, eta_s: Some(left / frames_per_s) })
+        Some(Rate { frames_per_s, eta_s: left / frames_per_s })
     }
 }
 
 /// Parses one line of `run.jsonl`; `None` unless it is a progress record.
 pub fn parse_progress(line: &str) -> Option<ProgressRecord> {
-    if !line.contains(PROGRESS_TARGET) {
+    if !line.contains(RECORD_TARGET) {
         return None;
     }
     let v: Value = serde_json::from_str(line).ok()?;
-    if v.get("target")?.as_str()? != PROGRESS_TARGET {
+    if v.get("target")?.as_str()? != RECORD_TARGET {
         return None;
     }
     let f = v.get("fields")?;
-    let stage = match f.get("stage")?.as_str()? {
-        "simulate" => Stage::Simulate,
-        "render" => Stage::Render,
-        "encode" => Stage::Encode,
-        _ => return None,
-    };
     Some(ProgressRecord {
-        stage,
+        stage: Stage::deserialize(f.get("stage")?).ok()?,
         time_ms: parse_rfc3339_ms(v.get("timestamp")?.as_str()?)?,
         done: f.get("done")?.as_u64()?,
         total: f.get("total")?.as_u64()?,
@@ -267,20 +264,7 @@ pub fn job_view(queue: &Queue, id: &str, now: u64) -> Result<JobView, FarmError>
 
 /// The highest-numbered finished frame `NNNNN.png` below `frames`.
 pub fn newest_frame(dir: &Path, frames: u32) -> Option<u32> {
-    fs::read_dir(dir)
-        .ok()?
-        .flatten()
-        .filter_map(|e| {
-            let name = e.file_name().to_string_lossy().into_owned();
-            let k: u32 = name.strip_suffix(".png").filter(|s| s.len() == 5)?.parse().ok()?;
-            (k < frames).then_some(k)
-        })
-        .max()
-}
-
-/// The path of frame `k` in a job's output folder.
-pub fn frame_path(job_dir: &Path, k: u32) -> PathBuf {
-    job_dir.join("frames").join(format!("{k:05}.png"))
+    frame_numbers(dir, frames).max()
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -306,15 +290,51 @@ pub struct StatsView {
     pub error: Option<String>,
 }
 
+/// The per-frame statistics of segments already read, by path, with the modification time and
+/// length they had then. A segment under its final name is complete and never changes (unless
+/// a fresh run writes it again, which the stamp tells), and reading a frame's statistics reads
+/// and decompresses its whole chunk, render state included: a job page polled every few seconds
+/// reads each segment once.
+#[derive(Debug, Default)]
+pub struct StatsCache(Mutex<HashMap<PathBuf, (FileStamp, Vec<FrameStats>)>>);
+
+impl StatsCache {
+    /// The statistics of every frame of the segment at `path`.
+    fn segment(&self, path: &Path) -> Result<Vec<FrameStats>, String> {
+        let now = file_stamp(path);
+        let cached = |c: &HashMap<PathBuf, (FileStamp, Vec<FrameStats>)>| {
+            c.get(path).filter(|(s, _)| *s == now && now.is_some()).map(|(_, f)| f.clone())
+        };
+        if let Some(frames) = cached(&self.0.lock().unwrap_or_else(|e| e.into_inner())) {
+            return Ok(frames);
+        }
+        let mut reader = SegmentReader::open(path, Owner::ANY).map_err(|e| e.to_string())?;
+        let mut frames = Vec::new();
+        for frame in reader.frames() {
+            let Ok(v) = reader.read_stats(frame) else { continue };
+            frames.push(FrameStats {
+                frame,
+                substeps: v.get("substeps").and_then(Value::as_u64),
+                max_speed: v.get("max_speed").and_then(Value::as_f64),
+                clamped: v.get("clamped").and_then(Value::as_u64),
+            });
+        }
+        let mut c = self.0.lock().unwrap_or_else(|e| e.into_inner());
+        c.insert(path.to_path_buf(), (now, frames.clone()));
+        Ok(frames)
+    }
+}
+
 /// The simulation's per-frame statistics as its segments record them, and the simulate stage's
 /// wall-clock rates from its progress records.
-pub fn stats_view(job_dir: &Path) -> StatsView {
-    let (frames, error) = segment_stats(&job_dir.join("sim"));
+pub fn stats_view(job_dir: &Path, cache: &StatsCache) -> StatsView {
+    let (frames, error) = segment_stats(&job_dir.join("sim"), cache);
     let rates = simulate_rates(&progress_records(job_dir), &frames);
     StatsView { frames, rates, error }
 }
 
-fn segment_stats(sim: &Path) -> (Vec<FrameStats>, Option<String>) {
+/// Every frame's statistics, sorted by frame.
+fn segment_stats(sim: &Path, cache: &StatsCache) -> (Vec<FrameStats>, Option<String>) {
     let Ok(entries) = fs::read_dir(sim) else {
         return (vec![], Some("no simulation output yet".into()));
     };
@@ -331,21 +351,11 @@ fn segment_stats(sim: &Path) -> (Vec<FrameStats>, Option<String>) {
     let mut out = Vec::new();
     let mut error = None;
     for path in segments {
-        let mut reader = match SegmentReader::open(&path, Owner::ANY) {
-            Ok(r) => r,
+        match cache.segment(&path) {
+            Ok(frames) => out.extend(frames),
             Err(e) => {
-                error.get_or_insert(e.to_string());
-                continue;
+                error.get_or_insert(e);
             }
-        };
-        for frame in reader.frames() {
-            let Ok(v) = reader.read_stats(frame) else { continue };
-            out.push(FrameStats {
-                frame,
-                substeps: v.get("substeps").and_then(Value::as_u64),
-                max_speed: v.get("max_speed").and_then(Value::as_f64),
-                clamped: v.get("clamped").and_then(Value::as_u64),
-            });
         }
     }
     out.sort_by_key(|f| f.frame);
@@ -354,13 +364,14 @@ fn segment_stats(sim: &Path) -> (Vec<FrameStats>, Option<String>) {
 }
 
 /// Rates between consecutive progress records of one simulate process: frames per second and,
-/// where the segments give each frame's substeps, substeps per second.
+/// where the segments (`frames`, sorted by frame) give each frame's substeps, substeps per second.
 pub fn simulate_rates(records: &[ProgressRecord], frames: &[FrameStats]) -> Vec<RatePoint> {
     let substeps_between = |a: u64, b: u64| -> Option<u64> {
         let mut sum = 0;
         for k in a..b {
-            let f = frames.iter().find(|f| u64::from(f.frame) == k)?;
-            sum += f.substeps.unwrap_or(0);
+            let k = u32::try_from(k).ok()?;
+            let i = frames.binary_search_by_key(&k, |f| f.frame).ok()?;
+            sum += frames[i].substeps.unwrap_or(0);
         }
         Some(sum)
     };
@@ -542,8 +553,9 @@ mod tests {
         let r = parse_progress(line).unwrap();
         assert_eq!((r.stage, r.done, r.total, r.first), (Stage::Simulate, 30, 50, 10));
         let rate = r.rate().unwrap();
-        assert_eq!(rate, Rate { frames_per_s: 5.0, eta_s: Some(4.0) });
+        assert_eq!(rate, Rate { frames_per_s: 5.0, eta_s: 4.0 });
         assert!(parse_progress(&line.replace("physsplat::progress", "physsplat::job")).is_none());
+        assert!(parse_progress(&line.replace("\"simulate\"", "\"paint\"")).is_none());
         let frames: Vec<FrameStats> = (0..40)
             .map(|k| FrameStats { frame: k, substeps: Some(10), max_speed: None, clamped: None })
             .collect();

@@ -50,6 +50,15 @@ pub enum FarmError {
     Runtime(String),
 }
 
+/// A file's modification time and length, `None` when it cannot be read: a cheap sign that a
+/// file replaced by atomic rename has changed.
+pub type FileStamp = Option<(std::time::SystemTime, u64)>;
+
+pub fn file_stamp(path: &Path) -> FileStamp {
+    let m = fs::metadata(path).ok()?;
+    Some((m.modified().ok()?, m.len()))
+}
+
 fn io_err(path: &Path) -> impl FnOnce(io::Error) -> FarmError + '_ {
     move |source| FarmError::Io { path: path.to_path_buf(), source }
 }
@@ -135,11 +144,10 @@ impl Queue {
         read_json(&self.job_dir(id).join(JOB_FILE))
     }
 
-    /// The modification time and length of `job.json`: what tells a worker that a final record
-    /// was rewritten (by a retry) without reading it.
-    pub fn job_file_stamp(&self, id: &str) -> Option<(std::time::SystemTime, u64)> {
-        let m = fs::metadata(self.job_dir(id).join(JOB_FILE)).ok()?;
-        Some((m.modified().ok()?, m.len()))
+    /// The stamp of `job.json`: what tells a worker that a final record was rewritten (by a
+    /// retry) without reading it.
+    pub fn job_file_stamp(&self, id: &str) -> FileStamp {
+        file_stamp(&self.job_dir(id).join(JOB_FILE))
     }
 
     /// Replaces `job.json` by atomic rename. Callers hold the job's lock (or created the job).

@@ -60,20 +60,19 @@ fn simulated_frames(sim: &Path) -> u32 {
         .unwrap_or(0)
 }
 
+/// The numbers below `frames` of the finished PNG frames `NNNNN.png` in `dir` (partial files
+/// and other names left out), in no order.
+pub fn frame_numbers(dir: &Path, frames: u32) -> impl Iterator<Item = u32> {
+    fs::read_dir(dir).into_iter().flatten().flatten().filter_map(move |e| {
+        let name = e.file_name();
+        let k: u32 = name.to_str()?.strip_suffix(".png").filter(|s| s.len() == 5)?.parse().ok()?;
+        (k < frames).then_some(k)
+    })
+}
+
 /// PNG frames `NNNNN.png` of the job in `frames/`.
 fn rendered_frames(dir: &Path, frames: u32) -> u32 {
-    let Ok(entries) = fs::read_dir(dir) else { return 0 };
-    let n = entries
-        .flatten()
-        .filter(|e| {
-            let name = e.file_name().to_string_lossy().into_owned();
-            name.strip_suffix(".png")
-                .filter(|s| s.len() == 5)
-                .and_then(|s| s.parse::<u32>().ok())
-                .is_some_and(|k| k < frames)
-        })
-        .count();
-    n as u32
+    frame_numbers(dir, frames).count() as u32
 }
 
 fn progress(queue: &Queue, job: &JobRecord) -> Progress {

@@ -18,7 +18,7 @@ use tokio::sync::mpsc;
 use tokio::time::Instant;
 
 use super::notify::{self, Notification};
-use super::queue::{FarmError, Queue, log_errors};
+use super::queue::{FarmError, FileStamp, Queue, log_errors};
 use super::registry::{REGISTRY_FORMAT, RunningStage, WorkerInfo, WorkerState, write_worker};
 use super::state::{
     Action, ExitContext, JobRecord, JobState, Lease, OrphanAction, RECORD_FORMAT, RetryPolicy,
@@ -95,7 +95,6 @@ struct Identity {
 struct Running {
     stage: Stage,
     run: u32,
-    started_ms: u64,
     /// Held for the whole stage; the child holds it too (it inherited the descriptor).
     lock: FileLock,
     lease: Lease,
@@ -125,10 +124,9 @@ struct Worker {
     queue: Queue,
     me: Identity,
     running: HashMap<String, Running>,
-    /// Jobs in a final state, which never change again.
     /// Jobs in a final state, with their `job.json`'s modification time and length then: a
     /// final state changes only by a retry by hand (`farm::retry`), which rewrites the record.
-    finished: HashMap<String, Option<(std::time::SystemTime, u64)>>,
+    finished: HashMap<String, FileStamp>,
     /// Jobs whose render stage needs a GPU this worker does not have, reported once.
     waiting_for_gpu: HashSet<String>,
     /// Records that do not parse, reported once.
@@ -140,8 +138,7 @@ struct Worker {
     /// on `notified` when it ends.
     notifying: HashSet<String>,
     notified: mpsc::UnboundedSender<Notification>,
-    stopping: bool,
-    /// What the registry file says.
+    /// What the registry file says; `Stopping` once a signal asked the worker to leave.
     state: WorkerState,
     started_ms: u64,
     /// A registry write failed and was reported; later failures are not.
@@ -187,7 +184,6 @@ async fn run_async(opts: WorkerOptions) -> Result<WorkerReport, FarmError> {
         tx,
         notifying: HashSet::new(),
         notified,
-        stopping: false,
         state: WorkerState::Running,
         started_ms: now_ms(),
         registry_warned: false,
@@ -210,7 +206,7 @@ async fn run_async(opts: WorkerOptions) -> Result<WorkerReport, FarmError> {
             w.announce();
             next_renew = now + w.opts.renew_every;
         }
-        if !w.stopping && now >= next_scan {
+        if !w.stopping() && now >= next_scan {
             let started = w.report.stages_started;
             let scan = w.scan();
             if w.report.stages_started != started {
@@ -226,10 +222,10 @@ async fn run_async(opts: WorkerOptions) -> Result<WorkerReport, FarmError> {
                 break;
             }
         }
-        if w.stopping && w.running.is_empty() && w.notifying.is_empty() {
+        if w.stopping() && w.running.is_empty() && w.notifying.is_empty() {
             break;
         }
-        let deadline = if w.stopping { next_renew } else { next_scan.min(next_renew) };
+        let deadline = if w.stopping() { next_renew } else { next_scan.min(next_renew) };
         tokio::select! {
             Some((job, status)) = rx.recv() => {
                 w.finish(&job, status);
@@ -281,6 +277,11 @@ impl Worker {
     /// The first listed GPU that no running stage holds.
     fn free_gpu(&self) -> Option<usize> {
         self.opts.gpus.iter().copied().find(|g| self.running.values().all(|r| r.device != Some(*g)))
+    }
+
+    /// A signal asked the worker to leave: it starts no stage and waits for its running ones.
+    fn stopping(&self) -> bool {
+        self.state == WorkerState::Stopping
     }
 
     /// Remembers that job `id` is final, so scans skip it until its record changes.
@@ -528,7 +529,6 @@ impl Worker {
             Running {
                 stage,
                 run,
-                started_ms: now,
                 lock,
                 lease,
                 pgid,
@@ -750,7 +750,7 @@ impl Worker {
                 job: job.clone(),
                 stage: r.stage,
                 run: r.run,
-                started_ms: r.started_ms,
+                started_ms: r.lease.acquired_ms,
                 device: r.device,
             })
             .collect();
@@ -859,11 +859,10 @@ impl Worker {
     /// leaves at once; the stages' leases then run out and another worker recovers them.
     fn on_signal(&mut self, name: &str) -> bool {
         self.report.signalled = true;
-        if self.stopping {
+        if self.stopping() {
             tracing::warn!("second {name}: leaving without waiting for the stages");
             return true;
         }
-        self.stopping = true;
         self.state = WorkerState::Stopping;
         self.announce();
         tracing::info!(

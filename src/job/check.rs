@@ -9,8 +9,10 @@ use std::path::{Path, PathBuf};
 
 use super::error::JobError;
 use super::inputs::JobInputs;
+use super::inputs::load_spec_with;
+use super::output::OutputLayout;
 use super::setup::{self, SimulationSetup};
-use crate::spec::JobSpec;
+use crate::spec::{JobSpec, Overrides};
 
 /// A job that passed the checks: its inputs, and its simulation set up when it has one.
 pub struct Checked {
@@ -28,6 +30,31 @@ pub fn check(spec_path: &Path, spec: JobSpec) -> Result<Checked, JobError> {
     };
     inputs.camera_path(setup.as_ref().map(|s| &s.map.transform))?;
     Ok(Checked { inputs, setup })
+}
+
+/// The checks of `validate` on the spec file at `path` with `overrides`; `out` replaces its
+/// `job.output_dir`.
+pub fn check_file(
+    path: &Path,
+    out: Option<&Path>,
+    overrides: &Overrides,
+) -> Result<Checked, JobError> {
+    check_spec(path, load_spec_with(path, overrides)?, out, true)
+}
+
+/// The checks of `validate` on `spec`, read from (or to be written to) `spec_path`: its inputs,
+/// its simulation set-up and camera path and, with `output`, its output folder (under `out` when
+/// given).
+pub fn check_spec(
+    spec_path: &Path,
+    spec: JobSpec,
+    out: Option<&Path>,
+    output: bool,
+) -> Result<Checked, JobError> {
+    if output {
+        output_folder(&OutputLayout::for_spec(spec_path, &spec, out).job_dir)?;
+    }
+    check(spec_path, spec)
 }
 
 /// Checks that the job's output folder `job_dir` can be made and written into: no part of its path

@@ -1,6 +1,11 @@
 //! How the stages report progress: a sink the caller implements (bars or log lines on the
 //! command line, nothing in tests), so the job layer draws nothing itself.
 
+/// The tracing target of the progress records (fields `stage`, `done`, `total`, `first`,
+/// `elapsed_s`) that the command line writes to a job's `logs/run.jsonl` and the dashboard reads
+/// its rates from.
+pub const RECORD_TARGET: &str = "physsplat::progress";
+
 /// Receives the progress of one stage at a time.
 pub trait Progress {
     /// A stage starts: `total` items, `done` of them finished already (a resumed run).
