@@ -28,6 +28,10 @@ struct Params {
     has_rotations: u32,
     // Threads per row of the 2D dispatch grid.
     row_threads: u32,
+    // Index of this dispatch's first Gaussian: a scene whose inputs exceed one binding is
+    // projected in chunks, each reading windows of the inputs (local index j) and writing the
+    // outputs at first + j. `count` is the chunk's length.
+    first: u32,
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
@@ -138,20 +142,21 @@ fn cull(i: u32, non_finite: bool) {
 
 @compute @workgroup_size(256)
 fn project(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let i = gid.y * p.row_threads + gid.x;
-    if i >= p.count {
+    let j = gid.y * p.row_threads + gid.x;
+    if j >= p.count {
         return;
     }
+    let i = p.first + j;
     indices[i] = i;
-    let pos = vec3<f32>(positions[3u * i], positions[3u * i + 1u], positions[3u * i + 2u]);
-    let c = 6u * i;
+    let pos = vec3<f32>(positions[3u * j], positions[3u * j + 1u], positions[3u * j + 2u]);
+    let c = 6u * j;
     let cxx = covariances[c];
     let cxy = covariances[c + 1u];
     let cxz = covariances[c + 2u];
     let cyy = covariances[c + 3u];
     let cyz = covariances[c + 4u];
     let czz = covariances[c + 5u];
-    let opacity = opacities[i];
+    let opacity = opacities[j];
     let r0 = p.rot0.xyz;
     let r1 = p.rot1.xyz;
     let r2 = p.rot2.xyz;
@@ -229,14 +234,14 @@ fn project(@builtin(global_invocation_id) gid: vec3<u32>) {
     let d = pos - p.position.xyz;
     var dir = d * (1.0 / sqrt(dot3(d, d)));
     if p.has_rotations != 0u {
-        let r = 9u * i;
+        let r = 9u * j;
         // d' = Rᵀ d: the dot products of d with R's columns.
         let c0 = vec3<f32>(rotations[r], rotations[r + 1u], rotations[r + 2u]);
         let c1 = vec3<f32>(rotations[r + 3u], rotations[r + 4u], rotations[r + 5u]);
         let c2 = vec3<f32>(rotations[r + 6u], rotations[r + 7u], rotations[r + 8u]);
         dir = vec3<f32>(dot3(c0, dir), dot3(c1, dir), dot3(c2, dir));
     }
-    let raw = eval_sh(p.sh_degree, i * p.sh_coeffs * 3u, dir);
+    let raw = eval_sh(p.sh_degree, j * p.sh_coeffs * 3u, dir);
     if !finite3(raw) {
         cull(i, true);
         return;

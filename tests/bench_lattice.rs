@@ -175,6 +175,17 @@ fn physsplat(dir: &Path, args: &[&str]) -> Output {
         .expect("the physsplat binary runs")
 }
 
+/// The view names of Ours on `op` in a `per_view.csv`, in order.
+fn per_view_names(csv: &str, op: &str) -> Vec<String> {
+    csv.lines()
+        .skip(1)
+        .filter_map(|line| {
+            let f: Vec<&str> = line.split(',').collect();
+            (f.get(1) == Some(&op) && f.get(2) == Some(&"ours")).then(|| f[3].to_string())
+        })
+        .collect()
+}
+
 #[test]
 fn a_small_run_writes_every_report_file_and_a_rerun_reuses_the_scene() {
     let Some(dir) = data_dir() else { return };
@@ -250,6 +261,36 @@ fn a_small_run_writes_every_report_file_and_a_rerun_reuses_the_scene() {
     assert!(stderr.contains("reusing") && !stderr.contains("suzanne: trained"), "{stderr}");
     assert!(stderr.contains("suzanne bend: reusing the scores"), "{stderr}");
     assert_eq!(std::fs::read(report.join("scenes/suzanne/scene.ply")).unwrap(), scene_before);
+    let again: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(report.join("results.json")).unwrap())
+            .unwrap();
+    assert_eq!(again["objects"], results["objects"]);
+
+    // --save-images scores the reused scene again and writes every row's render of every view;
+    // Ours's render of the strip's view is the strip's Ours panel, pixel for pixel.
+    let images = tmp.path().join("renders");
+    let mut saving: Vec<&str> = args.to_vec();
+    saving.extend(["--save-images", images.to_str().unwrap()]);
+    let saved = physsplat(tmp.path(), &saving);
+    let stderr = String::from_utf8_lossy(&saved.stderr);
+    assert!(saved.status.success(), "{stderr}");
+    assert!(!stderr.contains("reusing the scores") && !stderr.contains("trained"), "{stderr}");
+    let names: Vec<String> = per_view_names(&views, "bend");
+    assert_eq!(names.len(), 3, "{views}");
+    let count = |dir: &Path| std::fs::read_dir(dir).map_or(0, |d| d.count());
+    assert_eq!(count(&images.join("suzanne/rest/ours")), 3);
+    for row in
+        ["fixed_covariance", "rigid_covariance", "fixed_harmonics", "ours", "ours_incremental"]
+    {
+        assert_eq!(count(&images.join("suzanne/bend").join(row)), 3, "{row}");
+    }
+    let ours =
+        image::open(images.join(format!("suzanne/bend/ours/{}.png", names[0]))).unwrap().to_rgb8();
+    let strip = image::open(report.join("strips/suzanne_bend.png")).unwrap().to_rgb8();
+    let x0 = 4 * (200 + 4);
+    for (x, y, p) in ours.enumerate_pixels() {
+        assert_eq!(p, strip.get_pixel(x0 + x, y), "pixel ({x}, {y})");
+    }
     let again: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(report.join("results.json")).unwrap())
             .unwrap();

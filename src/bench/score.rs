@@ -21,11 +21,14 @@ pub struct RowOutcome {
 }
 
 /// What [`score_operator`] reports after each view.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct OperatorProgress {
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OperatorProgress<'a> {
     pub row: Row,
     /// Views scored so far over all rows of this operator.
     pub done: usize,
+    /// The view just scored (its index in the split) and its render (RGB, row-major).
+    pub view: usize,
+    pub rendered: &'a [f32],
 }
 
 /// Which rows to score and what to keep.
@@ -48,7 +51,7 @@ pub fn score_operator(
     lattice: Option<&Lattice>,
     dataset: &Dataset,
     options: &ScoreOptions,
-    progress: &mut dyn FnMut(OperatorProgress),
+    progress: &mut dyn FnMut(OperatorProgress<'_>),
 ) -> Result<Vec<RowOutcome>, BackendError> {
     let ScoreOptions { rows, incremental_steps, strip_view } = *options;
     let splats = SceneSplats::new(scene);
@@ -74,7 +77,7 @@ pub fn score_operator(
                 strip_render = rendered.to_vec();
             }
             done += 1;
-            progress(OperatorProgress { row, done });
+            progress(OperatorProgress { row, done, view: i, rendered });
         })?;
         outcomes.push(RowOutcome { row, evaluation, strip_render });
     }

@@ -170,6 +170,9 @@ pub struct BenchLatticeArgs {
     /// Densification never takes the Gaussian count above this.
     #[arg(long, default_value_t = crate::train::trainer::DEFAULT_MAX_GAUSSIANS, value_name = "N")]
     pub max_gaussians: usize,
+    /// Highest SH degree of training (0..=3), as `physsplat train`.
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(0..=3))]
+    pub sh_degree: u32,
     /// Score a scene trained elsewhere instead of training: a 3DGS PLY in the dataset's world
     /// frame. DATASET is a dataset folder as given or its name; repeatable.
     #[arg(long, value_name = "DATASET=PLY", value_parser = parse_scene_for)]
@@ -186,6 +189,11 @@ pub struct BenchLatticeArgs {
     /// The test view (index in the split) shown in the strips.
     #[arg(long, default_value_t = 0, value_name = "INDEX")]
     pub strip_view: usize,
+    /// Also write every row's render of every test view as
+    /// DIR/<object>/<op>/<row>/<image name>.png (8-bit RGB, on black). Operators are then scored
+    /// again even when REPORT_DIR/cells/ holds their scores, since the renders are not kept there.
+    #[arg(long, value_name = "DIR")]
+    pub save_images: Option<PathBuf>,
     /// Train and score again even when REPORT_DIR/scenes/ holds a scene trained from the same
     /// inputs and REPORT_DIR/cells/ the scores of the same scene, split, lattice and build.
     #[arg(long)]

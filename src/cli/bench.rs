@@ -18,7 +18,7 @@ use crate::physics::fast::falling_cube;
 use crate::physics::solver::{Workspace, step};
 use crate::physics::{Particles, PlasticState};
 use crate::render::camera_path::{Orbit, OrbitBasis};
-use crate::render::{CpuRenderer, RenderOptions, Renderer, SceneSplats};
+use crate::render::{CpuRenderer, Image, RenderOptions, Renderer, SceneSplats};
 use crate::scene::{GaussianScene, load, procedural, repair};
 use crate::train::dataset::{Background, load_split, transforms_path};
 use crate::train::trainer::{self, Init, TrainOptions};
@@ -412,6 +412,7 @@ fn train_options(args: &BenchLatticeArgs) -> TrainOptions {
     options.aniso_weight = args.aniso_weight;
     options.densify.max_gaussians = args.max_gaussians;
     options.init = Init::Random { count: args.init_count };
+    options.sh_degree = args.sh_degree;
     options
 }
 
@@ -576,6 +577,11 @@ pub fn bench_lattice(args: &BenchLatticeArgs, global: &GlobalArgs) -> Result<(),
         }
         None => None,
     };
+    if let Some(dir) = &args.save_images {
+        std::fs::create_dir_all(dir).map_err(|e| {
+            Failure::transient(anyhow::anyhow!("cannot create `{}`: {e}", dir.display()))
+        })?;
+    }
     let rows = Row::ALL;
     let total: u64 = planned
         .iter()
@@ -698,7 +704,7 @@ pub fn bench_lattice(args: &BenchLatticeArgs, global: &GlobalArgs) -> Result<(),
                 &version,
             ]);
             let cell_path = args.out.join("cells").join(&p.name).join(format!("{op}.json"));
-            let cached = (!args.retrain)
+            let cached = (!args.retrain && args.save_images.is_none())
                 .then(|| std::fs::read_to_string(&cell_path).ok())
                 .flatten()
                 .and_then(|text| report::parse_op_result(&text, &key));
@@ -724,6 +730,7 @@ pub fn bench_lattice(args: &BenchLatticeArgs, global: &GlobalArgs) -> Result<(),
             };
             let base = done;
             let name = p.name.clone();
+            let mut write_error = None;
             let outcomes = score_operator(
                 &mut renderer,
                 &scene,
@@ -733,8 +740,24 @@ pub fn bench_lattice(args: &BenchLatticeArgs, global: &GlobalArgs) -> Result<(),
                 &mut |s| {
                     progress.set_message(format!("{name} {op}: {}", s.row.key()));
                     progress.set(base + s.done as u64);
+                    if let (Some(dir), None) = (&args.save_images, &write_error) {
+                        let view = &dataset.views[s.view];
+                        let path = dir
+                            .join(&name)
+                            .join(&op)
+                            .join(s.row.key())
+                            .join(format!("{}.png", view.name));
+                        let image =
+                            Image::from_rgb(s.rendered, view.camera.width, view.camera.height);
+                        if let Err(e) = write_file(&path, &image.encode_png(false)) {
+                            write_error = Some(e);
+                        }
+                    }
                 },
             )?;
+            if let Some(e) = write_error {
+                return Err(e);
+            }
             done = base + (outcomes.len() * dataset.views.len()) as u64;
             let op_result = report::OpResult {
                 op: op.clone(),
@@ -796,6 +819,7 @@ pub fn bench_lattice(args: &BenchLatticeArgs, global: &GlobalArgs) -> Result<(),
         "seed": args.seed,
         "init_count": args.init_count,
         "max_gaussians": args.max_gaussians,
+        "sh_degree": args.sh_degree,
         "views": args.views,
         "incremental_steps": args.incremental_steps,
         "background": "black",
@@ -809,14 +833,15 @@ pub fn bench_lattice(args: &BenchLatticeArgs, global: &GlobalArgs) -> Result<(),
     });
     let notes = format!(
         "physsplat {version}; training: {} iterations, anisotropy weight {} (r = {}), seed {}, \
-         {} initial points, at most {} Gaussians; {} lattice steps for the incremental row; {} \
-         test views per split; {:.0} s in all.",
+         {} initial points, at most {} Gaussians, SH degree {}; {} lattice steps for the \
+         incremental row; {} test views per split; {:.0} s in all.",
         args.iterations,
         args.aniso_weight,
         args.aniso_ratio,
         args.seed,
         args.init_count,
         args.max_gaussians,
+        args.sh_degree,
         args.incremental_steps,
         args.views.map_or("all".to_string(), |v| format!("at most {v}")),
         seconds

@@ -79,8 +79,7 @@ pub fn eval(args: &EvalArgs) -> Result<(), Failure> {
             }
             if let (Some(dir), None) = (&args.save_images, &write_error) {
                 let (width, height) = (view.camera.width, view.camera.height);
-                let rgba = rendered.chunks_exact(3).flat_map(|p| [p[0], p[1], p[2], 1.0]).collect();
-                let png = Image { width, height, rgba }.encode_png(false);
+                let png = Image::from_rgb(rendered, width, height).encode_png(false);
                 let path = dir.join(format!("{}.png", score.name));
                 if let Err(e) = atomic_file::write(&path, &png) {
                     write_error = Some(anyhow::anyhow!("cannot write `{}`: {e}", path.display()));

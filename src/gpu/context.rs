@@ -76,6 +76,8 @@ pub struct Gpu {
     pub(crate) queue: wgpu::Queue,
     pub report: AdapterReport,
     limits: wgpu::Limits,
+    /// The most bytes one storage binding may hold (the adapter's, or less in tests).
+    binding_limit: u64,
     /// The first error wgpu reported outside an error scope, returned by the next [`Gpu::check`].
     errors: Arc<Mutex<Option<GpuError>>>,
 }
@@ -119,7 +121,8 @@ impl Gpu {
                     .get_or_insert(GpuError::Lost(message));
             }
         });
-        Ok(Self { device, queue, report, limits, errors })
+        let binding_limit = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
+        Ok(Self { device, queue, report, limits, binding_limit, errors })
     }
 
     /// Opens the adapter the environment asks for ([`AdapterRequest::from_env`]).
@@ -144,13 +147,49 @@ impl Gpu {
         }
     }
 
+    /// The most bytes one storage binding may hold.
+    pub fn binding_limit(&self) -> u64 {
+        self.binding_limit
+    }
+
+    /// Lowers the binding limit, so tests split inputs across bindings with small scenes.
+    #[cfg(test)]
+    pub(crate) fn with_binding_limit(mut self, bytes: u64) -> Self {
+        self.binding_limit = self.binding_limit.min(bytes);
+        self
+    }
+
+    /// Offsets of bound windows into a buffer are multiples of this many bytes.
+    pub fn storage_offset_alignment(&self) -> u64 {
+        u64::from(self.limits.min_storage_buffer_offset_alignment)
+    }
+
     /// Fails with [`GpuError::OverLimit`] when `bytes` do not fit one storage binding.
     pub fn check_binding(&self, what: &str, bytes: u64) -> Result<(), GpuError> {
-        let limit = self.limits.max_storage_buffer_binding_size.min(self.limits.max_buffer_size);
-        if bytes > limit {
+        if bytes > self.binding_limit {
+            let limit = self.binding_limit;
             return Err(GpuError::OverLimit { what: what.to_string(), bytes, limit });
         }
         Ok(())
+    }
+
+    /// A storage buffer of `bytes` that may be larger than one binding (up to the adapter's
+    /// largest buffer): kernels see it through windows ([`Gpu::bind_windows`]) of at most
+    /// [`Gpu::binding_limit`] bytes.
+    pub fn large_storage(&self, what: &str, bytes: u64) -> Result<wgpu::Buffer, GpuError> {
+        let size = bytes.max(4).next_multiple_of(4);
+        let limit = self.limits.max_buffer_size;
+        if size > limit {
+            return Err(GpuError::OverLimit { what: what.to_string(), bytes: size, limit });
+        }
+        Ok(self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(what),
+            size,
+            usage: wgpu::BufferUsages::STORAGE
+                | wgpu::BufferUsages::COPY_SRC
+                | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        }))
     }
 
     /// A storage buffer of `bytes` (at least 4, as empty bindings are invalid), unfilled.
@@ -215,12 +254,24 @@ impl Gpu {
         pipeline: &wgpu::ComputePipeline,
         buffers: &[&wgpu::Buffer],
     ) -> wgpu::BindGroup {
-        let entries: Vec<wgpu::BindGroupEntry> = buffers
+        let windows: Vec<wgpu::BufferBinding> =
+            buffers.iter().map(|b| b.as_entire_buffer_binding()).collect();
+        self.bind_windows(pipeline, &windows)
+    }
+
+    /// [`Gpu::bind`] with a window of each buffer: `offset` a multiple of
+    /// [`Gpu::storage_offset_alignment`], `size` (`None`: to the end) within the binding limit.
+    pub fn bind_windows(
+        &self,
+        pipeline: &wgpu::ComputePipeline,
+        windows: &[wgpu::BufferBinding],
+    ) -> wgpu::BindGroup {
+        let entries: Vec<wgpu::BindGroupEntry> = windows
             .iter()
             .enumerate()
-            .map(|(i, b)| wgpu::BindGroupEntry {
+            .map(|(i, w)| wgpu::BindGroupEntry {
                 binding: i as u32,
-                resource: b.as_entire_binding(),
+                resource: wgpu::BindingResource::Buffer(w.clone()),
             })
             .collect();
         self.device.create_bind_group(&wgpu::BindGroupDescriptor {

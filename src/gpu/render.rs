@@ -50,6 +50,8 @@ struct ProjectParams {
     tiles_y: u32,
     has_rotations: u32,
     row_threads: u32,
+    first: u32,
+    _pad: [u32; 3],
 }
 
 #[repr(C)]
@@ -159,11 +161,23 @@ impl GpuRenderer {
             match self.attempt(input, camera, options)? {
                 Attempt::Done(image, stats) => return Ok((image, stats)),
                 Attempt::NeedsRoom(total) => {
-                    let room = u64::from(total) + u64::from(total) / 4;
-                    self.capacity = room.min(u64::from(u32::MAX)) as u32;
+                    let (total, most) = (u64::from(total), self.most_entries());
+                    if total > most {
+                        return Err(GpuError::OverLimit {
+                            what: "the frame's (tile, Gaussian) entries".into(),
+                            bytes: total * 4,
+                            limit: self.gpu.binding_limit(),
+                        });
+                    }
+                    self.capacity = (total + total / 4).min(most) as u32;
                 }
             }
         }
+    }
+
+    /// The most (tile, Gaussian) entries one binding holds (4 bytes each, keys and values apart).
+    fn most_entries(&self) -> u64 {
+        (self.gpu.binding_limit() / 4).min(u64::from(u32::MAX))
     }
 
     fn attempt(
@@ -180,7 +194,7 @@ impl GpuRenderer {
         if n == 0 || tiles == 0 {
             return Ok(Attempt::Done(background(camera, options), RenderStats::default()));
         }
-        let capacity = self.capacity.max(1);
+        let capacity = (u64::from(self.capacity.max(1)).min(self.most_entries()) as u32).max(1);
         let gpu = &self.gpu;
         if self.depth_scratch.as_ref().is_none_or(|s| s.capacity() < n) {
             self.depth_scratch = Some(self.sort.scratch(gpu, n)?);
@@ -204,6 +218,21 @@ impl GpuRenderer {
             Some(r) => r[..nu].iter().flat_map(|m| m.to_cols_array()).collect(),
             None => vec![0.0],
         };
+        // The inputs are read by projection only, one Gaussian a thread, so they may be larger
+        // than one binding: projection then runs chunk by chunk over windows of them.
+        let strides =
+            InputStrides { sh: u64::from(coeffs) * 12, rotations: input.view_rotations.is_some() };
+        let chunk = projection_chunk(
+            n,
+            strides.widest(),
+            gpu.binding_limit(),
+            gpu.storage_offset_alignment(),
+        )
+        .ok_or_else(|| GpuError::OverLimit {
+            what: "one Gaussian's inputs".into(),
+            bytes: strides.widest(),
+            limit: gpu.binding_limit(),
+        })?;
         let positions = pool.upload(gpu, "positions", bytemuck::cast_slice(&positions))?;
         let covariances = pool.upload(gpu, "covariances", bytemuck::cast_slice(&covariances))?;
         let opacities =
@@ -251,8 +280,9 @@ impl GpuRenderer {
             tiles_y,
             has_rotations: u32::from(input.view_rotations.is_some()),
             row_threads,
+            first: 0,
+            _pad: [0; 3],
         };
-        let project_params = gpu.uniform("project params", bytemuck::bytes_of(&project_params));
         let gather_params = GatherParams { count: n, row_threads, _pad: [0; 2] };
         let gather_params = gpu.uniform("gather params", bytemuck::bytes_of(&gather_params));
         let emit_params = EmitParams { count: n, row_threads, tiles_x, capacity };
@@ -267,24 +297,33 @@ impl GpuRenderer {
         let mut encoder = gpu.encoder();
         encoder.clear_buffer(&counters, 0, None);
         encoder.clear_buffer(&ranges, 0, None);
-        let bind = gpu.bind(
-            &self.project,
-            &[
-                &project_params,
-                &positions,
-                &covariances,
-                &opacities,
-                &sh,
-                &rotations,
-                &splats,
-                &rects,
-                &tile_counts,
-                &depth_keys,
-                &order,
-                &counters,
-            ],
-        );
-        dispatch(&mut encoder, &self.project, &bind, (gx, gy, 1));
+        for first in (0..n).step_by(chunk as usize) {
+            let count = chunk.min(n - first);
+            let (cx, cy) = grid_2d(count, GROUP, self.max_groups);
+            let params = ProjectParams { first, count, row_threads: cx * GROUP, ..project_params };
+            let params = gpu.uniform("project params", bytemuck::bytes_of(&params));
+            let whole = chunk == n;
+            let window = |buffer, stride| input_window(buffer, stride, first, count, whole);
+            let rotation_stride = if strides.rotations { 36 } else { 0 };
+            let bind = gpu.bind_windows(
+                &self.project,
+                &[
+                    params.as_entire_buffer_binding(),
+                    window(&positions, 12),
+                    window(&covariances, 24),
+                    window(&opacities, 4),
+                    window(&sh, strides.sh),
+                    window(&rotations, rotation_stride),
+                    splats.as_entire_buffer_binding(),
+                    rects.as_entire_buffer_binding(),
+                    tile_counts.as_entire_buffer_binding(),
+                    depth_keys.as_entire_buffer_binding(),
+                    order.as_entire_buffer_binding(),
+                    counters.as_entire_buffer_binding(),
+                ],
+            );
+            dispatch(&mut encoder, &self.project, &bind, (cx, cy, 1));
+        }
         self.sort.encode(
             gpu,
             &mut encoder,
@@ -338,6 +377,52 @@ impl GpuRenderer {
     }
 }
 
+/// Bytes a Gaussian takes in each input buffer that differs between scenes; positions (12),
+/// covariances (24) and opacities (4) are fixed.
+#[derive(Debug, Clone, Copy)]
+struct InputStrides {
+    /// (degree + 1)² RGB coefficients of f32.
+    sh: u64,
+    /// Whether a 3×3 f32 view rotation (36 bytes) comes with each Gaussian.
+    rotations: bool,
+}
+
+impl InputStrides {
+    fn widest(self) -> u64 {
+        [12, 24, 4, self.sh, if self.rotations { 36 } else { 0 }].into_iter().max().unwrap_or(4)
+    }
+}
+
+/// Gaussians projected per dispatch so that no input window exceeds `limit` bytes: all `n`
+/// when every input fits one binding, else the most that fit, a multiple of `alignment / 4`
+/// Gaussians, so that every window starts on an aligned offset (every stride is a multiple of
+/// 4 bytes). `None` when not even one such group fits.
+fn projection_chunk(n: u32, widest: u64, limit: u64, alignment: u64) -> Option<u32> {
+    if u64::from(n) * widest <= limit {
+        return Some(n);
+    }
+    let unit = (alignment / 4).max(1);
+    let fit = limit / widest.max(1) / unit * unit;
+    (fit > 0).then(|| fit.min(u64::from(n)) as u32)
+}
+
+/// The window of an input buffer holding Gaussians `first .. first + count`, `stride` bytes
+/// each; the whole buffer when one dispatch projects every Gaussian, or when `stride` is 0 (an
+/// input the kernel does not read).
+fn input_window(
+    buffer: &wgpu::Buffer,
+    stride: u64,
+    first: u32,
+    count: u32,
+    whole: bool,
+) -> wgpu::BufferBinding<'_> {
+    if whole || stride == 0 {
+        return buffer.as_entire_buffer_binding();
+    }
+    let size = wgpu::BufferSize::new(u64::from(count) * stride);
+    wgpu::BufferBinding { buffer, offset: u64::from(first) * stride, size }
+}
+
 /// Buffers by purpose, reused while big enough.
 #[derive(Default)]
 struct Pool(HashMap<&'static str, wgpu::Buffer>);
@@ -359,14 +444,31 @@ impl Pool {
         Ok(b)
     }
 
-    /// [`Pool::storage`] holding `data` at its start (written before the next submission).
+    /// [`Pool::storage`] that may exceed one binding ([`Gpu::large_storage`]).
+    fn large(
+        &mut self,
+        gpu: &Gpu,
+        what: &'static str,
+        bytes: u64,
+    ) -> Result<wgpu::Buffer, GpuError> {
+        let size = bytes.max(4).next_multiple_of(4);
+        if let Some(b) = self.0.get(what).filter(|b| b.size() >= size) {
+            return Ok(b.clone());
+        }
+        let b = gpu.large_storage(what, size)?;
+        self.0.insert(what, b.clone());
+        Ok(b)
+    }
+
+    /// [`Pool::large`] holding `data` at its start (written before the next submission); bound
+    /// whole only when it fits one binding.
     fn upload(
         &mut self,
         gpu: &Gpu,
         what: &'static str,
         data: &[u8],
     ) -> Result<wgpu::Buffer, GpuError> {
-        let b = self.storage(gpu, what, data.len() as u64)?;
+        let b = self.large(gpu, what, data.len() as u64)?;
         let whole = data.len() - data.len() % 4;
         gpu.queue.write_buffer(&b, 0, &data[..whole]);
         if whole < data.len() {

@@ -14,6 +14,16 @@ impl Image {
         Self { width, height, rgba: vec![0.0; width as usize * height as usize * 4] }
     }
 
+    /// An opaque image from RGB values (three a pixel, row-major), such as a scored render.
+    ///
+    /// # Panics
+    /// When `rgb` does not hold `width · height · 3` values.
+    pub fn from_rgb(rgb: &[f32], width: u32, height: u32) -> Self {
+        assert_eq!(rgb.len(), width as usize * height as usize * 3, "three values a pixel");
+        let rgba = rgb.chunks_exact(3).flat_map(|p| [p[0], p[1], p[2], 1.0]).collect();
+        Self { width, height, rgba }
+    }
+
     /// The RGBA value of pixel (x, y).
     pub fn pixel(&self, x: u32, y: u32) -> [f32; 4] {
         let i = (y as usize * self.width as usize + x as usize) * 4;

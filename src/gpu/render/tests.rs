@@ -107,3 +107,42 @@ fn equal_depths_keep_input_order() {
     let cam = camera(32, 32, 40.0, 16.0, 16.0);
     compare(&mut renderer(), &s, &cam, &RenderOptions::default(), 1e-5);
 }
+
+#[test]
+fn inputs_larger_than_one_binding_are_projected_in_chunks() {
+    // 6000 Gaussians of SH degree 3 hold 1.15 MB of coefficients: over a 512 KiB binding limit,
+    // they are projected in three chunks, with the same bits as in one.
+    let s = random_scene(6000, 13);
+    let limit = 512 << 10;
+    assert!(s.input().sh.len() as u64 * 4 > limit);
+    let cam = random_camera();
+    let options = RenderOptions::default();
+    let (whole, whole_stats) = renderer().render(&s.input(), &cam, &options).expect("one chunk");
+    let mut split = GpuRenderer::new(test_gpu().with_binding_limit(limit));
+    let (chunked, chunked_stats) = split.render(&s.input(), &cam, &options).expect("chunks");
+    assert_eq!(chunked_stats, whole_stats);
+    assert!(chunked.rgba == whole.rgba, "largest difference {:e}", max_diff(&chunked, &whole));
+    compare(&mut split, &s, &cam, &options, 1e-3);
+}
+
+#[test]
+fn per_gaussian_outputs_over_the_binding_limit_are_a_clear_error() {
+    // 48 bytes of splat a Gaussian: 3000 need 144 000 bytes, over a 64 KiB limit.
+    let s = random_scene(3000, 2);
+    let mut r = GpuRenderer::new(test_gpu().with_binding_limit(64 << 10));
+    let e = r.render(&s.input(), &random_camera(), &RenderOptions::default()).unwrap_err();
+    let message = e.to_string();
+    assert!(message.contains("splats") && message.contains("limit"), "{message}");
+}
+
+#[test]
+fn projection_chunks_fit_the_limit_and_start_aligned() {
+    assert_eq!(projection_chunk(1000, 192, 1 << 20, 256), Some(1000));
+    // 65536 / 192 = 341 Gaussians fit; 64 a group keeps 256-byte offsets: 320.
+    assert_eq!(projection_chunk(1000, 192, 65536, 256), Some(320));
+    for stride in [4u64, 12, 24, 36, 48, 108, 192] {
+        assert_eq!(320 * stride % 256, 0, "stride {stride}");
+    }
+    assert_eq!(projection_chunk(1000, 192, 1000, 256), None);
+    assert_eq!(projection_chunk(10, 192, 1000, 4), Some(5));
+}
