@@ -84,6 +84,12 @@ for n in "${counts[@]}"; do
     cpu_fps=$(awk '/^fps/ {v=$2} END {print v}' "$work/render-$n.txt")
     psnr=$(awk '/^PSNR/ {print $2}' "$work/render-$n.txt")
     row "render $n @ ${width}x${height}" "GPU $gpu_fps fps, CPU $cpu_fps fps, PSNR $psnr dB"
+    # As a simulated job renders: the geometry is copied to the device every frame.
+    PHYSSPLAT_ADAPTER="$adapter" "$ps" bench render --count "$n" --width "$width" --height "$height" \
+        --repeats 10 --backend gpu --moving | tee "$work/render-moving-$n.txt"
+    moving_fps=$(awk '/^fps/ {print $2; exit}' "$work/render-moving-$n.txt")
+    upload=$(awk '/^upload/ {print $2; exit}' "$work/render-moving-$n.txt")
+    row "render $n moving" "GPU $moving_fps fps, $upload MB a frame copied to the device"
 done
 
 # The encode needs ffmpeg; without it the frames are kept and the encode is left out.

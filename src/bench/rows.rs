@@ -219,6 +219,7 @@ mod tests {
             sh_degree: 1,
             sh: sh_coeffs,
             view_rotations: d.view_rotations.as_deref(),
+            keys: Default::default(),
         };
         let (image, _) = CpuRenderer.render(&input, camera, &RenderOptions::default()).unwrap();
         let i =

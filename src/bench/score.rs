@@ -5,7 +5,7 @@
 use super::lattice::Lattice;
 use super::rows::{LatticeAtGaussians, Row};
 use crate::render::renderer::BackendError;
-use crate::render::{Renderer, SceneSplats, SplatInput};
+use crate::render::{InputKeys, Renderer, SceneSplats, SplatInput};
 use crate::scene::GaussianScene;
 use crate::train::dataset::Dataset;
 use crate::train::metrics::Evaluation;
@@ -67,6 +67,8 @@ pub fn score_operator(
                 positions: &d.positions,
                 covariances: &d.covariances,
                 view_rotations: d.view_rotations.as_deref(),
+                // The rest scene's appearance, this row's geometry.
+                keys: InputKeys { geometry: None, ..rest.keys },
                 ..rest
             },
             None => rest,

@@ -283,6 +283,10 @@ pub struct BenchRenderArgs {
     /// the two backends' images.
     #[arg(long)]
     pub with_cpu: bool,
+    /// Copy the centres, covariances and SH rotations to the device every frame, as rendering a
+    /// simulated job does; otherwise the whole scene stays on the device after the first frame.
+    #[arg(long)]
+    pub moving: bool,
 }
 
 /// `--set` and `--preview`: changes to a spec made on the command line, checked as if written in

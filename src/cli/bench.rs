@@ -48,7 +48,10 @@ pub fn bench_render(args: &BenchRenderArgs) -> Result<(), Failure> {
     };
     let load_secs = load_start.elapsed().as_secs_f64();
     let splats = SceneSplats::new(&scene);
-    let input = splats.input();
+    let mut input = splats.input();
+    if args.moving {
+        input.keys.geometry = None;
+    }
     let fov = 45.0;
     let orbit = Orbit {
         center: bounds.center(),
@@ -96,6 +99,8 @@ struct FrameTiming {
     max: f64,
     frames: usize,
     pairs: usize,
+    /// Bytes the last frame copied to the device, for renderers with one.
+    upload: Option<u64>,
     /// The first timed frame, to compare backends.
     first: crate::render::Image,
 }
@@ -113,6 +118,9 @@ impl FrameTiming {
         );
         println!("fps        {:.2}", 1.0 / self.median);
         println!("tile pairs {} (most in one frame)", self.pairs);
+        if let Some(bytes) = self.upload {
+            println!("upload     {:.1} MB a frame to the device", bytes as f64 / 1e6);
+        }
     }
 }
 
@@ -142,6 +150,7 @@ fn time_frames(
         max: times[times.len() - 1],
         frames: times.len(),
         pairs,
+        upload: renderer.last_upload_bytes(),
         first: first.unwrap_or_else(|| crate::render::Image::new(0, 0)),
     })
 }

@@ -208,15 +208,15 @@ impl GpuRenderer {
         };
         let pool = &mut self.pool;
 
-        // Inputs, flattened as the kernels read them.
+        // Inputs, as the kernels read them: the slices' own bytes (Vec3 is three f32, Mat3 nine
+        // by columns, a covariance six), copied only when their keys say they changed.
         let nu = n as usize;
         let coeffs = input.sh_degree.saturating_add(1).saturating_pow(2);
         let sh_len = nu * coeffs as usize * 3;
-        let positions: Vec<f32> = input.positions[..nu].iter().flat_map(|p| p.to_array()).collect();
-        let covariances: Vec<f32> = input.covariances[..nu].iter().flat_map(|c| c.0).collect();
-        let rotations: Vec<f32> = match input.view_rotations {
-            Some(r) => r[..nu].iter().flat_map(|m| m.to_cols_array()).collect(),
-            None => vec![0.0],
+        let (appearance, geometry) = (input.keys.appearance, input.keys.geometry);
+        let rotations: &[u8] = match input.view_rotations {
+            Some(r) => bytemuck::cast_slice(&r[..nu]),
+            None => &[0; 4],
         };
         // The inputs are read by projection only, one Gaussian a thread, so they may be larger
         // than one binding: projection then runs chunk by chunk over windows of them.
@@ -233,13 +233,16 @@ impl GpuRenderer {
             bytes: strides.widest(),
             limit: gpu.binding_limit(),
         })?;
-        let positions = pool.upload(gpu, "positions", bytemuck::cast_slice(&positions))?;
-        let covariances = pool.upload(gpu, "covariances", bytemuck::cast_slice(&covariances))?;
-        let opacities =
-            pool.upload(gpu, "opacities", bytemuck::cast_slice(&input.opacities[..nu]))?;
-        let sh =
-            pool.upload(gpu, "spherical harmonics", bytemuck::cast_slice(&input.sh[..sh_len]))?;
-        let rotations = pool.upload(gpu, "view rotations", bytemuck::cast_slice(&rotations))?;
+        pool.uploaded = 0;
+        let positions = bytemuck::cast_slice(&input.positions[..nu]);
+        let positions = pool.upload(gpu, "positions", positions, geometry)?;
+        let covariances = bytemuck::cast_slice(&input.covariances[..nu]);
+        let covariances = pool.upload(gpu, "covariances", covariances, geometry)?;
+        let rotations = pool.upload(gpu, "view rotations", rotations, geometry)?;
+        let opacities = bytemuck::cast_slice(&input.opacities[..nu]);
+        let opacities = pool.upload(gpu, "opacities", opacities, appearance)?;
+        let sh = bytemuck::cast_slice(&input.sh[..sh_len]);
+        let sh = pool.upload(gpu, "spherical harmonics", sh, appearance)?;
 
         // Per-Gaussian outputs.
         let n64 = u64::from(n);
@@ -252,7 +255,7 @@ impl GpuRenderer {
         let offsets = pool.storage(gpu, "entry offsets", n64 * 4)?;
         let counters = pool.storage(gpu, "counters", 8)?;
         let total = pool.storage(gpu, "entry count", 4)?;
-        let gaussian_count = pool.upload(gpu, "Gaussian count", bytemuck::bytes_of(&n))?;
+        let gaussian_count = pool.upload(gpu, "Gaussian count", bytemuck::bytes_of(&n), None)?;
 
         // Tile entries and ranges; the image.
         let entry_tiles = pool.storage(gpu, "entry tiles", u64::from(capacity) * 4)?;
@@ -423,52 +426,75 @@ fn input_window(
     wgpu::BufferBinding { buffer, offset: u64::from(first) * stride, size }
 }
 
-/// Buffers by purpose, reused while big enough.
+/// Buffers by purpose, reused while big enough, each with what it holds of an input.
 #[derive(Default)]
-struct Pool(HashMap<&'static str, wgpu::Buffer>);
+struct Pool {
+    buffers: HashMap<&'static str, Pooled>,
+    /// Bytes the last frame copied to the device.
+    uploaded: u64,
+}
+
+struct Pooled {
+    buffer: wgpu::Buffer,
+    /// The keyed input part this buffer holds, when it holds one.
+    holds: Option<Held>,
+}
+
+/// An input part by its key, address and length ([`crate::render::InputKeys`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Held {
+    key: u64,
+    address: usize,
+    bytes: usize,
+}
 
 impl Pool {
-    /// A storage buffer of at least `bytes` for `what`, the last frame's when it is big enough.
+    /// A buffer of at least `bytes` for `what`, the last frame's when it is big enough; `large`
+    /// buffers may exceed one binding ([`Gpu::large_storage`]).
+    fn get(
+        &mut self,
+        gpu: &Gpu,
+        what: &'static str,
+        bytes: u64,
+        large: bool,
+    ) -> Result<&mut Pooled, GpuError> {
+        let size = bytes.max(4).next_multiple_of(4);
+        let fits = self.buffers.get(what).is_some_and(|p| p.buffer.size() >= size);
+        if !fits {
+            let buffer =
+                if large { gpu.large_storage(what, size)? } else { gpu.storage(what, size)? };
+            self.buffers.insert(what, Pooled { buffer, holds: None });
+        }
+        Ok(self.buffers.get_mut(what).expect("inserted above"))
+    }
+
+    /// A storage buffer of at least `bytes` for `what`, within one binding.
     fn storage(
         &mut self,
         gpu: &Gpu,
         what: &'static str,
         bytes: u64,
     ) -> Result<wgpu::Buffer, GpuError> {
-        let size = bytes.max(4).next_multiple_of(4);
-        if let Some(b) = self.0.get(what).filter(|b| b.size() >= size) {
-            return Ok(b.clone());
-        }
-        let b = gpu.storage(what, size)?;
-        self.0.insert(what, b.clone());
-        Ok(b)
+        Ok(self.get(gpu, what, bytes, false)?.buffer.clone())
     }
 
-    /// [`Pool::storage`] that may exceed one binding ([`Gpu::large_storage`]).
-    fn large(
-        &mut self,
-        gpu: &Gpu,
-        what: &'static str,
-        bytes: u64,
-    ) -> Result<wgpu::Buffer, GpuError> {
-        let size = bytes.max(4).next_multiple_of(4);
-        if let Some(b) = self.0.get(what).filter(|b| b.size() >= size) {
-            return Ok(b.clone());
-        }
-        let b = gpu.large_storage(what, size)?;
-        self.0.insert(what, b.clone());
-        Ok(b)
-    }
-
-    /// [`Pool::large`] holding `data` at its start (written before the next submission); bound
-    /// whole only when it fits one binding.
+    /// A buffer holding `data` at its start (written before the next submission), which may
+    /// exceed one binding (then bound in windows). With a `key`, the copy is skipped when the
+    /// buffer already holds that key's data at the same address and length.
     fn upload(
         &mut self,
         gpu: &Gpu,
         what: &'static str,
         data: &[u8],
+        key: Option<u64>,
     ) -> Result<wgpu::Buffer, GpuError> {
-        let b = self.large(gpu, what, data.len() as u64)?;
+        let held = key.map(|key| Held { key, address: data.as_ptr() as usize, bytes: data.len() });
+        let pooled = self.get(gpu, what, data.len() as u64, true)?;
+        if held.is_some() && pooled.holds == held {
+            return Ok(pooled.buffer.clone());
+        }
+        let b = pooled.buffer.clone();
+        pooled.holds = held;
         let whole = data.len() - data.len() % 4;
         gpu.queue.write_buffer(&b, 0, &data[..whole]);
         if whole < data.len() {
@@ -476,6 +502,7 @@ impl Pool {
             tail[..data.len() - whole].copy_from_slice(&data[whole..]);
             gpu.queue.write_buffer(&b, whole as u64, &tail);
         }
+        self.uploaded += data.len() as u64;
         Ok(b)
     }
 }
@@ -514,6 +541,10 @@ impl Renderer for GpuRenderer {
         options: &RenderOptions,
     ) -> Result<(Image, RenderStats), BackendError> {
         Ok(self.render_frame(input, camera, options)?)
+    }
+
+    fn last_upload_bytes(&self) -> Option<u64> {
+        Some(self.pool.uploaded)
     }
 }
 

@@ -4,8 +4,20 @@ use glam::{Mat3, Vec3};
 use serde::{Deserialize, Serialize};
 
 /// A symmetric 3×3 matrix `[xx, xy, xz, yy, yz, zz]` (the layout 3DGS and PhysGaussian use for
-/// `cov3D`), in the world frame unless stated otherwise.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+/// `cov3D`), in the world frame unless stated otherwise. Plain data: a slice of them is the
+/// flat f32 array the GPU kernels read.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Default,
+    Serialize,
+    Deserialize,
+    bytemuck::Pod,
+    bytemuck::Zeroable,
+)]
+#[repr(transparent)]
 pub struct Covariance(pub [f32; 6]);
 
 impl Covariance {

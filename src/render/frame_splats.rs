@@ -6,7 +6,7 @@ use std::borrow::Cow;
 
 use glam::{Mat3, Vec3};
 
-use super::rasterize::SplatInput;
+use super::rasterize::{InputKeys, SplatInput};
 use crate::math::Covariance;
 use crate::scene::GaussianScene;
 
@@ -26,9 +26,11 @@ pub struct SlotCountMismatch {
 pub struct FrameSplats<'a> {
     pub sh_degree: u32,
     /// In slot order: the scene's own array when the slots are the scene's Gaussians in order
-    /// (the common case: nothing static, dropped or filled), else a copy in slot order.
-    pub sh: Cow<'a, [f32]>,
-    pub opacities: Vec<f32>,
+    /// (the common case: nothing static, dropped or filled), else a copy in slot order. Set
+    /// once, like the opacities, so every frame's input carries the same appearance key.
+    sh: Cow<'a, [f32]>,
+    opacities: Vec<f32>,
+    appearance_key: u64,
     /// Static Gaussians come first in these per-frame arrays and never change.
     pub positions: Vec<Vec3>,
     pub covariances: Vec<Covariance>,
@@ -74,6 +76,7 @@ impl<'a> FrameSplats<'a> {
             covariances,
             view_rotations: vec![Mat3::IDENTITY; n],
             statics,
+            appearance_key: InputKeys::fresh(),
         }
     }
 
@@ -112,6 +115,8 @@ impl<'a> FrameSplats<'a> {
             sh_degree: self.sh_degree,
             sh: &self.sh,
             view_rotations: Some(&self.view_rotations),
+            // The geometry changes every frame.
+            keys: InputKeys { appearance: Some(self.appearance_key), geometry: None },
         }
     }
 }

@@ -18,6 +18,6 @@ pub use frame_splats::FrameSplats;
 pub use ground::CheckerGround;
 pub use image::Image;
 pub use rasterize::{
-    RenderOptions, RenderStats, SceneSplats, SplatInput, SplatInputError, rasterize,
+    InputKeys, RenderOptions, RenderStats, SceneSplats, SplatInput, SplatInputError, rasterize,
 };
 pub use renderer::{CpuRenderer, Renderer};

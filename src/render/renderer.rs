@@ -19,6 +19,11 @@ pub trait Renderer {
         camera: &Camera,
         options: &RenderOptions,
     ) -> Result<(Image, RenderStats), BackendError>;
+
+    /// Bytes of input the last render copied to a device (`None` for renderers without one).
+    fn last_upload_bytes(&self) -> Option<u64> {
+        None
+    }
 }
 
 /// The CPU reference rasteriser, deterministic for any thread count.

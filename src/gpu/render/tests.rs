@@ -4,9 +4,11 @@ use glam::{Mat3, Vec3};
 
 use super::*;
 use crate::gpu::test_gpu;
+use crate::render::SceneSplats;
 use crate::render::rasterize::rasterize_with_stats;
 use crate::render::rasterize::tests::{Scene, camera, random_camera, random_scene};
 use crate::scene::Covariance;
+use crate::scene::procedural::{Builtin, generate};
 
 fn max_diff(got: &Image, want: &Image) -> f32 {
     got.rgba.iter().zip(&want.rgba).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max)
@@ -145,4 +147,35 @@ fn projection_chunks_fit_the_limit_and_start_aligned() {
     }
     assert_eq!(projection_chunk(1000, 192, 1000, 256), None);
     assert_eq!(projection_chunk(10, 192, 1000, 4), Some(5));
+}
+
+#[test]
+fn unchanged_inputs_stay_on_the_device_and_changed_ones_are_copied() {
+    let scene = generate(Builtin::Ball, 2000, 3, 17);
+    let splats = SceneSplats::new(&scene);
+    let cam = random_camera();
+    let options = RenderOptions::default();
+    let mut r = renderer();
+    let (first, _) = r.render(&splats.input(), &cam, &options).unwrap();
+    let everything = r.last_upload_bytes().unwrap();
+    assert!(everything >= 2000 * (12 + 24 + 4 + 192), "{everything} bytes");
+    // The same scene again: nothing to copy but the Gaussian count, the same image.
+    let (again, _) = r.render(&splats.input(), &cam, &options).unwrap();
+    assert_eq!(r.last_upload_bytes().unwrap(), 4);
+    assert!(again.rgba == first.rgba);
+    // Moved centres under the scene's appearance key (as the lattice rows pass them): the new
+    // positions are copied, the harmonics are not, and the image is the CPU's.
+    let moved: Vec<Vec3> = scene.positions.iter().map(|p| *p + Vec3::new(0.2, 0.0, 0.0)).collect();
+    let input = SplatInput { positions: &moved, ..splats.input() };
+    let (got, _) = r.render(&input, &cam, &options).unwrap();
+    assert_eq!(r.last_upload_bytes().unwrap(), 2000 * 12 + 4, "only the positions and the count");
+    let (want, _) = rasterize_with_stats(&input, &cam, &options);
+    assert!(max_diff(&got, &want) <= 1e-3, "{:e}", max_diff(&got, &want));
+    // Another scene has other keys: all of it is copied.
+    let other = generate(Builtin::Ball, 2000, 3, 18);
+    let other_splats = SceneSplats::new(&other);
+    let (got, _) = r.render(&other_splats.input(), &cam, &options).unwrap();
+    assert_eq!(r.last_upload_bytes().unwrap(), everything);
+    let (want, _) = rasterize_with_stats(&other_splats.input(), &cam, &options);
+    assert!(max_diff(&got, &want) <= 1e-3, "{:e}", max_diff(&got, &want));
 }

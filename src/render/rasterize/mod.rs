@@ -87,6 +87,30 @@ pub struct SplatInput<'a> {
     /// Optional per-Gaussian rotation R; the SH are evaluated at d' = Rᵀ d, d the unit view direction
     /// from the camera centre to the Gaussian (paper Eq. 9).
     pub view_rotations: Option<&'a [Mat3]>,
+    /// Which parts are unchanged since an earlier input, for renderers that keep inputs on a
+    /// device. The CPU rasteriser ignores it.
+    pub keys: InputKeys,
+}
+
+/// Keys of an input's parts: a renderer that keeps inputs on a device (the GPU one) copies a
+/// part again only when its key, or the address or length of its slices, differs from the
+/// copy it holds. The key is the caller's promise that a part's contents are those of every
+/// earlier input that had the same key at the same addresses. `None`: copy every frame.
+/// Keys come from [`InputKeys::fresh`], so two owners never share one.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct InputKeys {
+    /// Opacities, SH degree and coefficients.
+    pub appearance: Option<u64>,
+    /// Positions, covariances and view rotations.
+    pub geometry: Option<u64>,
+}
+
+impl InputKeys {
+    /// A key never handed out before in this process.
+    pub fn fresh() -> u64 {
+        static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
+        NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+    }
 }
 
 impl SplatInput<'_> {
@@ -168,11 +192,14 @@ pub struct SceneSplats<'a> {
     scene: &'a crate::scene::GaussianScene,
     covariances: Vec<Covariance>,
     opacities: Vec<f32>,
+    /// Everything here is fixed while the scene is borrowed: one key for both parts.
+    key: u64,
 }
 
 impl<'a> SceneSplats<'a> {
     pub fn new(scene: &'a crate::scene::GaussianScene) -> Self {
-        Self { scene, covariances: scene.covariances(), opacities: scene.opacities() }
+        let key = InputKeys::fresh();
+        Self { scene, covariances: scene.covariances(), opacities: scene.opacities(), key }
     }
 
     /// The rasteriser's input: the scene's Gaussians, undeformed.
@@ -184,6 +211,7 @@ impl<'a> SceneSplats<'a> {
             sh_degree: self.scene.sh_degree,
             sh: &self.scene.sh,
             view_rotations: None,
+            keys: InputKeys { appearance: Some(self.key), geometry: Some(self.key) },
         }
     }
 }

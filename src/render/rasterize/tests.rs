@@ -57,6 +57,7 @@ impl Scene {
             sh_degree: self.sh_degree,
             sh: &self.sh,
             view_rotations: self.view_rotations.as_deref(),
+            keys: InputKeys::default(),
         }
     }
 
