@@ -80,23 +80,152 @@ pub fn render_stage(
     let camera_path = inputs.camera_path(transform.as_ref())?;
     progress.begin("render", todo.len() as u64, 0);
     let started = Instant::now();
-    for (done, &frame) in todo.iter().enumerate() {
-        let camera = camera_path.camera_at(frame, frames, spec.output.fps as f32);
-        let (image, _) = renderer.render(&source.input(frame)?, &camera, &options)?;
-        write_file(
-            &layout.frames_dir.join(video::frame_file_name(frame)),
-            &image.encode_png(false),
-        )?;
-        progress.set(done as u64 + 1);
-    }
+    let times = render_frames(&todo, &mut source, renderer, &options, layout, progress, |frame| {
+        camera_path.camera_at(frame, frames, spec.output.fps as f32)
+    })?;
     progress.end();
     let secs = started.elapsed().as_secs_f64();
     tracing::info!(
-        "rendered {} frames in {secs:.2} s ({:.3} s per frame)",
+        "rendered {} frames in {secs:.2} s ({:.3} s per frame; on their own threads, reading \
+         frames took {:.2} s, rendering {:.2} s, PNG encoding and writing {:.2} s)",
         todo.len(),
-        secs / todo.len() as f64
+        secs / todo.len() as f64,
+        times.reading,
+        times.rendering,
+        times.encoding
     );
     Ok(RenderOutcome { rendered: todo.len() as u32, complete: complete(layout), info })
+}
+
+/// Seconds each part of the render stage spent, summed over the frames (they overlap).
+#[derive(Debug, Clone, Copy, Default)]
+struct StageTimes {
+    reading: f64,
+    rendering: f64,
+    encoding: f64,
+}
+
+/// Frames waiting between two parts of the pipeline: enough to keep each part busy, few
+/// enough to bound the memory a large scene's frames take.
+const PIPELINE_DEPTH: usize = 2;
+
+/// Renders `todo` in order on this thread, while a reader thread reads the next frames'
+/// Gaussians from `sim/` and encoder threads turn finished images into PNG files, so the
+/// renderer (a GPU's, above all) never waits for the disk or the encoder. Frames are written
+/// atomically and independently: a stage stopped at any point leaves only whole frames.
+fn render_frames(
+    todo: &[u32],
+    source: &mut FrameSource<'_>,
+    renderer: &mut dyn Renderer,
+    options: &RenderOptions,
+    layout: &OutputLayout,
+    progress: &mut dyn Progress,
+    camera_at: impl Fn(u32) -> crate::render::Camera,
+) -> Result<StageTimes, JobError> {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    use std::sync::mpsc::sync_channel;
+    use std::sync::{Arc, Mutex};
+
+    let encoders = std::thread::available_parallelism().map_or(1, |n| (n.get() / 4).clamp(1, 4));
+    let written = AtomicU64::new(0);
+    let encode_nanos = AtomicU64::new(0);
+    let mut times = StageTimes::default();
+    std::thread::scope(|scope| -> Result<StageTimes, JobError> {
+        // Frames to encode; a failed write closes the encoders' end, which stops the renderer.
+        let (image_tx, image_rx) = sync_channel::<(u32, crate::render::Image)>(PIPELINE_DEPTH);
+        let image_rx = Arc::new(Mutex::new(image_rx));
+        let frames_dir = &layout.frames_dir;
+        let encoder_threads: Vec<_> = (0..encoders)
+            .map(|_| {
+                let rx = image_rx.clone();
+                let (written, encode_nanos) = (&written, &encode_nanos);
+                scope.spawn(move || -> Result<(), JobError> {
+                    loop {
+                        let next = rx.lock().unwrap_or_else(|p| p.into_inner()).recv();
+                        let Ok((frame, image)) = next else { return Ok(()) };
+                        let start = Instant::now();
+                        let path = frames_dir.join(video::frame_file_name(frame));
+                        write_file(&path, &image.encode_png(false))?;
+                        let nanos = start.elapsed().as_nanos() as u64;
+                        encode_nanos.fetch_add(nanos, Ordering::Relaxed);
+                        written.fetch_add(1, Ordering::Relaxed);
+                    }
+                })
+            })
+            .collect();
+        drop(image_rx);
+
+        // Recorded frames, read ahead in order (simulated jobs only).
+        let (frame_tx, frame_rx) =
+            sync_channel::<(Result<Recorded, JobError>, f64)>(PIPELINE_DEPTH);
+        let reader = source.reader().map(|read| {
+            let todo = todo.to_vec();
+            scope.spawn(move || {
+                for frame in todo {
+                    let start = Instant::now();
+                    let recorded = read(frame);
+                    let failed = recorded.is_err();
+                    if frame_tx.send((recorded, start.elapsed().as_secs_f64())).is_err() || failed {
+                        return;
+                    }
+                }
+            })
+        });
+
+        let mut outcome = Ok(());
+        for &frame in todo {
+            let recorded = match reader {
+                Some(_) => match frame_rx.recv() {
+                    Ok((recorded, secs)) => {
+                        times.reading += secs;
+                        match recorded {
+                            Ok(r) => Some(r),
+                            Err(e) => {
+                                outcome = Err(e);
+                                break;
+                            }
+                        }
+                    }
+                    Err(_) => break,
+                },
+                None => None,
+            };
+            let start = Instant::now();
+            let rendered = source
+                .input(frame, recorded)
+                .and_then(|input| Ok(renderer.render(&input, &camera_at(frame), options)?));
+            times.rendering += start.elapsed().as_secs_f64();
+            match rendered {
+                Ok((image, _)) => {
+                    if image_tx.send((frame, image)).is_err() {
+                        break; // an encoder failed: its error is reported below
+                    }
+                }
+                Err(e) => {
+                    outcome = Err(e);
+                    break;
+                }
+            }
+            progress.set(written.load(Ordering::Relaxed));
+        }
+        drop(image_tx);
+        drop(frame_rx);
+        for t in encoder_threads {
+            match t.join() {
+                Ok(Ok(())) => {}
+                Ok(Err(e)) => outcome = outcome.and(Err(e)),
+                Err(panic) => std::panic::resume_unwind(panic),
+            }
+        }
+        if let Some(t) = reader {
+            if let Err(panic) = t.join() {
+                std::panic::resume_unwind(panic);
+            }
+        }
+        progress.set(written.load(Ordering::Relaxed));
+        times.encoding = encode_nanos.load(Ordering::Relaxed) as f64 * 1e-9;
+        outcome.map(|()| times)
+    })
 }
 
 /// The ground a spec draws, in simulation space; `None` without `[render.ground]`.
@@ -203,21 +332,46 @@ impl<'a> FrameSource<'a> {
         Self::Simulated { splats: Box::new(splats), sim_dir, owner: Owner::job(inputs_hash) }
     }
 
-    fn input(&mut self, frame: u32) -> Result<SplatInput<'_>, JobError> {
+    /// What reads a frame's recorded Gaussians, on any thread; `None` for a static job, whose
+    /// frames need nothing read.
+    fn reader(&self) -> Option<impl Fn(u32) -> Result<Recorded, JobError> + Send + 'a> {
+        let Self::Simulated { sim_dir, owner, .. } = self else { return None };
+        let (sim_dir, owner) = (sim_dir.clone(), *owner);
+        Some(move |frame| {
+            let state = checkpoint::read_frame(&sim_dir, frame, owner)
+                .map_err(|source| JobError::FrameUnavailable { frame, source })?;
+            let rotations = state.rotations.iter().map(|q| Mat3::from_quat(*q)).collect();
+            Ok(Recorded { positions: state.positions, covariances: state.covariances, rotations })
+        })
+    }
+
+    /// Frame `frame`'s input: the scene for a static job, else the slots set from `recorded`
+    /// (which [`FrameSource::reader`] read).
+    fn input(
+        &mut self,
+        frame: u32,
+        recorded: Option<Recorded>,
+    ) -> Result<SplatInput<'_>, JobError> {
         match self {
             Self::Static(splats) => Ok(splats.input()),
-            Self::Simulated { splats, sim_dir, owner } => {
-                let state = checkpoint::read_frame(sim_dir, frame, *owner)
-                    .map_err(|source| JobError::FrameUnavailable { frame, source })?;
-                let rotations: Vec<Mat3> =
-                    state.rotations.iter().map(|q| Mat3::from_quat(*q)).collect();
-                splats.set_moving(&state.positions, &state.covariances, &rotations).map_err(
+            Self::Simulated { splats, sim_dir, .. } => {
+                let Some(r) = recorded else {
+                    unreachable!("a simulated job's frames are read before they are rendered")
+                };
+                splats.set_moving(&r.positions, &r.covariances, &r.rotations).map_err(
                     |source| JobError::FrameMismatch { frame, dir: sim_dir.clone(), source },
                 )?;
                 Ok(splats.input())
             }
         }
     }
+}
+
+/// One frame's recorded moving Gaussians, as the slots take them.
+struct Recorded {
+    positions: Vec<Vec3>,
+    covariances: Vec<crate::math::Covariance>,
+    rotations: Vec<Mat3>,
 }
 
 #[cfg(test)]
