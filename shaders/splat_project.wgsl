@@ -32,6 +32,8 @@ struct Params {
     // projected in chunks, each reading windows of the inputs (local index j) and writing the
     // outputs at first + j. `count` is the chunk's length.
     first: u32,
+    // Nonzero: opacities compensated for the dilation (`project::compensation`).
+    antialiased: u32,
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
@@ -156,17 +158,17 @@ fn project(@builtin(global_invocation_id) gid: vec3<u32>) {
     let cyy = covariances[c + 3u];
     let cyz = covariances[c + 4u];
     let czz = covariances[c + 5u];
-    let opacity = opacities[j];
+    let opacity_in = opacities[j];
     let r0 = p.rot0.xyz;
     let r1 = p.rot1.xyz;
     let r2 = p.rot2.xyz;
     let t = mul3(r0, r1, r2, pos) + p.translation.xyz;
     let cov_finite = finite(cxx) && finite(cxy) && finite(cxz) && finite(cyy) && finite(cyz) && finite(czz);
-    if !(finite3(t) && finite(opacity) && cov_finite) {
+    if !(finite3(t) && finite(opacity_in) && cov_finite) {
         cull(i, true);
         return;
     }
-    if !(t.z > p.near_plane && opacity >= ALPHA_MIN) {
+    if !(t.z > p.near_plane && opacity_in >= ALPHA_MIN) {
         cull(i, false);
         return;
     }
@@ -204,6 +206,16 @@ fn project(@builtin(global_invocation_id) gid: vec3<u32>) {
         return;
     }
     if det <= 0.0 {
+        cull(i, false);
+        return;
+    }
+    // `project::compensation`: √(det of the undilated covariance / det), 0 when degenerate.
+    var opacity = opacity_in;
+    if p.antialiased != 0u {
+        let raw = (cov_xx - DILATION) * (cov_yy - DILATION) - cov_xy * cov_xy;
+        opacity = opacity_in * sqrt(max(raw / det, 0.0));
+    }
+    if !(opacity >= ALPHA_MIN) {
         cull(i, false);
         return;
     }

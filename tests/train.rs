@@ -77,7 +77,7 @@ fn tiny_options(iterations: u32, seed: u64) -> TrainOptions {
 }
 
 fn mean_psnr(params: &GaussianParams, set: &Dataset) -> f32 {
-    metrics::evaluate(&mut physsplat::render::CpuRenderer, &params.to_scene(), set)
+    metrics::evaluate(&mut physsplat::render::CpuRenderer, &params.to_scene(), set, false)
         .unwrap()
         .mean_psnr
 }

@@ -9,7 +9,7 @@ use crate::render::{InputKeys, Renderer, SceneSplats, SplatInput};
 use crate::scene::GaussianScene;
 use crate::train::dataset::Dataset;
 use crate::train::metrics::Evaluation;
-pub use crate::train::metrics::{render_input_rgb as render_rgb, score_views};
+pub use crate::train::metrics::score_views;
 
 /// One row's scores on an operator, and its render of the strip's view.
 #[derive(Debug, Clone, PartialEq)]
@@ -39,6 +39,8 @@ pub struct ScoreOptions<'a> {
     pub incremental_steps: u32,
     /// The view whose renders go into the strip.
     pub strip_view: usize,
+    /// Whether the scene was trained with the dilation's opacity compensation.
+    pub antialiased: bool,
 }
 
 /// Scores the rows of `scene` deformed by `lattice` (the undeformed scene when `None`, as for
@@ -53,7 +55,7 @@ pub fn score_operator(
     options: &ScoreOptions,
     progress: &mut dyn FnMut(OperatorProgress<'_>),
 ) -> Result<Vec<RowOutcome>, BackendError> {
-    let ScoreOptions { rows, incremental_steps, strip_view } = *options;
+    let ScoreOptions { rows, incremental_steps, strip_view, antialiased } = *options;
     let splats = SceneSplats::new(scene);
     let rest = splats.input();
     let at = lattice.map(|l| LatticeAtGaussians::new(l, &scene.positions));
@@ -74,7 +76,7 @@ pub fn score_operator(
             None => rest,
         };
         let mut strip_render = Vec::new();
-        let evaluation = score_views(renderer, &input, dataset, |i, rendered, _| {
+        let evaluation = score_views(renderer, &input, dataset, antialiased, |i, rendered, _| {
             if i == strip_view {
                 strip_render = rendered.to_vec();
             }

@@ -173,6 +173,10 @@ pub struct BenchLatticeArgs {
     /// Highest SH degree of training (0..=3), as `physsplat train`.
     #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(0..=3))]
     pub sh_degree: u32,
+    /// Train and score with the dilation's opacity compensation, as `physsplat train
+    /// --antialiased` (a `--scene` is then rendered that way too).
+    #[arg(long)]
+    pub antialiased: bool,
     /// Score a scene trained elsewhere instead of training: a 3DGS PLY in the dataset's world
     /// frame. DATASET is a dataset folder as given or its name; repeatable.
     #[arg(long, value_name = "DATASET=PLY", value_parser = parse_scene_for)]

@@ -422,6 +422,7 @@ fn train_options(args: &BenchLatticeArgs) -> TrainOptions {
     options.densify.max_gaussians = args.max_gaussians;
     options.init = Init::Random { count: args.init_count };
     options.sh_degree = args.sh_degree;
+    options.antialiased = args.antialiased;
     options
 }
 
@@ -711,6 +712,8 @@ pub fn bench_lattice(args: &BenchLatticeArgs, global: &GlobalArgs) -> Result<(),
                 &args.incremental_steps.to_string(),
                 &row_keys.join(","),
                 &version,
+                // The rendering mode; empty for the default, so earlier cells stay valid.
+                if args.antialiased { "antialiased" } else { "" },
             ]);
             let cell_path = args.out.join("cells").join(&p.name).join(format!("{op}.json"));
             let cached = (!args.retrain && args.save_images.is_none())
@@ -736,6 +739,7 @@ pub fn bench_lattice(args: &BenchLatticeArgs, global: &GlobalArgs) -> Result<(),
                 rows: op_rows,
                 incremental_steps: args.incremental_steps,
                 strip_view: args.strip_view.min(dataset.views.len().saturating_sub(1)),
+                antialiased: args.antialiased,
             };
             let base = done;
             let name = p.name.clone();
@@ -829,6 +833,7 @@ pub fn bench_lattice(args: &BenchLatticeArgs, global: &GlobalArgs) -> Result<(),
         "init_count": args.init_count,
         "max_gaussians": args.max_gaussians,
         "sh_degree": args.sh_degree,
+        "antialiased": args.antialiased,
         "views": args.views,
         "incremental_steps": args.incremental_steps,
         "background": "black",
@@ -842,7 +847,7 @@ pub fn bench_lattice(args: &BenchLatticeArgs, global: &GlobalArgs) -> Result<(),
     });
     let notes = format!(
         "physsplat {version}; training: {} iterations, anisotropy weight {} (r = {}), seed {}, \
-         {} initial points, at most {} Gaussians, SH degree {}; {} lattice steps for the \
+         {} initial points, at most {} Gaussians, SH degree {}{}; {} lattice steps for the \
          incremental row; {} test views per split; {:.0} s in all.",
         args.iterations,
         args.aniso_weight,
@@ -851,6 +856,7 @@ pub fn bench_lattice(args: &BenchLatticeArgs, global: &GlobalArgs) -> Result<(),
         args.init_count,
         args.max_gaussians,
         args.sh_degree,
+        if args.antialiased { ", antialiased" } else { "" },
         args.incremental_steps,
         args.views.map_or("all".to_string(), |v| format!("at most {v}")),
         seconds

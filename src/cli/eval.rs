@@ -38,6 +38,10 @@ pub struct EvalArgs {
     /// Which usable GPU to render on (`physsplat devices` lists them).
     #[arg(long, value_name = "N")]
     pub device: Option<usize>,
+    /// Render with the dilation's opacity compensation, for a scene trained with
+    /// `physsplat train --antialiased`.
+    #[arg(long)]
+    pub antialiased: bool,
 }
 
 pub fn eval(args: &EvalArgs) -> Result<(), Failure> {
@@ -67,8 +71,12 @@ pub fn eval(args: &EvalArgs) -> Result<(), Failure> {
     let mut renderer = crate::job::backend::renderer(args.backend.into(), args.device)?;
     let start = std::time::Instant::now();
     let mut write_error = None;
-    let evaluation =
-        evaluate_each(renderer.as_mut(), &scene, &dataset, |view, rendered, score| {
+    let evaluation = evaluate_each(
+        renderer.as_mut(),
+        &scene,
+        &dataset,
+        args.antialiased,
+        |view, rendered, score| {
             if !args.json {
                 println!(
                     "{}  PSNR {}  SSIM {:.4}",
@@ -85,7 +93,8 @@ pub fn eval(args: &EvalArgs) -> Result<(), Failure> {
                     write_error = Some(anyhow::anyhow!("cannot write `{}`: {e}", path.display()));
                 }
             }
-        })?;
+        },
+    )?;
     if let Some(e) = write_error {
         return Err(Failure::transient(e));
     }

@@ -51,7 +51,8 @@ struct ProjectParams {
     has_rotations: u32,
     row_threads: u32,
     first: u32,
-    _pad: [u32; 3],
+    antialiased: u32,
+    _pad: [u32; 2],
 }
 
 #[repr(C)]
@@ -284,7 +285,8 @@ impl GpuRenderer {
             has_rotations: u32::from(input.view_rotations.is_some()),
             row_threads,
             first: 0,
-            _pad: [0; 3],
+            antialiased: u32::from(options.antialiased),
+            _pad: [0; 2],
         };
         let gather_params = GatherParams { count: n, row_threads, _pad: [0; 2] };
         let gather_params = gpu.uniform("gather params", bytemuck::bytes_of(&gather_params));

@@ -31,6 +31,7 @@ pub fn render_options(spec: &JobSpec) -> RenderOptions {
         background: Vec3::from(spec.render.background),
         near_plane: spec.render.near_plane,
         max_sh_degree: spec.render.sh_degree,
+        antialiased: spec.render.antialiased,
     }
 }
 

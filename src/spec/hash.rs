@@ -59,6 +59,14 @@ mod tests {
     }
 
     #[test]
+    fn the_antialiased_key_changes_the_hash_only_when_set() {
+        let base = "[job]\nname = \"a\"\n[scene]\nbuiltin = \"ball\"\n";
+        let a = hash(base);
+        assert_eq!(a, hash(&format!("{base}[render]\nantialiased = false\n")));
+        assert_ne!(a, hash(&format!("{base}[render]\nantialiased = true\n")));
+    }
+
+    #[test]
     fn canonical_form_is_field_ordered_json() {
         // Changing the canonical form changes every job's identity: do it deliberately.
         let json = serde_json::to_string(

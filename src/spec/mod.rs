@@ -397,6 +397,11 @@ pub struct RenderSection {
     /// Gaussians nearer than this view-space depth are culled, world units, > 0 (default 0.2,
     /// as 3DGS).
     pub near_plane: f32,
+    /// Compensate opacities for the 3DGS dilation (gsplat's `antialiased` mode): for scenes
+    /// trained that way (`physsplat train --antialiased`); default false, as 3DGS. Left out of
+    /// the resolved spec when false, so specs without it keep their hashes.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub antialiased: bool,
     /// A checkered ground drawn on the simulation's floor (default: none; an empty
     /// `[render.ground]` table draws the default board).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -410,6 +415,7 @@ impl Default for RenderSection {
             background: [0.0, 0.0, 0.0],
             sh_degree: None,
             near_plane: 0.2,
+            antialiased: false,
             ground: None,
         }
     }

@@ -27,8 +27,9 @@ use super::params::GaussianParams;
 // two cannot drift apart.
 pub use crate::render::rasterize::TILE_SIZE;
 use crate::render::rasterize::{
-    Alpha, Bins, Gaussian3d, HardLimits, Limits, NoLimits, Projector, Splat, TILE_PIXELS, TileGrid,
-    TileSink, alpha, bin, blend_tiles, entry_key, reach_box, splat_index, untile,
+    Alpha, Bins, DILATION, Gaussian3d, HardLimits, Limits, NoLimits, Projector, Splat, TILE_PIXELS,
+    TileGrid, TileSink, alpha, bin, blend_tiles, compensation, entry_key, reach_box, splat_index,
+    untile,
 };
 use crate::render::{Camera, sh};
 use crate::scene::{Covariance, sigmoid};
@@ -58,11 +59,19 @@ pub struct RasterOptions {
     /// SH degree evaluated (the trainer raises it step by step); at most the parameters' degree.
     pub sh_degree: u32,
     pub cutoffs: Cutoffs,
+    /// Opacities compensated for the dilation, as [`crate::render::RenderOptions::antialiased`].
+    pub antialiased: bool,
 }
 
 impl Default for RasterOptions {
     fn default() -> Self {
-        Self { background: Vec3::ZERO, near_plane: 0.2, sh_degree: 3, cutoffs: Cutoffs::Hard }
+        Self {
+            background: Vec3::ZERO,
+            near_plane: 0.2,
+            sh_degree: 3,
+            cutoffs: Cutoffs::Hard,
+            antialiased: false,
+        }
     }
 }
 
@@ -137,7 +146,8 @@ fn projector(
     sh_degree: u32,
     grid: &TileGrid,
 ) -> Projector {
-    Projector::new(camera, options.near_plane, options.sh_degree.min(sh_degree), grid)
+    let degree = options.sh_degree.min(sh_degree);
+    Projector::new(camera, options.near_plane, degree, options.antialiased, grid)
 }
 
 /// Renders the Gaussians seen by `camera` and keeps what [`backward`] needs.
@@ -445,7 +455,22 @@ fn gaussian_backward(
     let (ga, gb, gc) = (g2[2], g2[3], g2[4]);
     let d_cxx = det2_inv * (-c * c * ga + b * c * gb - b * b * gc);
     let d_cyy = det2_inv * (-b * b * ga + a * b * gb - a * a * gc);
-    let d_cxy = det2_inv * (2.0 * b * c * ga - (det + 2.0 * b * b) * gb + 2.0 * a * b * gc);
+    let mut d_cxy = det2_inv * (2.0 * b * c * ga - (det + 2.0 * b * b) * gb + 2.0 * a * b * gc);
+    let (mut d_cxx, mut d_cyy) = (d_cxx, d_cyy);
+    if proj.antialiased {
+        // The splat's opacity is o·k, k = √(det_raw / det) (`compensation`): dL/do = g·k, and
+        // through k, dk = ½ k (d det_raw / det_raw − d det / det) with det_raw of the undilated
+        // entries (a − D, b, c − D).
+        let k = compensation(a, b, c);
+        out.opacity_logit *= k;
+        let raw = (a - DILATION) * (c - DILATION) - b * b;
+        if k > 0.0 {
+            let g = g2[5] * opacity * 0.5 * k;
+            d_cxx += g * ((c - DILATION) / raw - c / det);
+            d_cyy += g * ((a - DILATION) / raw - a / det);
+            d_cxy += g * (-2.0 * b / raw + 2.0 * b / det);
+        }
+    }
 
     // cov2d = [m0; m1] Σ [m0; m1]ᵀ.
     let (m0, m1) = (pr.m0, pr.m1);
@@ -579,6 +604,7 @@ mod tests {
             background: opts.background,
             near_plane: opts.near_plane,
             max_sh_degree: Some(opts.sh_degree),
+            antialiased: opts.antialiased,
         };
         let img = rasterize(&input, cam, &ro);
         img.rgba.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect()
@@ -711,8 +737,18 @@ mod tests {
 
     #[test]
     fn gradients_match_finite_differences() {
+        gradients_match_finite_differences_with(false);
+    }
+
+    #[test]
+    fn antialiased_gradients_match_finite_differences() {
+        gradients_match_finite_differences_with(true);
+    }
+
+    fn gradients_match_finite_differences_with(antialiased: bool) {
         for seed in [1u64, 2, 3] {
             let (p, cam, opts, w) = small_case(seed);
+            let opts = RasterOptions { antialiased, ..opts };
             let fwd = forward(&p, &cam, &opts);
             assert_eq!(fwd.visible_count(), p.len(), "every Gaussian must be in the check");
             let g = backward(&p, &fwd, &w).grads;

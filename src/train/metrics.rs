@@ -280,35 +280,18 @@ pub struct Evaluation {
     pub mean_ssim: f32,
 }
 
-/// Renders `scene` from `camera` on `background` with `renderer`: `width · height · 3` values
-/// clamped to [0, 1], as 3DGS clamps a render before scoring it.
-pub fn render_rgb(
-    renderer: &mut dyn Renderer,
-    scene: &GaussianScene,
-    camera: &Camera,
-    background: Background,
-) -> Result<Vec<f32>, BackendError> {
-    render_prepared(renderer, &SceneSplats::new(scene), camera, background)
-}
-
-fn render_prepared(
-    renderer: &mut dyn Renderer,
-    splats: &SceneSplats,
-    camera: &Camera,
-    background: Background,
-) -> Result<Vec<f32>, BackendError> {
-    render_input_rgb(renderer, &splats.input(), camera, background)
-}
-
-/// [`render_rgb`] of splat input that is already laid out (a deformed scene, say).
+/// Renders `input` from `camera` on `background` with `renderer` (with the dilation's opacity
+/// compensation when the scene was trained `antialiased`): `width · height · 3` values clamped
+/// to [0, 1], as 3DGS clamps a render before scoring it.
 pub fn render_input_rgb(
     renderer: &mut dyn Renderer,
     input: &SplatInput,
     camera: &Camera,
     background: Background,
+    antialiased: bool,
 ) -> Result<Vec<f32>, BackendError> {
-    let options =
-        RenderOptions { background: Vec3::from(background.rgb()), ..RenderOptions::default() };
+    let background = Vec3::from(background.rgb());
+    let options = RenderOptions { background, antialiased, ..RenderOptions::default() };
     let (image, _) = renderer.render(input, camera, &options)?;
     Ok(image
         .rgba
@@ -323,8 +306,9 @@ pub fn evaluate(
     renderer: &mut dyn Renderer,
     scene: &GaussianScene,
     dataset: &Dataset,
+    antialiased: bool,
 ) -> Result<Evaluation, BackendError> {
-    evaluate_each(renderer, scene, dataset, |_, _, _| {})
+    evaluate_each(renderer, scene, dataset, antialiased, |_, _, _| {})
 }
 
 /// [`evaluate`], calling `visit(view, rendered_rgb, score)` after each view (to report progress or
@@ -333,10 +317,11 @@ pub fn evaluate_each(
     renderer: &mut dyn Renderer,
     scene: &GaussianScene,
     dataset: &Dataset,
+    antialiased: bool,
     mut visit: impl FnMut(&View, &[f32], &ImageScore),
 ) -> Result<Evaluation, BackendError> {
     let splats = SceneSplats::new(scene);
-    score_views(renderer, &splats.input(), dataset, |i, rendered, score| {
+    score_views(renderer, &splats.input(), dataset, antialiased, |i, rendered, score| {
         visit(&dataset.views[i], rendered, score)
     })
 }
@@ -347,11 +332,13 @@ pub fn score_views(
     renderer: &mut dyn Renderer,
     input: &SplatInput,
     dataset: &Dataset,
+    antialiased: bool,
     mut visit: impl FnMut(usize, &[f32], &ImageScore),
 ) -> Result<Evaluation, BackendError> {
     let mut images = Vec::with_capacity(dataset.views.len());
     for (i, view) in dataset.views.iter().enumerate() {
-        let rendered = render_input_rgb(renderer, input, &view.camera, dataset.background)?;
+        let camera = &view.camera;
+        let rendered = render_input_rgb(renderer, input, camera, dataset.background, antialiased)?;
         let (w, h) = (view.camera.width, view.camera.height);
         let score = ImageScore {
             name: view.name.clone(),

@@ -48,6 +48,9 @@ pub struct TrainOptions {
     pub init: Init,
     /// View-space depth below which Gaussians are culled (3DGS: 0.2).
     pub near_plane: f32,
+    /// Train with opacities compensated for the dilation (gsplat's `antialiased` mode); the
+    /// scene must then be rendered that way too.
+    pub antialiased: bool,
 }
 
 /// Iterations of a default run (a few minutes on a 2-core CPU at 200×200).
@@ -99,6 +102,7 @@ impl TrainOptions {
             },
             init: Init::Random { count: DEFAULT_INIT_POINTS },
             near_plane: 0.2,
+            antialiased: false,
         }
     }
 }
@@ -475,6 +479,7 @@ pub fn train(
             near_plane: options.near_plane,
             sh_degree,
             cutoffs: Cutoffs::Hard,
+            antialiased: options.antialiased,
         };
         let fwd = diff_raster::forward(&params, &view.camera, &raster);
         let (w, h) = (view.camera.width, view.camera.height);

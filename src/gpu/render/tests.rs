@@ -179,3 +179,10 @@ fn unchanged_inputs_stay_on_the_device_and_changed_ones_are_copied() {
     let (want, _) = rasterize_with_stats(&other_splats.input(), &cam, &options);
     assert!(max_diff(&got, &want) <= 1e-3, "{:e}", max_diff(&got, &want));
 }
+
+#[test]
+fn antialiased_mode_matches_the_cpu() {
+    let s = random_scene(3000, 9);
+    let options = RenderOptions { antialiased: true, ..Default::default() };
+    compare(&mut renderer(), &s, &random_camera(), &options, 1e-3);
+}

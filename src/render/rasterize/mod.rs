@@ -28,7 +28,7 @@ pub(crate) mod project;
 
 pub(crate) use bin::{Bins, TileGrid, bin, entry_key, splat_index};
 pub(crate) use blend::{Alpha, Rgba, TileSink, alpha, blend_tiles, reach_box, untile};
-pub(crate) use project::{Gaussian3d, Projected, Projector, Splat};
+pub(crate) use project::{Gaussian3d, Projected, Projector, Splat, compensation};
 
 /// Tile side in pixels (3DGS `BLOCK_X`, `BLOCK_Y`).
 pub const TILE_SIZE: u32 = 16;
@@ -225,11 +225,14 @@ pub struct RenderOptions {
     pub near_plane: f32,
     /// Evaluate SH only up to this degree (None: the input's degree).
     pub max_sh_degree: Option<u32>,
+    /// Compensate opacities for the 0.3-pixel dilation (gsplat's `antialiased` mode), for
+    /// scenes trained that way (`physsplat train --antialiased`).
+    pub antialiased: bool,
 }
 
 impl Default for RenderOptions {
     fn default() -> Self {
-        Self { background: Vec3::ZERO, near_plane: 0.2, max_sh_degree: None }
+        Self { background: Vec3::ZERO, near_plane: 0.2, max_sh_degree: None, antialiased: false }
     }
 }
 
@@ -287,7 +290,8 @@ fn project_input(
     grid: &TileGrid,
 ) -> Projected {
     let sh_degree = input.sh_degree.min(options.max_sh_degree.unwrap_or(u32::MAX));
-    let projector = Projector::new(camera, options.near_plane, sh_degree, grid);
+    let projector =
+        Projector::new(camera, options.near_plane, sh_degree, options.antialiased, grid);
     let stride = input.sh_stride();
     projector.project_all::<HardLimits>(input.len(), |i| input.gaussian(i, stride), |_, _| {})
 }

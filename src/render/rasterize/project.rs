@@ -175,15 +175,35 @@ pub(crate) struct Projector {
     near_plane: f32,
     /// SH degree evaluated, at most 3.
     pub(crate) sh_degree: u32,
+    /// Whether opacities are compensated for the dilation ([`compensation`]).
+    pub(crate) antialiased: bool,
     grid: TileGrid,
 }
 
+/// The factor that keeps a Gaussian's integral through the screen-space dilation (gsplat's
+/// `antialiased` mode, Mip-Splatting's 2D filter): √(det Σ′ / det(Σ′ + dilation·I)) for the
+/// undilated 2D covariance Σ′, given the dilated entries. Without it, a Gaussian whose footprint
+/// shrinks below the dilation (a zoom-out, or a deformation that compresses it) draws a wider
+/// edge than it should. 0 for a degenerate Σ′.
+pub(crate) fn compensation(cov_xx: f32, cov_xy: f32, cov_yy: f32) -> f32 {
+    let det = cov_xx * cov_yy - cov_xy * cov_xy;
+    let raw = (cov_xx - DILATION) * (cov_yy - DILATION) - cov_xy * cov_xy;
+    (raw / det).max(0.0).sqrt()
+}
+
 impl Projector {
-    pub(crate) fn new(camera: &Camera, near_plane: f32, sh_degree: u32, grid: &TileGrid) -> Self {
+    pub(crate) fn new(
+        camera: &Camera,
+        near_plane: f32,
+        sh_degree: u32,
+        antialiased: bool,
+        grid: &TileGrid,
+    ) -> Self {
         Self {
             view: ViewProjection::new(camera),
             near_plane,
             sh_degree: sh_degree.min(MAX_SH_DEGREE),
+            antialiased,
             grid: *grid,
         }
     }
@@ -213,6 +233,14 @@ impl Projector {
             return Err(Cull::NonFinite);
         }
         if det <= 0.0 {
+            return Err(Cull::Invisible);
+        }
+        let opacity = if self.antialiased {
+            g.opacity * compensation(cov_xx, cov_xy, cov_yy)
+        } else {
+            g.opacity
+        };
+        if L::HARD && opacity < ALPHA_MIN {
             return Err(Cull::Invisible);
         }
         let det_inv = 1.0 / det;
@@ -250,7 +278,7 @@ impl Projector {
         let rgb = (raw + 0.5).max(Vec3::ZERO);
 
         let (power_min, (reach_x, reach_y)) = if L::HARD {
-            ((ALPHA_MIN / g.opacity).ln() - 0.01, reach(conic_a, conic_b, conic_c, g.opacity))
+            ((ALPHA_MIN / opacity).ln() - 0.01, reach(conic_a, conic_b, conic_c, opacity))
         } else {
             (f32::NEG_INFINITY, (f32::INFINITY, f32::INFINITY))
         };
@@ -260,7 +288,7 @@ impl Projector {
             conic_a,
             conic_b,
             conic_c,
-            opacity: g.opacity,
+            opacity,
             rgb: rgb.to_array(),
             power_min,
             reach_x,

@@ -635,3 +635,22 @@ fn check_reports_mismatched_lengths() {
     assert!(err.to_string().starts_with("the SH degree is 4294967295, but"), "{err}");
     assert_eq!(deg.input().len(), 0);
 }
+
+#[test]
+fn antialiased_opacity_is_compensated_for_the_dilation() {
+    // An isotropic Gaussian of world variance v at depth z on the axis has the undilated screen
+    // covariance s·I, s = (f / z)² v, so with the compensation its centre's α is o·s / (s + 0.3)
+    // (√ of the determinants' ratio), and o without.
+    let cam = camera(33, 33, 40.0, 16.5, 16.5);
+    let aa = RenderOptions { antialiased: true, ..RenderOptions::default() };
+    for v in [1e-4f32, 4e-4, 1e-2, 1.0] {
+        let mut s = Scene::with_degree(0);
+        s.push(Vec3::new(0.0, 0.0, 2.0), v, 0.8, [1.0, 1.0, 1.0]);
+        let plain = rasterize(&s.input(), &cam, &RenderOptions::default()).pixel(16, 16)[3];
+        let compensated = rasterize(&s.input(), &cam, &aa).pixel(16, 16)[3];
+        let sp = (40.0f32 / 2.0).powi(2) * v;
+        let want = 0.8 * sp / (sp + DILATION);
+        assert!((plain - 0.8).abs() < 1e-6, "{v}: {plain}");
+        assert!((compensated - want).abs() < 1e-5, "{v}: {compensated} against {want}");
+    }
+}
