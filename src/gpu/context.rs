@@ -182,28 +182,25 @@ impl Gpu {
         if size > limit {
             return Err(GpuError::OverLimit { what: what.to_string(), bytes: size, limit });
         }
-        Ok(self.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some(what),
-            size,
-            usage: wgpu::BufferUsages::STORAGE
-                | wgpu::BufferUsages::COPY_SRC
-                | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        }))
+        Ok(self.create_storage(what, size))
     }
 
     /// A storage buffer of `bytes` (at least 4, as empty bindings are invalid), unfilled.
     pub fn storage(&self, what: &str, bytes: u64) -> Result<wgpu::Buffer, GpuError> {
         let size = bytes.max(4).next_multiple_of(4);
         self.check_binding(what, size)?;
-        Ok(self.device.create_buffer(&wgpu::BufferDescriptor {
+        Ok(self.create_storage(what, size))
+    }
+
+    fn create_storage(&self, what: &str, size: u64) -> wgpu::Buffer {
+        self.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some(what),
             size,
             usage: wgpu::BufferUsages::STORAGE
                 | wgpu::BufferUsages::COPY_SRC
                 | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
-        }))
+        })
     }
 
     /// A storage buffer holding `data` (padded to 4 bytes at least).
