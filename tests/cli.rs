@@ -304,6 +304,31 @@ fn render_scene_writes_a_png_of_the_requested_size() {
     assert_eq!(img.dimensions(), (120, 90));
     // The torus is in view: the centre row is not all background.
     assert!((0..120).any(|x| img.get_pixel(x, 45).0 != [0, 0, 0]));
+    // --antialiased lowers the opacity of Gaussians near or below the dilation's size: on black
+    // the frame is darker overall.
+    let aa = physsplat(
+        tmp.path(),
+        &[
+            "render-scene",
+            "--builtin",
+            "torus",
+            "--count",
+            "3000",
+            "--width",
+            "120",
+            "--height",
+            "90",
+            "--antialiased",
+            "-o",
+            "aa.png",
+        ],
+    );
+    assert_eq!(code(&aa), 0, "{}", stderr(&aa));
+    let dim = image::open(tmp.path().join("aa.png")).unwrap().to_rgb8();
+    let sum = |i: &image::RgbImage| {
+        i.pixels().map(|p| p.0.iter().map(|&v| v as u64).sum::<u64>()).sum::<u64>()
+    };
+    assert!(sum(&dim) < sum(&img), "{} against {}", sum(&dim), sum(&img));
     // A file that is not a scene is bad input.
     write(tmp.path(), "x.ply", "not a ply");
     let out = physsplat(tmp.path(), &["render-scene", "x.ply"]);

@@ -469,6 +469,10 @@ pub struct RenderSceneArgs {
     /// Which usable GPU to render on (`physsplat devices` lists them).
     #[arg(long, value_name = "N")]
     pub device: Option<usize>,
+    /// Render with the dilation's opacity compensation, for a scene trained with
+    /// `physsplat train --antialiased`.
+    #[arg(long)]
+    pub antialiased: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]

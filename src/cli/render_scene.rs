@@ -68,8 +68,11 @@ pub fn render_scene(args: &RenderSceneArgs) -> Result<(), Failure> {
     let camera = CameraPath::Orbit(orbit).camera_at(0, 1, 1.0);
     let splats = SceneSplats::new(&scene);
     let input = splats.input();
-    let options =
-        RenderOptions { background: Vec3::from(args.background), ..RenderOptions::default() };
+    let options = RenderOptions {
+        background: Vec3::from(args.background),
+        antialiased: args.antialiased,
+        ..RenderOptions::default()
+    };
     let mut renderer = crate::job::backend::renderer(args.backend.into(), args.device)?;
     let start = std::time::Instant::now();
     let (image, _) = renderer.render(&input, &camera, &options)?;
