@@ -731,23 +731,30 @@ impl Browser {
         self.session_call("POST", "/url", Some(&json!({ "url": url })));
     }
 
+    /// The element `css` matches now, if any, or the driver's answer.
+    fn find(&self, css: &str) -> Result<String, Value> {
+        let r = self.session_call(
+            "POST",
+            "/element",
+            Some(&json!({ "using": "css selector", "value": css })),
+        );
+        let id = r["value"]
+            .as_object()
+            .and_then(|map| map.iter().find(|(k, _)| k.starts_with("element-")))
+            .and_then(|(_, v)| v.as_str().map(str::to_string));
+        id.ok_or(r)
+    }
+
     /// The element `css` matches, waiting for it to appear.
     fn element(&self, css: &str) -> String {
         let start = Instant::now();
         loop {
-            let r = self.session_call(
-                "POST",
-                "/element",
-                Some(&json!({ "using": "css selector", "value": css })),
-            );
-            if let Some(map) = r["value"].as_object() {
-                if let Some(id) =
-                    map.iter().find(|(k, _)| k.starts_with("element-")).map(|(_, v)| v)
-                {
-                    return id.as_str().unwrap().to_string();
+            match self.find(css) {
+                Ok(id) => return id,
+                Err(r) => {
+                    assert!(start.elapsed() < Duration::from_secs(30), "no element `{css}`: {r}")
                 }
             }
-            assert!(start.elapsed() < Duration::from_secs(30), "no element `{css}`: {r}");
             std::thread::sleep(Duration::from_millis(100));
         }
     }
@@ -837,9 +844,17 @@ fn in_a_browser_the_queue_lists_jobs_the_job_page_shows_its_frame_and_video_and_
     browser.screenshot(&shots.join("job.png"));
 
     browser.open(&format!("{base}#/"));
-    let cancel = browser.element(&format!("button.cancel[data-id=\"{waiting}\"]"));
-    browser.click(&cancel);
-    browser.element(&format!("#queue-table tr[data-id=\"{waiting}\"][data-state=\"cancelled\"]"));
+    // The page redraws its rows every poll, so a button found just before a redraw is gone when
+    // clicked: click the current one until the row says cancelled.
+    let cancelled = format!("#queue-table tr[data-id=\"{waiting}\"][data-state=\"cancelled\"]");
+    let start = Instant::now();
+    while browser.find(&cancelled).is_err() {
+        assert!(start.elapsed() < Duration::from_secs(30), "the cancel click never took");
+        if let Ok(cancel) = browser.find(&format!("button.cancel[data-id=\"{waiting}\"]")) {
+            browser.click(&cancel);
+        }
+        std::thread::sleep(Duration::from_millis(500));
+    }
     assert_eq!(job_row(&server, &waiting)["state"], "cancelled");
     assert_eq!(job_row(&server, &done)["state"], "done");
     let _ = writeln!(std::io::stderr(), "screenshots in {}", shots.display());
