@@ -283,48 +283,22 @@ fn schema_is_json_with_every_section() {
 #[test]
 fn render_scene_writes_a_png_of_the_requested_size() {
     let tmp = tempfile::tempdir().unwrap();
-    let out = physsplat(
-        tmp.path(),
-        &[
-            "render-scene",
-            "--builtin",
-            "torus",
-            "--count",
-            "3000",
-            "--width",
-            "120",
-            "--height",
-            "90",
-            "-o",
-            "t.png",
-        ],
-    );
-    assert_eq!(code(&out), 0, "{}", stderr(&out));
-    let img = image::open(tmp.path().join("t.png")).unwrap().to_rgb8();
+    // The built-in torus at 120×90 into `file`, with `extra` options.
+    let torus = |file: &str, extra: &[&str]| {
+        let mut args = vec!["render-scene", "--builtin", "torus", "--count", "3000"];
+        args.extend(["--width", "120", "--height", "90", "-o", file]);
+        args.extend(extra);
+        let out = physsplat(tmp.path(), &args);
+        assert_eq!(code(&out), 0, "{}", stderr(&out));
+        image::open(tmp.path().join(file)).unwrap().to_rgb8()
+    };
+    let img = torus("t.png", &[]);
     assert_eq!(img.dimensions(), (120, 90));
     // The torus is in view: the centre row is not all background.
     assert!((0..120).any(|x| img.get_pixel(x, 45).0 != [0, 0, 0]));
     // --antialiased lowers the opacity of Gaussians near or below the dilation's size: on black
     // the frame is darker overall.
-    let aa = physsplat(
-        tmp.path(),
-        &[
-            "render-scene",
-            "--builtin",
-            "torus",
-            "--count",
-            "3000",
-            "--width",
-            "120",
-            "--height",
-            "90",
-            "--antialiased",
-            "-o",
-            "aa.png",
-        ],
-    );
-    assert_eq!(code(&aa), 0, "{}", stderr(&aa));
-    let dim = image::open(tmp.path().join("aa.png")).unwrap().to_rgb8();
+    let dim = torus("aa.png", &["--antialiased"]);
     let sum = |i: &image::RgbImage| {
         i.pixels().map(|p| p.0.iter().map(|&v| v as u64).sum::<u64>()).sum::<u64>()
     };

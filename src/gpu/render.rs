@@ -221,8 +221,8 @@ impl GpuRenderer {
         };
         // The inputs are read by projection only, one Gaussian a thread, so they may be larger
         // than one binding: projection then runs chunk by chunk over windows of them.
-        let strides =
-            InputStrides { sh: u64::from(coeffs) * 12, rotations: input.view_rotations.is_some() };
+        let rotations_stride = if input.view_rotations.is_some() { 36 } else { 0 };
+        let strides = InputStrides { sh: u64::from(coeffs) * 12, rotations: rotations_stride };
         let chunk = projection_chunk(
             n,
             strides.widest(),
@@ -309,7 +309,6 @@ impl GpuRenderer {
             let params = gpu.uniform("project params", bytemuck::bytes_of(&params));
             let whole = chunk == n;
             let window = |buffer, stride| input_window(buffer, stride, first, count, whole);
-            let rotation_stride = if strides.rotations { 36 } else { 0 };
             let bind = gpu.bind_windows(
                 &self.project,
                 &[
@@ -318,7 +317,7 @@ impl GpuRenderer {
                     window(&covariances, 24),
                     window(&opacities, 4),
                     window(&sh, strides.sh),
-                    window(&rotations, rotation_stride),
+                    window(&rotations, strides.rotations),
                     splats.as_entire_buffer_binding(),
                     rects.as_entire_buffer_binding(),
                     tile_counts.as_entire_buffer_binding(),
@@ -388,13 +387,13 @@ impl GpuRenderer {
 struct InputStrides {
     /// (degree + 1)² RGB coefficients of f32.
     sh: u64,
-    /// Whether a 3×3 f32 view rotation (36 bytes) comes with each Gaussian.
-    rotations: bool,
+    /// A 3×3 f32 view rotation (36) when the input has them, else 0 (the kernel reads none).
+    rotations: u64,
 }
 
 impl InputStrides {
     fn widest(self) -> u64 {
-        [12, 24, 4, self.sh, if self.rotations { 36 } else { 0 }].into_iter().max().unwrap_or(4)
+        [12, 24, 4, self.sh, self.rotations].into_iter().max().unwrap_or(4)
     }
 }
 
