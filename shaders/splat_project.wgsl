@@ -34,6 +34,7 @@ struct Params {
     first: u32,
     // Nonzero: opacities compensated for the dilation (`project::compensation`).
     antialiased: u32,
+    dilation: f32,
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
@@ -52,7 +53,6 @@ struct Params {
 @group(0) @binding(11) var<storage, read_write> counters: array<atomic<u32>>;
 
 const ALPHA_MIN: f32 = 0.003921569; // 1 / 255
-const DILATION: f32 = 0.3;
 const TILE: f32 = 16.0;
 
 const C0: f32 = 0.28209479177387814;
@@ -196,9 +196,9 @@ fn project(@builtin(global_invocation_id) gid: vec3<u32>) {
     let s2c = vec3<f32>(cxz, cyz, czz);
     let s0 = mul3(s0c, s1c, s2c, m0);
     let s1 = mul3(s0c, s1c, s2c, m1);
-    let cov_xx = dot3(m0, s0) + DILATION;
+    let cov_xx = dot3(m0, s0) + p.dilation;
     let cov_xy = dot3(m0, s1);
-    let cov_yy = dot3(m1, s1) + DILATION;
+    let cov_yy = dot3(m1, s1) + p.dilation;
 
     let det = cov_xx * cov_yy - cov_xy * cov_xy;
     if !finite(det) {
@@ -212,7 +212,7 @@ fn project(@builtin(global_invocation_id) gid: vec3<u32>) {
     // `project::compensation`: √(det of the undilated covariance / det), 0 when degenerate.
     var opacity = opacity_in;
     if p.antialiased != 0u {
-        let raw = (cov_xx - DILATION) * (cov_yy - DILATION) - cov_xy * cov_xy;
+        let raw = (cov_xx - p.dilation) * (cov_yy - p.dilation) - cov_xy * cov_xy;
         opacity = opacity_in * sqrt(max(raw / det, 0.0));
     }
     if !(opacity >= ALPHA_MIN) {

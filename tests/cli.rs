@@ -180,6 +180,11 @@ fn validate_reports_typos_types_and_ranges_with_exit_2() {
             "`scene.builtin` = \"sphere\" is not a known choice",
             "choose one of",
         ),
+        (
+            "[job]\nname = \"a\"\n[scene]\nbuiltin = \"ball\"\n[render]\ndilation = -0.1\n",
+            "`render.dilation` = -0.1 is out of range (allowed 0..=16)",
+            ":6:12",
+        ),
     ];
     for (i, (text, want, also)) in cases.iter().enumerate() {
         let spec = write(tmp.path(), &format!("bad{i}.toml"), text);
@@ -319,6 +324,13 @@ fn help_explains_commands_and_exit_codes_and_bad_flags_exit_2() {
     }
     let out = physsplat(&repo(), &["run", "--no-such-flag"]);
     assert_eq!(code(&out), 2);
+    let out = physsplat(&repo(), &["render-scene", "x.ply", "-o", "x.png", "--dilation", "-1"]);
+    assert_eq!(code(&out), 2);
+    assert!(
+        stderr(&out).contains("is not a dilation: give a variance in pixels²"),
+        "{}",
+        stderr(&out)
+    );
 }
 
 #[test]

@@ -77,9 +77,14 @@ fn tiny_options(iterations: u32, seed: u64) -> TrainOptions {
 }
 
 fn mean_psnr(params: &GaussianParams, set: &Dataset) -> f32 {
-    metrics::evaluate(&mut physsplat::render::CpuRenderer, &params.to_scene(), set, false)
-        .unwrap()
-        .mean_psnr
+    metrics::evaluate(
+        &mut physsplat::render::CpuRenderer,
+        &params.to_scene(),
+        set,
+        Default::default(),
+    )
+    .unwrap()
+    .mean_psnr
 }
 
 /// Loss of the initial Gaussians on the training views (what training starts from).

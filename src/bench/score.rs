@@ -5,7 +5,7 @@
 use super::lattice::Lattice;
 use super::rows::{LatticeAtGaussians, Row};
 use crate::render::renderer::BackendError;
-use crate::render::{InputKeys, Renderer, SceneSplats, SplatInput};
+use crate::render::{InputKeys, Renderer, SceneSplats, ScreenFilter, SplatInput};
 use crate::scene::GaussianScene;
 use crate::train::dataset::Dataset;
 use crate::train::metrics::Evaluation;
@@ -32,15 +32,15 @@ pub struct OperatorProgress<'a> {
 }
 
 /// Which rows to score and what to keep.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ScoreOptions<'a> {
     pub rows: &'a [Row],
     /// Lattice steps of [`Row::OursIncremental`].
     pub incremental_steps: u32,
     /// The view whose renders go into the strip.
     pub strip_view: usize,
-    /// Whether the scene was trained with the dilation's opacity compensation.
-    pub antialiased: bool,
+    /// The screen-space filter the scene was trained with.
+    pub filter: ScreenFilter,
 }
 
 /// Scores the rows of `scene` deformed by `lattice` (the undeformed scene when `None`, as for
@@ -55,7 +55,7 @@ pub fn score_operator(
     options: &ScoreOptions,
     progress: &mut dyn FnMut(OperatorProgress<'_>),
 ) -> Result<Vec<RowOutcome>, BackendError> {
-    let ScoreOptions { rows, incremental_steps, strip_view, antialiased } = *options;
+    let ScoreOptions { rows, incremental_steps, strip_view, filter } = *options;
     let splats = SceneSplats::new(scene);
     let rest = splats.input();
     let at = lattice.map(|l| LatticeAtGaussians::new(l, &scene.positions));
@@ -76,7 +76,7 @@ pub fn score_operator(
             None => rest,
         };
         let mut strip_render = Vec::new();
-        let evaluation = score_views(renderer, &input, dataset, antialiased, |i, rendered, _| {
+        let evaluation = score_views(renderer, &input, dataset, filter, |i, rendered, _| {
             if i == strip_view {
                 strip_render = rendered.to_vec();
             }

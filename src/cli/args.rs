@@ -173,10 +173,10 @@ pub struct BenchLatticeArgs {
     /// Highest SH degree of training (0..=3), as `physsplat train`.
     #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(0..=3))]
     pub sh_degree: u32,
-    /// Train and score with the dilation's opacity compensation, as `physsplat train
-    /// --antialiased` (a `--scene` is then rendered that way too).
-    #[arg(long)]
-    pub antialiased: bool,
+    /// Train and score with this screen-space filter, as `physsplat train` (a `--scene` is
+    /// then rendered with it too).
+    #[command(flatten)]
+    pub filter: FilterArgs,
     /// Score a scene trained elsewhere instead of training: a 3DGS PLY in the dataset's world
     /// frame. DATASET is a dataset folder as given or its name; repeatable.
     #[arg(long, value_name = "DATASET=PLY", value_parser = parse_scene_for)]
@@ -469,10 +469,9 @@ pub struct RenderSceneArgs {
     /// Which usable GPU to render on (`physsplat devices` lists them).
     #[arg(long, value_name = "N")]
     pub device: Option<usize>,
-    /// Render with the dilation's opacity compensation, for a scene trained with
-    /// `physsplat train --antialiased`.
-    #[arg(long)]
-    pub antialiased: bool,
+    /// The screen-space filter the scene was trained with.
+    #[command(flatten)]
+    pub filter: FilterArgs,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -495,6 +494,46 @@ impl From<BuiltinArg> for Builtin {
 }
 
 /// Parses `r,g,b` with each value in [0, 1].
+/// The screen-space filter of training and rendering; a scene renders best with the one it
+/// was trained with.
+#[derive(Debug, Clone, Copy, Args)]
+pub struct FilterArgs {
+    /// Compensate opacities for the dilation (gsplat's `antialiased` mode), so edges keep
+    /// their width when the scene is seen smaller or deformed. A scene trained so is rendered
+    /// so: `--antialiased` on eval, render-scene and bench lattice, `render.antialiased = true`
+    /// in a job.
+    #[arg(long)]
+    pub antialiased: bool,
+    /// Variance in pixels² added to every projected Gaussian (3DGS: 0.3). With --antialiased,
+    /// the pixel filter of the training images is a good choice (Cycles' default
+    /// Blackman-Harris, width 1.5: 0.043). Render with the same value (`render.dilation`).
+    #[arg(
+        long,
+        default_value_t = crate::render::DILATION,
+        value_name = "PX2",
+        value_parser = parse_dilation,
+        allow_hyphen_values = true
+    )]
+    pub dilation: f32,
+}
+
+impl FilterArgs {
+    pub fn filter(&self) -> crate::render::ScreenFilter {
+        crate::render::ScreenFilter { dilation: self.dilation, antialiased: self.antialiased }
+    }
+}
+
+fn parse_dilation(s: &str) -> Result<f32, String> {
+    let v: f32 = s.trim().parse().map_err(|_| format!("`{s}` is not a number"))?;
+    if !(0.0..=crate::render::MAX_DILATION).contains(&v) {
+        return Err(format!(
+            "{v} is not a dilation: give a variance in pixels² from 0 to {} (3DGS uses 0.3)",
+            crate::render::MAX_DILATION
+        ));
+    }
+    Ok(v)
+}
+
 fn parse_rgb(s: &str) -> Result<[f32; 3], String> {
     let parts: Vec<&str> = s.split(',').map(str::trim).collect();
     let bad =

@@ -103,6 +103,8 @@ struct FrameTiming {
     upload: Option<u64>,
     /// The first timed frame, to compare backends.
     first: crate::render::Image,
+    /// Median seconds of a frame rendered into 8 bits a channel, as the render stage asks.
+    median8: f64,
 }
 
 impl FrameTiming {
@@ -117,6 +119,11 @@ impl FrameTiming {
             self.median, self.min, self.max, self.frames
         );
         println!("fps        {:.2}", 1.0 / self.median);
+        println!(
+            "8-bit      median {:.4} s, {:.2} fps (the frame in 8 bits a channel, as jobs write it)",
+            self.median8,
+            1.0 / self.median8
+        );
         println!("tile pairs {} (most in one frame)", self.pairs);
         if let Some(bytes) = self.upload {
             println!("upload     {:.1} MB a frame to the device", bytes as f64 / 1e6);
@@ -144,7 +151,15 @@ fn time_frames(
         first.get_or_insert(image);
     }
     times.sort_by(f64::total_cmp);
+    let mut times8 = Vec::new();
+    for k in 0..repeats {
+        let start = Instant::now();
+        renderer.render8(input, &orbit.camera_at(k), options)?;
+        times8.push(start.elapsed().as_secs_f64());
+    }
+    times8.sort_by(f64::total_cmp);
     Ok(FrameTiming {
+        median8: times8[times8.len() / 2],
         median: times[times.len() / 2],
         min: times[0],
         max: times[times.len() - 1],
@@ -422,7 +437,7 @@ fn train_options(args: &BenchLatticeArgs) -> TrainOptions {
     options.densify.max_gaussians = args.max_gaussians;
     options.init = Init::Random { count: args.init_count };
     options.sh_degree = args.sh_degree;
-    options.antialiased = args.antialiased;
+    options.filter = args.filter.filter();
     options
 }
 
@@ -712,8 +727,8 @@ pub fn bench_lattice(args: &BenchLatticeArgs, global: &GlobalArgs) -> Result<(),
                 &args.incremental_steps.to_string(),
                 &row_keys.join(","),
                 &version,
-                // The rendering mode; empty for the default, so earlier cells stay valid.
-                if args.antialiased { "antialiased" } else { "" },
+                // The screen-space filter; empty for 3DGS's, so earlier cells stay valid.
+                &args.filter.filter().describe(),
             ]);
             let cell_path = args.out.join("cells").join(&p.name).join(format!("{op}.json"));
             let cached = (!args.retrain && args.save_images.is_none())
@@ -739,7 +754,7 @@ pub fn bench_lattice(args: &BenchLatticeArgs, global: &GlobalArgs) -> Result<(),
                 rows: op_rows,
                 incremental_steps: args.incremental_steps,
                 strip_view: args.strip_view.min(dataset.views.len().saturating_sub(1)),
-                antialiased: args.antialiased,
+                filter: args.filter.filter(),
             };
             let base = done;
             let name = p.name.clone();
@@ -833,7 +848,8 @@ pub fn bench_lattice(args: &BenchLatticeArgs, global: &GlobalArgs) -> Result<(),
         "init_count": args.init_count,
         "max_gaussians": args.max_gaussians,
         "sh_degree": args.sh_degree,
-        "antialiased": args.antialiased,
+        "antialiased": args.filter.antialiased,
+        "dilation": args.filter.dilation,
         "views": args.views,
         "incremental_steps": args.incremental_steps,
         "background": "black",
@@ -856,7 +872,10 @@ pub fn bench_lattice(args: &BenchLatticeArgs, global: &GlobalArgs) -> Result<(),
         args.init_count,
         args.max_gaussians,
         args.sh_degree,
-        if args.antialiased { ", antialiased" } else { "" },
+        match args.filter.filter().describe() {
+            d if d.is_empty() => d,
+            d => format!(", {d}"),
+        },
         args.incremental_steps,
         args.views.map_or("all".to_string(), |v| format!("at most {v}")),
         seconds

@@ -38,10 +38,9 @@ pub struct EvalArgs {
     /// Which usable GPU to render on (`physsplat devices` lists them).
     #[arg(long, value_name = "N")]
     pub device: Option<usize>,
-    /// Render with the dilation's opacity compensation, for a scene trained with
-    /// `physsplat train --antialiased`.
-    #[arg(long)]
-    pub antialiased: bool,
+    /// The screen-space filter the scene was trained with.
+    #[command(flatten)]
+    pub filter: super::args::FilterArgs,
 }
 
 pub fn eval(args: &EvalArgs) -> Result<(), Failure> {
@@ -75,7 +74,7 @@ pub fn eval(args: &EvalArgs) -> Result<(), Failure> {
         renderer.as_mut(),
         &scene,
         &dataset,
-        args.antialiased,
+        args.filter.filter(),
         |view, rendered, score| {
             if !args.json {
                 println!(

@@ -70,12 +70,12 @@ pub fn render_scene(args: &RenderSceneArgs) -> Result<(), Failure> {
     let input = splats.input();
     let options = RenderOptions {
         background: Vec3::from(args.background),
-        antialiased: args.antialiased,
+        filter: args.filter.filter(),
         ..RenderOptions::default()
     };
     let mut renderer = crate::job::backend::renderer(args.backend.into(), args.device)?;
     let start = std::time::Instant::now();
-    let (image, _) = renderer.render(&input, &camera, &options)?;
+    let (image, _) = renderer.render8(&input, &camera, &options)?;
     tracing::info!(
         "rendered {} Gaussians at {}×{} on {} in {:.3} s",
         scene.len(),

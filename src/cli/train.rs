@@ -64,11 +64,8 @@ pub struct TrainArgs {
     /// Highest SH degree (0..=3).
     #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(0..=3))]
     pub sh_degree: u32,
-    /// Compensate opacities for the 3DGS dilation (gsplat's `antialiased` mode), so edges keep
-    /// their width when the scene is seen smaller or deformed. Render the result with
-    /// `render.antialiased = true` (eval and bench lattice: `--antialiased`).
-    #[arg(long)]
-    pub antialiased: bool,
+    #[command(flatten)]
+    pub filter: super::args::FilterArgs,
 }
 
 /// The regulariser's weight when only --aniso-ratio is given.
@@ -129,7 +126,7 @@ fn train_into(
     options.aniso_ratio = aniso_ratio;
     options.aniso_weight = aniso_weight;
     options.sh_degree = args.sh_degree;
-    options.antialiased = args.antialiased;
+    options.filter = args.filter.filter();
     options.densify.max_gaussians = args.max_gaussians;
     options.init = match &args.init_points {
         Some(path) => point_cloud(path)?,
@@ -178,7 +175,7 @@ fn train_into(
     );
     println!("Gaussians {}  p99 max S / min S {:.3}", scene.len(), p99);
     if let Some(eval_set) = eval_set {
-        let e = metrics::evaluate(&mut CpuRenderer, &scene, &eval_set, args.antialiased)?;
+        let e = metrics::evaluate(&mut CpuRenderer, &scene, &eval_set, args.filter.filter())?;
         println!(
             "{}: mean PSNR {:.2} SSIM {:.4} over {} views",
             e.split,

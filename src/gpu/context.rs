@@ -303,9 +303,20 @@ impl Gpu {
     /// the work and everything it read back.
     pub fn submit_and_read(
         &self,
-        mut encoder: wgpu::CommandEncoder,
+        encoder: wgpu::CommandEncoder,
         parts: &[(&wgpu::Buffer, u64)],
     ) -> Result<Vec<Vec<u8>>, GpuError> {
+        self.submit_with_readback(encoder, parts).wait(self)
+    }
+
+    /// [`Gpu::submit_and_read`] without waiting: the copies are made when the device reaches
+    /// them, and [`Readback::wait`] waits for this submission only, so the host may queue more
+    /// work (a next frame) before collecting these bytes.
+    pub fn submit_with_readback(
+        &self,
+        mut encoder: wgpu::CommandEncoder,
+        parts: &[(&wgpu::Buffer, u64)],
+    ) -> Readback {
         // Copies start and end on 4-byte boundaries (wgpu's COPY_BUFFER_ALIGNMENT).
         let sizes: Vec<u64> = parts.iter().map(|&(_, b)| b.max(4).next_multiple_of(4)).collect();
         let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
@@ -319,30 +330,13 @@ impl Gpu {
             encoder.copy_buffer_to_buffer(buffer, 0, &staging, offset, size);
             offset += size;
         }
-        self.queue.submit([encoder.finish()]);
-        let (tx, rx) = std::sync::mpsc::channel();
+        let submission = self.queue.submit([encoder.finish()]);
+        let (tx, mapped) = std::sync::mpsc::channel();
         staging.slice(..).map_async(wgpu::MapMode::Read, move |r| {
             let _ = tx.send(r);
         });
-        self.wait()?;
-        self.check()?;
-        match rx.recv() {
-            Ok(Ok(())) => {}
-            Ok(Err(e)) => return Err(GpuError::Validation(format!("reading a buffer back: {e}"))),
-            Err(_) => return Err(GpuError::Lost("the readback never completed".into())),
-        }
-        let view = staging
-            .slice(..)
-            .get_mapped_range()
-            .map_err(|e| GpuError::Validation(format!("mapping a buffer: {e}")))?;
-        let mut offset = 0;
-        let mut out = Vec::with_capacity(parts.len());
-        for (&(_, bytes), &size) in parts.iter().zip(&sizes) {
-            let start = offset as usize;
-            out.push(view[start..start + bytes as usize].to_vec());
-            offset += size;
-        }
-        Ok(out)
+        let parts = parts.iter().map(|&(_, bytes)| bytes).zip(sizes).collect();
+        Readback { staging, submission, mapped, parts }
     }
 
     /// [`Gpu::read`] as u32 values.
@@ -354,6 +348,50 @@ impl Gpu {
     /// A new command encoder.
     pub fn encoder(&self) -> wgpu::CommandEncoder {
         self.device.create_command_encoder(&Default::default())
+    }
+}
+
+/// Bytes on their way back from the device ([`Gpu::submit_with_readback`]).
+pub struct Readback {
+    staging: wgpu::Buffer,
+    /// `None` where the backend cannot wait for one submission: then the latest is waited for.
+    submission: Option<wgpu::SubmissionIndex>,
+    mapped: std::sync::mpsc::Receiver<Result<(), wgpu::BufferAsyncError>>,
+    /// Each part's bytes and its room in `staging` (rounded up to 4 bytes).
+    parts: Vec<(u64, u64)>,
+}
+
+impl Readback {
+    /// Waits for the submission and returns each part's bytes.
+    pub fn wait(self, gpu: &Gpu) -> Result<Vec<Vec<u8>>, GpuError> {
+        self.wait_with(gpu, |parts| parts.iter().map(|p| p.to_vec()).collect())
+    }
+
+    /// Waits for the submission and hands `read` each part's bytes where the device left
+    /// them, so they are copied once, into their final place.
+    pub fn wait_with<R>(self, gpu: &Gpu, read: impl FnOnce(&[&[u8]]) -> R) -> Result<R, GpuError> {
+        gpu.device
+            .poll(wgpu::PollType::Wait { submission_index: self.submission, timeout: None })
+            .map_err(|e| GpuError::Lost(e.to_string()))?;
+        gpu.check()?;
+        match self.mapped.recv() {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => return Err(GpuError::Validation(format!("reading a buffer back: {e}"))),
+            Err(_) => return Err(GpuError::Lost("the readback never completed".into())),
+        }
+        let view = self
+            .staging
+            .slice(..)
+            .get_mapped_range()
+            .map_err(|e| GpuError::Validation(format!("mapping a buffer: {e}")))?;
+        let mut offset = 0;
+        let mut parts = Vec::with_capacity(self.parts.len());
+        for &(bytes, size) in &self.parts {
+            let start = offset as usize;
+            parts.push(&view[start..start + bytes as usize]);
+            offset += size;
+        }
+        Ok(read(&parts))
     }
 }
 

@@ -30,15 +30,15 @@
 
 use glam::{Mat3, Vec3};
 
-use super::context::{Gpu, GpuError, grid_2d};
+use super::context::{Gpu, GpuError, Readback, grid_2d};
 use super::sort::{RadixSort, SortScratch};
 use crate::backend::{BackendError, BackendInfo};
 use crate::math::Covariance;
 use crate::physics::boundary::{GridBoundary, ParticleBoundary, Surface};
 use crate::physics::material::{Material, Model, PlasticState, drucker_prager_alpha};
 use crate::physics::{
-    DeformedGaussians, FrameError, FrameStats, IncrementalState, Kinematics, Particles, SimState,
-    Simulation, SimulationBackend, Unstable,
+    DeformedGaussians, FrameError, FrameOutput, FrameStats, IncrementalState, Kinematics,
+    Particles, SimState, Simulation, SimulationBackend, Unstable,
 };
 
 const COMMON: &str = include_str!("../../shaders/mpm_common.wgsl");
@@ -49,6 +49,7 @@ const GRID: &str = include_str!("../../shaders/mpm_grid.wgsl");
 const G2P: &str = include_str!("../../shaders/mpm_g2p.wgsl");
 const KINEMATICS: &str = include_str!("../../shaders/mpm_kinematics.wgsl");
 const CLOCK: &str = include_str!("../../shaders/mpm_clock.wgsl");
+const DEFORM: &str = include_str!("../../shaders/mpm_deform.wgsl");
 
 /// Threads a workgroup in every MPM kernel.
 const WORKGROUP: u32 = 64;
@@ -128,6 +129,20 @@ struct GpuKin {
 }
 
 const TRANSFER_BYTES: u64 = 80;
+
+/// The deform kernel's `DeformParams`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct DeformParams {
+    count: u32,
+    gaussians: u32,
+    incremental: u32,
+    row_threads: u32,
+}
+
+/// Bytes a deformed Gaussian takes on its way to the host: position (12), covariance (24),
+/// harmonics rotation (36).
+const DEFORMED_BYTES: [u64; 3] = [12, 24, 36];
 
 fn mat_to_gpu(m: &Mat3) -> [[f32; 4]; 3] {
     [m.x_axis, m.y_axis, m.z_axis].map(|c| c.extend(0.0).to_array())
@@ -382,6 +397,7 @@ struct Kernels {
     g2p: wgpu::ComputePipeline,
     kinematics: wgpu::ComputePipeline,
     clock: wgpu::ComputePipeline,
+    deform: wgpu::ComputePipeline,
     sort: RadixSort,
 }
 
@@ -398,6 +414,7 @@ impl Kernels {
             g2p: k("mpm g2p", G2P, "gather_particles"),
             kinematics: k("mpm kinematics", KINEMATICS, "advance_kinematics"),
             clock: k("mpm clock", CLOCK, "next_substep"),
+            deform: k("mpm deform", DEFORM, "deform_gaussians"),
             sort: RadixSort::new(gpu),
         }
     }
@@ -409,6 +426,12 @@ struct Buffers {
     /// `pos`, `vel`, `cmat`, `fmat`, `aux`.
     particles: [wgpu::Buffer; 5],
     kin: wgpu::Buffer,
+    /// Rest covariances by Gaussian id (six f32 each), and the deformed Gaussians' positions,
+    /// covariances and rotations by id, as the host reads them.
+    rest: wgpu::Buffer,
+    deformed: [wgpu::Buffer; 3],
+    /// Gaussians with a rest covariance (ids `0..gaussians`).
+    gaussians: u32,
     keys: wgpu::Buffer,
     values: wgpu::Buffer,
     pair_count: wgpu::Buffer,
@@ -507,6 +530,129 @@ impl GpuSimulation {
         Ok((particles_from_gpu(&g), kin))
     }
 
+    /// Queues frame `frame`'s substeps and then, for `gaussians > 0`, the deformed Gaussians of
+    /// ids `0..gaussians`, with a copy of the frame's stats and those Gaussians for the host.
+    fn submit_frame(&mut self, frame: u32, gaussians: usize) -> Result<PendingFrame, FrameError> {
+        let substeps = self.sim.clock.substeps_per_frame;
+        let dt = self.sim.params.dt;
+        let mut words = vec![0u32, substeps];
+        let mut time = self.time;
+        for _ in 0..substeps {
+            words.push((time as f32).to_bits());
+            time += dt as f64;
+        }
+        let b = &self.buffers;
+        let queue = &self.gpu.queue;
+        queue.write_buffer(&b.frame, 0, bytemuck::cast_slice(&words));
+        queue.write_buffer(&b.stats, 0, bytemuck::cast_slice(&[0u32, 0, 0, NONE, NONE]));
+        let mut encoder = self.gpu.encoder();
+        for _ in 0..substeps {
+            {
+                let mut pass = encoder.begin_compute_pass(&Default::default());
+                self.encode_substep(&mut pass, Stage::Keys);
+            }
+            self.kernels
+                .sort
+                .encode(
+                    &self.gpu,
+                    &mut encoder,
+                    &b.keys,
+                    &b.values,
+                    &b.pair_count,
+                    self.key_bits,
+                    &b.scratch,
+                )
+                .map_err(BackendError::from)?;
+            encoder.clear_buffer(&b.cells, 0, None);
+            let mut pass = encoder.begin_compute_pass(&Default::default());
+            for stage in [Stage::Ranges, Stage::Transfer, Stage::Grid, Stage::G2p] {
+                self.encode_substep(&mut pass, stage);
+            }
+            if self.incremental {
+                self.encode_substep(&mut pass, Stage::Kinematics);
+            }
+            self.encode_substep(&mut pass, Stage::Clock);
+        }
+        let gaussians = if gaussians > 0 { self.encode_deform(&mut encoder, gaussians) } else { 0 };
+        let mut parts = vec![(&b.stats, STATS as u64 * 4)];
+        if gaussians > 0 {
+            parts.extend(self.deformed_parts(gaussians));
+        }
+        let readback = self.gpu.submit_with_readback(encoder, &parts);
+        let pending = PendingFrame { frame, first: self.substep, time, gaussians, readback };
+        self.time = time;
+        self.substep += u64::from(substeps);
+        Ok(pending)
+    }
+
+    /// Waits for a submitted frame, checks it and copies its Gaussians (if it read any) into
+    /// `out`.
+    fn finish_frame(
+        &self,
+        pending: PendingFrame,
+        out: Option<&mut DeformedGaussians>,
+    ) -> Result<FrameStats, FrameError> {
+        let PendingFrame { frame, first, gaussians, readback, .. } = pending;
+        let s = readback
+            .wait_with(&self.gpu, |parts| {
+                if let Some(out) = out {
+                    copy_deformed(&parts[1..], gaussians, out);
+                }
+                bytemuck::pod_collect_to_vec::<u8, u32>(parts[0])
+            })
+            .map_err(BackendError::from)?;
+        let substeps = self.sim.clock.substeps_per_frame;
+        let max_speed = f32::from_bits(s[2]);
+        let (non_finite, runaway) = (s[3], s[4]);
+        if non_finite != NONE && non_finite <= runaway {
+            let count = (s[1] as usize).max(1);
+            let substep = first + u64::from(non_finite) + 1;
+            return Err(Unstable::NonFinite { frame, substep, count }.into());
+        }
+        if runaway != NONE {
+            let substep = first + u64::from(runaway) + 1;
+            let dx = self.sim.params.grid.dx;
+            let dt = self.sim.params.dt;
+            return Err(Unstable::Runaway { frame, substep, speed: max_speed, dx, dt }.into());
+        }
+        Ok(FrameStats { substeps, clamped: s[0] as usize, max_speed })
+    }
+
+    /// Encodes the deformed Gaussians of ids `0..count` (at most the Gaussians there are) into
+    /// the `deformed` buffers; returns the count encoded.
+    fn encode_deform(&self, encoder: &mut wgpu::CommandEncoder, count: usize) -> usize {
+        let b = &self.buffers;
+        let gaussians = count.min(b.gaussians as usize) as u32;
+        let params = DeformParams {
+            count: b.count,
+            gaussians,
+            incremental: u32::from(self.incremental),
+            row_threads: b.particle_groups.0 * WORKGROUP,
+        };
+        let params = self.gpu.uniform("mpm deform params", bytemuck::bytes_of(&params));
+        let [pos, _, _, fmat, aux] = &b.particles;
+        let [positions, covariances, rotations] = &b.deformed;
+        let bind = self.gpu.bind(
+            &self.kernels.deform,
+            &[&params, pos, fmat, aux, &b.rest, &b.kin, positions, covariances, rotations],
+        );
+        let mut pass = encoder.begin_compute_pass(&Default::default());
+        pass.set_pipeline(&self.kernels.deform);
+        pass.set_bind_group(0, &bind, &[]);
+        pass.dispatch_workgroups(b.particle_groups.0, b.particle_groups.1, 1);
+        gaussians as usize
+    }
+
+    /// The `deformed` buffers' first `count` Gaussians, as readback parts.
+    fn deformed_parts(&self, count: usize) -> Vec<(&wgpu::Buffer, u64)> {
+        self.buffers
+            .deformed
+            .iter()
+            .zip(DEFORMED_BYTES)
+            .map(|(b, n)| (b, n * count as u64))
+            .collect()
+    }
+
     fn encode_substep(&self, pass: &mut wgpu::ComputePass, what: Stage) {
         let (k, b) = (&self.kernels, &self.buffers);
         let (pipeline, bind, groups) = match what {
@@ -522,6 +668,26 @@ impl GpuSimulation {
         pass.set_bind_group(0, bind, &[]);
         pass.dispatch_workgroups(groups.0, groups.1, 1);
     }
+}
+
+/// A frame submitted to the device and not yet collected.
+struct PendingFrame {
+    frame: u32,
+    /// The substep the frame starts at, and the time at its end.
+    first: u64,
+    time: f64,
+    /// Deformed Gaussians read back with the stats (0: the stats only).
+    gaussians: usize,
+    readback: Readback,
+}
+
+/// Copies the deformed Gaussians' positions, covariances and rotations (`parts`, as
+/// [`GpuSimulation::deformed_parts`] lists them) into `out`.
+fn copy_deformed(parts: &[&[u8]], count: usize, out: &mut DeformedGaussians) {
+    out.resize(count);
+    bytemuck::cast_slice_mut::<Vec3, u8>(&mut out.positions).copy_from_slice(parts[0]);
+    bytemuck::cast_slice_mut::<Covariance, u8>(&mut out.covariances).copy_from_slice(parts[1]);
+    bytemuck::cast_slice_mut::<Mat3, u8>(&mut out.rotations).copy_from_slice(parts[2]);
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -607,6 +773,17 @@ impl Buffers {
         } else {
             gpu.upload("mpm kinematics", bytemuck::cast_slice(&kin_data))?
         };
+        let gaussians = sim.rest_covariances.len() as u32;
+        let rest = if gaussians == 0 {
+            gpu.storage("mpm rest covariances", 24)?
+        } else {
+            gpu.upload("mpm rest covariances", bytemuck::cast_slice(&sim.rest_covariances))?
+        };
+        let deformed = [
+            gpu.storage("deformed positions", u64::from(gaussians.max(1)) * DEFORMED_BYTES[0])?,
+            gpu.storage("deformed covariances", u64::from(gaussians.max(1)) * DEFORMED_BYTES[1])?,
+            gpu.storage("deformed rotations", u64::from(gaussians.max(1)) * DEFORMED_BYTES[2])?,
+        ];
         let pair_bytes = u64::from(count) * 4;
         let keys = gpu.storage("mpm cell keys", pair_bytes)?;
         let values = gpu.storage("mpm cell values", pair_bytes)?;
@@ -639,6 +816,9 @@ impl Buffers {
             count,
             particles: particles_buf,
             kin: kin_buf,
+            rest,
+            deformed,
+            gaussians,
             keys,
             values,
             pair_count,
@@ -678,67 +858,34 @@ impl SimulationBackend for GpuSimulation {
     }
 
     fn advance_frame(&mut self, frame: u32) -> Result<FrameStats, FrameError> {
-        let substeps = self.sim.clock.substeps_per_frame;
-        let dt = self.sim.params.dt;
-        let mut words = vec![0u32, substeps];
-        let mut time = self.time;
-        for _ in 0..substeps {
-            words.push((time as f32).to_bits());
-            time += dt as f64;
-        }
-        let b = &self.buffers;
-        let queue = &self.gpu.queue;
-        queue.write_buffer(&b.frame, 0, bytemuck::cast_slice(&words));
-        queue.write_buffer(&b.stats, 0, bytemuck::cast_slice(&[0u32, 0, 0, NONE, NONE]));
-        let mut encoder = self.gpu.encoder();
-        for _ in 0..substeps {
-            {
-                let mut pass = encoder.begin_compute_pass(&Default::default());
-                self.encode_substep(&mut pass, Stage::Keys);
+        let pending = self.submit_frame(frame, 0)?;
+        self.finish_frame(pending, None)
+    }
+
+    fn run_frames(
+        &mut self,
+        frames: std::ops::Range<u32>,
+        count: usize,
+        each: &mut dyn FnMut(FrameOutput<'_>) -> bool,
+    ) -> Result<u32, FrameError> {
+        // Two frames queued at a time: while the host waits for one and hands it over, the
+        // device computes the next.
+        let mut queued = std::collections::VecDeque::with_capacity(2);
+        let mut gaussians = DeformedGaussians::default();
+        let (mut next, mut done, mut stopping) = (frames.start, 0, false);
+        loop {
+            while !stopping && queued.len() < 2 && next < frames.end {
+                queued.push_back(self.submit_frame(next, count)?);
+                next += 1;
             }
-            self.kernels
-                .sort
-                .encode(
-                    &self.gpu,
-                    &mut encoder,
-                    &b.keys,
-                    &b.values,
-                    &b.pair_count,
-                    self.key_bits,
-                    &b.scratch,
-                )
-                .map_err(BackendError::from)?;
-            encoder.clear_buffer(&b.cells, 0, None);
-            let mut pass = encoder.begin_compute_pass(&Default::default());
-            for stage in [Stage::Ranges, Stage::Transfer, Stage::Grid, Stage::G2p] {
-                self.encode_substep(&mut pass, stage);
-            }
-            if self.incremental {
-                self.encode_substep(&mut pass, Stage::Kinematics);
-            }
-            self.encode_substep(&mut pass, Stage::Clock);
+            let Some(pending) = queued.pop_front() else { break };
+            let (frame, time) = (pending.frame, pending.time);
+            let stats = self.finish_frame(pending, Some(&mut gaussians))?;
+            done += 1;
+            let go = each(FrameOutput { frame, time, stats, gaussians: &gaussians });
+            stopping |= !go;
         }
-        let read = self
-            .gpu
-            .submit_and_read(encoder, &[(&b.stats, STATS as u64 * 4)])
-            .map_err(BackendError::from)?;
-        let s: Vec<u32> = bytemuck::pod_collect_to_vec(&read[0]);
-        let first = self.substep;
-        self.time = time;
-        self.substep += u64::from(substeps);
-        let max_speed = f32::from_bits(s[2]);
-        let (non_finite, runaway) = (s[3], s[4]);
-        if non_finite != NONE && non_finite <= runaway {
-            let count = (s[1] as usize).max(1);
-            let substep = first + u64::from(non_finite) + 1;
-            return Err(Unstable::NonFinite { frame, substep, count }.into());
-        }
-        if runaway != NONE {
-            let substep = first + u64::from(runaway) + 1;
-            let dx = self.sim.params.grid.dx;
-            return Err(Unstable::Runaway { frame, substep, speed: max_speed, dx, dt }.into());
-        }
-        Ok(FrameStats { substeps, clamped: s[0] as usize, max_speed })
+        Ok(done)
     }
 
     fn checkpoint_state(&self) -> Result<(SimState, Option<IncrementalState>), BackendError> {
@@ -751,8 +898,10 @@ impl SimulationBackend for GpuSimulation {
         count: usize,
         out: &mut DeformedGaussians,
     ) -> Result<(), BackendError> {
-        let (particles, kin) = self.read_particles()?;
-        out.fill(&particles, &self.sim.rest_covariances, kin.as_ref(), count);
+        let mut encoder = self.gpu.encoder();
+        let count = self.encode_deform(&mut encoder, count);
+        let readback = self.gpu.submit_with_readback(encoder, &self.deformed_parts(count));
+        readback.wait_with(&self.gpu, |parts| copy_deformed(parts, count, out))?;
         Ok(())
     }
 

@@ -21,15 +21,17 @@ use super::context::{Gpu, GpuError, grid_2d};
 use super::scan::PrefixSum;
 use super::sort::{RadixSort, SortScratch};
 use crate::backend::{BackendError, BackendInfo};
+use crate::render::image::u8_thresholds;
 use crate::render::rasterize::TILE_SIZE;
 use crate::render::rasterize::project::ViewProjection;
-use crate::render::{Camera, Image, RenderOptions, RenderStats, Renderer, SplatInput};
+use crate::render::{Camera, Image, Image8, RenderOptions, RenderStats, Renderer, SplatInput};
 
 const PROJECT: &str = include_str!("../../shaders/splat_project.wgsl");
 const GATHER: &str = include_str!("../../shaders/splat_gather.wgsl");
 const EMIT: &str = include_str!("../../shaders/splat_emit.wgsl");
 const RANGES: &str = include_str!("../../shaders/splat_ranges.wgsl");
 const BLEND: &str = include_str!("../../shaders/splat_blend.wgsl");
+const PACK: &str = include_str!("../../shaders/splat_pack.wgsl");
 
 /// Threads per workgroup of the one-dimensional kernels.
 const GROUP: u32 = 256;
@@ -52,7 +54,8 @@ struct ProjectParams {
     row_threads: u32,
     first: u32,
     antialiased: u32,
-    _pad: [u32; 2],
+    dilation: f32,
+    _pad: u32,
 }
 
 #[repr(C)]
@@ -82,6 +85,14 @@ struct RangesParams {
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
+struct PackParams {
+    pixels: u32,
+    row_threads: u32,
+    _pad: [u32; 2],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
 struct BlendParams {
     width: u32,
     height: u32,
@@ -98,6 +109,9 @@ pub struct GpuRenderer {
     emit: wgpu::ComputePipeline,
     ranges: wgpu::ComputePipeline,
     blend: wgpu::ComputePipeline,
+    pack: wgpu::ComputePipeline,
+    /// The least f32 of each 8-bit level (`image::u8_thresholds`), for `pack`.
+    thresholds: wgpu::Buffer,
     scan: PrefixSum,
     sort: RadixSort,
     /// Room in the tile-entry list, kept across frames.
@@ -119,14 +133,44 @@ impl std::fmt::Debug for GpuRenderer {
 
 /// One render's outcome before the entry list is known to have been big enough.
 enum Attempt {
-    Done(Image, RenderStats),
+    Done(Readout, RenderStats),
     NeedsRoom(u32),
 }
 
+/// A rendered image as it came back: in f32, or converted to 8 bits on the device.
+enum Readout {
+    Float(Image),
+    Byte(Image8),
+}
+
+impl Readout {
+    fn float(self) -> Image {
+        match self {
+            Readout::Float(image) => image,
+            Readout::Byte(_) => unreachable!("an f32 image was asked for"),
+        }
+    }
+
+    fn byte(self) -> Image8 {
+        match self {
+            Readout::Float(image) => image.to_image8(),
+            Readout::Byte(image) => image,
+        }
+    }
+}
+
 impl GpuRenderer {
+    /// # Panics
+    /// Never for a working device: the 1 KiB threshold table is far below any binding limit.
     pub fn new(gpu: Gpu) -> Self {
         let max_groups = gpu.limits().max_compute_workgroups_per_dimension;
+        let thresholds = u8_thresholds();
+        let thresholds = gpu
+            .upload("8-bit thresholds", bytemuck::cast_slice(&thresholds))
+            .expect("1 KiB fits every storage binding");
         Self {
+            pack: gpu.pipeline("splat pack", PACK, "pack"),
+            thresholds,
             project: gpu.pipeline("splat project", PROJECT, "project"),
             gather: gpu.pipeline("splat gather", GATHER, "gather"),
             emit: gpu.pipeline("splat emit", EMIT, "emit"),
@@ -151,15 +195,17 @@ impl GpuRenderer {
         self
     }
 
-    /// Renders, growing the entry list until it holds the frame's entries.
+    /// Renders, growing the entry list until it holds the frame's entries; in 8 bits a
+    /// channel with `byte`.
     fn render_frame(
         &mut self,
         input: &SplatInput,
         camera: &Camera,
         options: &RenderOptions,
-    ) -> Result<(Image, RenderStats), GpuError> {
+        byte: bool,
+    ) -> Result<(Readout, RenderStats), GpuError> {
         loop {
-            match self.attempt(input, camera, options)? {
+            match self.attempt(input, camera, options, byte)? {
                 Attempt::Done(image, stats) => return Ok((image, stats)),
                 Attempt::NeedsRoom(total) => {
                     let (total, most) = (u64::from(total), self.most_entries());
@@ -186,6 +232,7 @@ impl GpuRenderer {
         input: &SplatInput,
         camera: &Camera,
         options: &RenderOptions,
+        byte: bool,
     ) -> Result<Attempt, GpuError> {
         let n = input.len().min(u32::MAX as usize / 16) as u32;
         let (width, height) = (camera.width, camera.height);
@@ -193,7 +240,8 @@ impl GpuRenderer {
         let tiles = tiles_x * tiles_y;
         let pixels = u64::from(width) * u64::from(height);
         if n == 0 || tiles == 0 {
-            return Ok(Attempt::Done(background(camera, options), RenderStats::default()));
+            let image = Readout::Float(background(camera, options));
+            return Ok(Attempt::Done(image, RenderStats::default()));
         }
         let capacity = (u64::from(self.capacity.max(1)).min(self.most_entries()) as u32).max(1);
         let gpu = &self.gpu;
@@ -263,6 +311,7 @@ impl GpuRenderer {
         let entry_splats = pool.storage(gpu, "entry splats", u64::from(capacity) * 4)?;
         let ranges = pool.storage(gpu, "tile ranges", u64::from(tiles) * 8)?;
         let image = pool.storage(gpu, "image", pixels * 16)?;
+        let packed = if byte { Some(pool.storage(gpu, "8-bit image", pixels * 4)?) } else { None };
 
         let view = ViewProjection::new(camera);
         let sh_degree = input.sh_degree.min(options.max_sh_degree.unwrap_or(u32::MAX)).min(3);
@@ -285,8 +334,9 @@ impl GpuRenderer {
             has_rotations: u32::from(input.view_rotations.is_some()),
             row_threads,
             first: 0,
-            antialiased: u32::from(options.antialiased),
-            _pad: [0; 2],
+            antialiased: u32::from(options.filter.antialiased),
+            dilation: options.filter.dilation,
+            _pad: 0,
         };
         let gather_params = GatherParams { count: n, row_threads, _pad: [0; 2] };
         let gather_params = gpu.uniform("gather params", bytemuck::bytes_of(&gather_params));
@@ -359,8 +409,21 @@ impl GpuRenderer {
         dispatch(&mut encoder, &self.ranges, &bind, (ex, ey, 1));
         let bind = gpu.bind(&self.blend, &[&blend_params, &splats, &entry_splats, &ranges, &image]);
         dispatch(&mut encoder, &self.blend, &bind, (tiles_x, tiles_y, 1));
+        let pixel_count = pixels as u32;
+        let image_part = match &packed {
+            Some(packed) => {
+                let (px, py) = grid_2d(pixel_count, GROUP, self.max_groups);
+                let params =
+                    PackParams { pixels: pixel_count, row_threads: px * GROUP, _pad: [0; 2] };
+                let params = gpu.uniform("pack params", bytemuck::bytes_of(&params));
+                let bind = gpu.bind(&self.pack, &[&params, &self.thresholds, &image, packed]);
+                dispatch(&mut encoder, &self.pack, &bind, (px, py, 1));
+                (packed, pixels * 4)
+            }
+            None => (&image, pixels * 16),
+        };
         // One round trip: the work, the entry total, the counters and the image.
-        let parts = [(&total, 4), (&counters, 8), (&image, pixels * 16)];
+        let parts = [(&total, 4), (&counters, 8), image_part];
         let [total, count, rgba]: [Vec<u8>; 3] =
             gpu.submit_and_read(encoder, &parts)?
                 .try_into()
@@ -370,7 +433,12 @@ impl GpuRenderer {
             return Ok(Attempt::NeedsRoom(needed));
         }
         let count: Vec<u32> = bytemuck::pod_collect_to_vec(&count);
-        let image = Image { width, height, rgba: bytemuck::pod_collect_to_vec(&rgba) };
+        let image = match packed {
+            Some(_) => Readout::Byte(Image8 { width, height, rgba }),
+            None => {
+                Readout::Float(Image { width, height, rgba: bytemuck::pod_collect_to_vec(&rgba) })
+            }
+        };
         let stats = RenderStats {
             gaussians: input.len(),
             visible: count[0] as usize,
@@ -541,7 +609,18 @@ impl Renderer for GpuRenderer {
         camera: &Camera,
         options: &RenderOptions,
     ) -> Result<(Image, RenderStats), BackendError> {
-        Ok(self.render_frame(input, camera, options)?)
+        let (image, stats) = self.render_frame(input, camera, options, false)?;
+        Ok((image.float(), stats))
+    }
+
+    fn render8(
+        &mut self,
+        input: &SplatInput,
+        camera: &Camera,
+        options: &RenderOptions,
+    ) -> Result<(Image8, RenderStats), BackendError> {
+        let (image, stats) = self.render_frame(input, camera, options, true)?;
+        Ok((image.byte(), stats))
     }
 
     fn last_upload_bytes(&self) -> Option<u64> {

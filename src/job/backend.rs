@@ -5,8 +5,10 @@
 
 use crate::backend::{BackendError, BackendInfo};
 use crate::gpu::{AdapterRequest, Gpu, GpuError, GpuRenderer, GpuSimulation};
-use crate::physics::{CpuSimulation, Simulation, SimulationBackend};
-use crate::render::{Camera, CpuRenderer, Image, RenderOptions, RenderStats, Renderer, SplatInput};
+use crate::physics::{CpuSimulation, DeformedGaussians, Simulation, SimulationBackend};
+use crate::render::{
+    Camera, CpuRenderer, Image, Image8, RenderOptions, RenderStats, Renderer, SplatInput,
+};
 use crate::spec::{Backend, JobSpec};
 
 /// The backends a job runs on.
@@ -161,6 +163,19 @@ impl<R: Renderer> Renderer for Noted<R> {
     ) -> Result<(Image, RenderStats), BackendError> {
         self.inner.render(input, camera, options)
     }
+
+    fn render8(
+        &mut self,
+        input: &SplatInput,
+        camera: &Camera,
+        options: &RenderOptions,
+    ) -> Result<(Image8, RenderStats), BackendError> {
+        self.inner.render8(input, camera, options)
+    }
+
+    fn last_upload_bytes(&self) -> Option<u64> {
+        self.inner.last_upload_bytes()
+    }
 }
 
 impl SimulationBackend for Noted<Box<dyn SimulationBackend>> {
@@ -193,9 +208,18 @@ impl SimulationBackend for Noted<Box<dyn SimulationBackend>> {
     fn deformed_gaussians(
         &self,
         count: usize,
-        out: &mut crate::physics::DeformedGaussians,
+        out: &mut DeformedGaussians,
     ) -> Result<(), BackendError> {
         self.inner.deformed_gaussians(count, out)
+    }
+
+    fn run_frames(
+        &mut self,
+        frames: std::ops::Range<u32>,
+        count: usize,
+        each: &mut dyn FnMut(crate::physics::FrameOutput<'_>) -> bool,
+    ) -> Result<u32, crate::physics::FrameError> {
+        self.inner.run_frames(frames, count, each)
     }
 
     fn time(&self) -> f64 {

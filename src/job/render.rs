@@ -19,7 +19,9 @@ use super::progress::Progress;
 use super::setup::SetupError;
 use crate::backend::BackendInfo;
 use crate::checkpoint::{self, GaussianMap, Owner};
-use crate::render::{CheckerGround, FrameSplats, RenderOptions, Renderer, SceneSplats, SplatInput};
+use crate::render::{
+    CheckerGround, FrameSplats, RenderOptions, Renderer, SceneSplats, ScreenFilter, SplatInput,
+};
 use crate::scene::GaussianScene;
 use crate::scene::prepare::SimTransform;
 use crate::spec::{self, JobSpec};
@@ -31,7 +33,10 @@ pub fn render_options(spec: &JobSpec) -> RenderOptions {
         background: Vec3::from(spec.render.background),
         near_plane: spec.render.near_plane,
         max_sh_degree: spec.render.sh_degree,
-        antialiased: spec.render.antialiased,
+        filter: ScreenFilter {
+            dilation: spec.render.dilation,
+            antialiased: spec.render.antialiased,
+        },
     }
 }
 
@@ -133,7 +138,7 @@ fn render_frames(
     let mut times = StageTimes::default();
     std::thread::scope(|scope| -> Result<StageTimes, JobError> {
         // Frames to encode; a failed write closes the encoders' end, which stops the renderer.
-        let (image_tx, image_rx) = sync_channel::<(u32, crate::render::Image)>(PIPELINE_DEPTH);
+        let (image_tx, image_rx) = sync_channel::<(u32, crate::render::Image8)>(PIPELINE_DEPTH);
         let image_rx = Arc::new(Mutex::new(image_rx));
         let frames_dir = &layout.frames_dir;
         let encoder_threads: Vec<_> = (0..encoders)
@@ -194,7 +199,7 @@ fn render_frames(
             let start = Instant::now();
             let rendered = source
                 .input(frame, recorded)
-                .and_then(|input| Ok(renderer.render(&input, &camera_at(frame), options)?));
+                .and_then(|input| Ok(renderer.render8(&input, &camera_at(frame), options)?));
             times.rendering += start.elapsed().as_secs_f64();
             match rendered {
                 Ok((image, _)) => {

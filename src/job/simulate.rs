@@ -27,7 +27,7 @@ use crate::checkpoint::{
     self, FrameState, GaussianMap, Owner, Precision, RunInfo, SegmentWriter, SolverCheckpoint,
 };
 use crate::physics::simulation::ClampWatch;
-use crate::physics::{DeformedGaussians, FrameError};
+use crate::physics::{DeformedGaussians, FrameError, FrameOutput};
 use crate::spec::SegmentPrecision;
 use crate::spec::resolved::Physics;
 
@@ -136,30 +136,50 @@ pub fn simulate_stage(
             while frame < frames {
                 send(Write::Begin { first: frame })?;
                 let last = (frame / every * every + every - 1).min(frames - 1);
-                let mut interrupted = false;
-                while frame <= last {
-                    let mut stats = json!({});
-                    if frame > 0 {
-                        let s = sim.advance_frame(frame)?;
-                        clamp_watch.observe(frame, &s).map_err(FrameError::from)?;
-                        clamped += s.clamped;
-                        substeps += s.substeps as u64;
-                        stats = json!({ "substeps": s.substeps, "max_speed": s.max_speed, "clamped": s.clamped });
-                    }
-                    sim.deformed_gaussians(rendered, &mut deformed)?;
-                    let state = frame_state(&deformed, &map, frame, sim.time());
-                    send(Write::Frame { state, stats })?;
+                let mut report = |frame: u32, substeps: u64| {
                     let secs = started.elapsed().as_secs_f64();
                     if substeps > 0 && secs > 0.0 {
                         progress.message(format!("{:.0} substeps/s", substeps as f64 / secs));
                     }
                     progress.set(frame as u64 + 1);
-                    frame += 1;
-                    if stop.load(Ordering::Relaxed) && frame <= last {
-                        interrupted = true;
-                        break;
-                    }
+                };
+                if frame == 0 {
+                    sim.deformed_gaussians(rendered, &mut deformed)?;
+                    let state = frame_state(&deformed, &map, 0, sim.time());
+                    send(Write::Frame { state, stats: json!({}) })?;
+                    report(0, substeps);
+                    frame = 1;
                 }
+                // The frames of the segment after the first; the backend may compute one while
+                // the one before is converted and sent to the writer.
+                let mut failed = None;
+                if frame <= last && !stop.load(Ordering::Relaxed) {
+                    let mut each = |out: FrameOutput<'_>| {
+                        if failed.is_some() {
+                            return false;
+                        }
+                        let s = out.stats;
+                        if let Err(e) = clamp_watch.observe(out.frame, &s) {
+                            failed = Some(JobError::from(FrameError::from(e)));
+                            return false;
+                        }
+                        clamped += s.clamped;
+                        substeps += s.substeps as u64;
+                        let stats = json!({ "substeps": s.substeps, "max_speed": s.max_speed, "clamped": s.clamped });
+                        let state = frame_state(out.gaussians, &map, out.frame, out.time);
+                        if let Err(e) = send(Write::Frame { state, stats }) {
+                            failed = Some(e);
+                            return false;
+                        }
+                        report(out.frame, substeps);
+                        !stop.load(Ordering::Relaxed)
+                    };
+                    frame += sim.run_frames(frame..last + 1, rendered, &mut each)?;
+                }
+                if let Some(e) = failed {
+                    return Err(e);
+                }
+                let interrupted = frame <= last;
                 let done = frame - 1;
                 let (state, incremental) = sim.checkpoint_state()?;
                 send(Write::End {

@@ -97,6 +97,16 @@ impl DeformedGaussians {
     }
 }
 
+/// One frame as [`SimulationBackend::run_frames`] hands it over.
+#[derive(Debug, Clone, Copy)]
+pub struct FrameOutput<'a> {
+    pub frame: u32,
+    /// Simulated time at the frame's end, seconds.
+    pub time: f64,
+    pub stats: FrameStats,
+    pub gaussians: &'a DeformedGaussians,
+}
+
 /// A simulation that runs a frame at a time on some device.
 pub trait SimulationBackend {
     /// The backend and device that run this simulation.
@@ -124,6 +134,31 @@ pub trait SimulationBackend {
         count: usize,
         out: &mut DeformedGaussians,
     ) -> Result<(), BackendError>;
+
+    /// Runs the frames of `frames` in order and hands each one's stats and deformed Gaussians
+    /// (ids `0..count`) to `each`, which says whether to go on. A device backend computes the
+    /// next frame while `each` handles one, so when `each` says stop, the frame already under
+    /// way is finished and handed over too (its answer is not asked again: the state is at
+    /// that frame). Returns how many frames were handed over; the state is at the last of them.
+    fn run_frames(
+        &mut self,
+        frames: std::ops::Range<u32>,
+        count: usize,
+        each: &mut dyn FnMut(FrameOutput<'_>) -> bool,
+    ) -> Result<u32, FrameError> {
+        let mut gaussians = DeformedGaussians::default();
+        let mut done = 0;
+        for frame in frames {
+            let stats = self.advance_frame(frame)?;
+            self.deformed_gaussians(count, &mut gaussians)?;
+            done += 1;
+            let time = self.time();
+            if !each(FrameOutput { frame, time, stats, gaussians: &gaussians }) {
+                break;
+            }
+        }
+        Ok(done)
+    }
 
     /// Simulated time, seconds.
     fn time(&self) -> f64;

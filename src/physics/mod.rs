@@ -19,7 +19,9 @@ pub mod solver;
 
 use glam::{Mat3, Vec3};
 
-pub use backend::{BackendError, BackendInfo, DeformedGaussians, FrameError, SimulationBackend};
+pub use backend::{
+    BackendError, BackendInfo, DeformedGaussians, FrameError, FrameOutput, SimulationBackend,
+};
 pub use cpu::CpuSimulation;
 pub use grid::{Grid, GridSpec};
 pub use material::{Material, Model, PlasticState};

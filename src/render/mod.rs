@@ -16,8 +16,9 @@ pub mod sh;
 pub use camera::Camera;
 pub use frame_splats::FrameSplats;
 pub use ground::CheckerGround;
-pub use image::Image;
+pub use image::{Image, Image8};
 pub use rasterize::{
-    InputKeys, RenderOptions, RenderStats, SceneSplats, SplatInput, SplatInputError, rasterize,
+    DILATION, InputKeys, MAX_DILATION, RenderOptions, RenderStats, SceneSplats, ScreenFilter,
+    SplatInput, SplatInputError, rasterize,
 };
 pub use renderer::{CpuRenderer, Renderer};

@@ -4,7 +4,7 @@
 //! through it.
 
 use super::rasterize::{RenderOptions, RenderStats, SplatInput, rasterize_with_stats};
-use super::{Camera, Image};
+use super::{Camera, Image, Image8};
 pub use crate::backend::{BackendError, BackendInfo};
 
 /// Renders Gaussians as 3DGS does (RGBA: colour C + T·background, alpha 1 − T).
@@ -19,6 +19,19 @@ pub trait Renderer {
         camera: &Camera,
         options: &RenderOptions,
     ) -> Result<(Image, RenderStats), BackendError>;
+
+    /// [`Self::render`] in 8 bits a channel ([`super::image::to_u8`]), as frames are written.
+    /// A device renderer converts before the copy back, which then moves a quarter of the
+    /// bytes; the result is the same.
+    fn render8(
+        &mut self,
+        input: &SplatInput,
+        camera: &Camera,
+        options: &RenderOptions,
+    ) -> Result<(Image8, RenderStats), BackendError> {
+        let (image, stats) = self.render(input, camera, options)?;
+        Ok((image.to_image8(), stats))
+    }
 
     /// Bytes of input the last render copied to a device (`None` for renderers without one).
     fn last_upload_bytes(&self) -> Option<u64> {

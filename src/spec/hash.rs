@@ -67,6 +67,14 @@ mod tests {
     }
 
     #[test]
+    fn the_dilation_key_changes_the_hash_only_when_not_the_default() {
+        let base = "[job]\nname = \"a\"\n[scene]\nbuiltin = \"ball\"\n";
+        let a = hash(base);
+        assert_eq!(a, hash(&format!("{base}[render]\ndilation = 0.3\n")));
+        assert_ne!(a, hash(&format!("{base}[render]\ndilation = 0.043\n")));
+    }
+
+    #[test]
     fn canonical_form_is_field_ordered_json() {
         // Changing the canonical form changes every job's identity: do it deliberately.
         let json = serde_json::to_string(

@@ -402,10 +402,19 @@ pub struct RenderSection {
     /// the resolved spec when false, so specs without it keep their hashes.
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub antialiased: bool,
+    /// Variance in pixels² added to every projected Gaussian, 0..=16 (default 0.3, as 3DGS):
+    /// the one the scene was trained with (`physsplat train --dilation`). Left out of the
+    /// resolved spec at its default, so specs without it keep their hashes.
+    #[serde(skip_serializing_if = "is_default_dilation")]
+    pub dilation: f32,
     /// A checkered ground drawn on the simulation's floor (default: none; an empty
     /// `[render.ground]` table draws the default board).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub ground: Option<GroundSpec>,
+}
+
+fn is_default_dilation(d: &f32) -> bool {
+    *d == crate::render::DILATION
 }
 
 impl Default for RenderSection {
@@ -416,6 +425,7 @@ impl Default for RenderSection {
             sh_degree: None,
             near_plane: 0.2,
             antialiased: false,
+            dilation: crate::render::DILATION,
             ground: None,
         }
     }

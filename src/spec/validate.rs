@@ -111,6 +111,7 @@ pub fn validate(spec: &JobSpec, scene: SceneKeys) -> Vec<Issue> {
         f.range("render.sh_degree", d, 0, 3);
     }
     f.positive("render.near_plane", r.near_plane as f64);
+    f.range("render.dilation", r.dilation, 0.0, crate::render::MAX_DILATION);
     if let Some(g) = &r.ground {
         validate_ground(spec, g, &mut f);
     }

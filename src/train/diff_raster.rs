@@ -27,9 +27,9 @@ use super::params::GaussianParams;
 // two cannot drift apart.
 pub use crate::render::rasterize::TILE_SIZE;
 use crate::render::rasterize::{
-    Alpha, Bins, DILATION, Gaussian3d, HardLimits, Limits, NoLimits, Projector, Splat, TILE_PIXELS,
-    TileGrid, TileSink, alpha, bin, blend_tiles, compensation, entry_key, reach_box, splat_index,
-    untile,
+    Alpha, Bins, Gaussian3d, HardLimits, Limits, NoLimits, Projector, ScreenFilter, Splat,
+    TILE_PIXELS, TileGrid, TileSink, alpha, bin, blend_tiles, compensation, entry_key, reach_box,
+    splat_index, untile,
 };
 use crate::render::{Camera, sh};
 use crate::scene::{Covariance, sigmoid};
@@ -59,8 +59,8 @@ pub struct RasterOptions {
     /// SH degree evaluated (the trainer raises it step by step); at most the parameters' degree.
     pub sh_degree: u32,
     pub cutoffs: Cutoffs,
-    /// Opacities compensated for the dilation, as [`crate::render::RenderOptions::antialiased`].
-    pub antialiased: bool,
+    /// The screen-space filter, as [`crate::render::RenderOptions::filter`].
+    pub filter: ScreenFilter,
 }
 
 impl Default for RasterOptions {
@@ -70,7 +70,7 @@ impl Default for RasterOptions {
             near_plane: 0.2,
             sh_degree: 3,
             cutoffs: Cutoffs::Hard,
-            antialiased: false,
+            filter: ScreenFilter::default(),
         }
     }
 }
@@ -147,7 +147,7 @@ fn projector(
     grid: &TileGrid,
 ) -> Projector {
     let degree = options.sh_degree.min(sh_degree);
-    Projector::new(camera, options.near_plane, degree, options.antialiased, grid)
+    Projector::new(camera, options.near_plane, degree, options.filter, grid)
 }
 
 /// Renders the Gaussians seen by `camera` and keeps what [`backward`] needs.
@@ -437,7 +437,8 @@ fn gaussian_backward(
     let rs = rotation * Mat3::from_diagonal(scale);
     let sigma = Covariance::from_mat3(&(rs * rs.transpose())).to_mat3();
     let t = proj.view.view_space(p);
-    let pr = proj.view.ewa(t, &sigma);
+    let dilation = proj.filter.dilation;
+    let pr = proj.view.ewa(t, &sigma, dilation);
     let (fx, fy) = (proj.view.fx, proj.view.fy);
     let tz2 = t.z * t.z;
     let tz3 = tz2 * t.z;
@@ -457,17 +458,17 @@ fn gaussian_backward(
     let d_cyy = det2_inv * (-b * b * ga + a * b * gb - a * a * gc);
     let mut d_cxy = det2_inv * (2.0 * b * c * ga - (det + 2.0 * b * b) * gb + 2.0 * a * b * gc);
     let (mut d_cxx, mut d_cyy) = (d_cxx, d_cyy);
-    if proj.antialiased {
+    if proj.filter.antialiased {
         // The splat's opacity is o·k, k = √(det_raw / det) (`compensation`): dL/do = g·k, and
         // through k, dk = ½ k (d det_raw / det_raw − d det / det) with det_raw of the undilated
         // entries (a − D, b, c − D).
-        let k = compensation(a, b, c);
+        let k = compensation(a, b, c, dilation);
         out.opacity_logit *= k;
-        let raw = (a - DILATION) * (c - DILATION) - b * b;
+        let raw = (a - dilation) * (c - dilation) - b * b;
         if k > 0.0 {
             let g = g2[5] * opacity * 0.5 * k;
-            d_cxx += g * ((c - DILATION) / raw - c / det);
-            d_cyy += g * ((a - DILATION) / raw - a / det);
+            d_cxx += g * ((c - dilation) / raw - c / det);
+            d_cyy += g * ((a - dilation) / raw - a / det);
             d_cxy += g * (-2.0 * b / raw + 2.0 * b / det);
         }
     }
@@ -604,7 +605,7 @@ mod tests {
             background: opts.background,
             near_plane: opts.near_plane,
             max_sh_degree: Some(opts.sh_degree),
-            antialiased: opts.antialiased,
+            filter: opts.filter,
         };
         let img = rasterize(&input, cam, &ro);
         img.rgba.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect()
@@ -737,18 +738,25 @@ mod tests {
 
     #[test]
     fn gradients_match_finite_differences() {
-        gradients_match_finite_differences_with(false);
+        gradients_match_finite_differences_with(ScreenFilter::default());
     }
 
     #[test]
     fn antialiased_gradients_match_finite_differences() {
-        gradients_match_finite_differences_with(true);
+        gradients_match_finite_differences_with(ScreenFilter::antialiased());
     }
 
-    fn gradients_match_finite_differences_with(antialiased: bool) {
+    #[test]
+    fn gradients_with_another_dilation_match_finite_differences() {
+        for antialiased in [false, true] {
+            gradients_match_finite_differences_with(ScreenFilter { dilation: 0.043, antialiased });
+        }
+    }
+
+    fn gradients_match_finite_differences_with(filter: ScreenFilter) {
         for seed in [1u64, 2, 3] {
             let (p, cam, opts, w) = small_case(seed);
-            let opts = RasterOptions { antialiased, ..opts };
+            let opts = RasterOptions { filter, ..opts };
             let fwd = forward(&p, &cam, &opts);
             assert_eq!(fwd.visible_count(), p.len(), "every Gaussian must be in the check");
             let g = backward(&p, &fwd, &w).grads;

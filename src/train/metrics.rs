@@ -20,7 +20,7 @@ use rayon::prelude::*;
 
 use super::dataset::{Background, Dataset, View};
 use crate::render::renderer::BackendError;
-use crate::render::{Camera, RenderOptions, Renderer, SceneSplats, SplatInput};
+use crate::render::{Camera, RenderOptions, Renderer, SceneSplats, ScreenFilter, SplatInput};
 use crate::scene::GaussianScene;
 
 /// Side of the SSIM window (3DGS `window_size`).
@@ -280,18 +280,18 @@ pub struct Evaluation {
     pub mean_ssim: f32,
 }
 
-/// Renders `input` from `camera` on `background` with `renderer` (with the dilation's opacity
-/// compensation when the scene was trained `antialiased`): `width · height · 3` values clamped
+/// Renders `input` from `camera` on `background` with `renderer` through `filter` (the one the
+/// scene was trained with): `width · height · 3` values clamped
 /// to [0, 1], as 3DGS clamps a render before scoring it.
 pub fn render_input_rgb(
     renderer: &mut dyn Renderer,
     input: &SplatInput,
     camera: &Camera,
     background: Background,
-    antialiased: bool,
+    filter: ScreenFilter,
 ) -> Result<Vec<f32>, BackendError> {
     let background = Vec3::from(background.rgb());
-    let options = RenderOptions { background, antialiased, ..RenderOptions::default() };
+    let options = RenderOptions { background, filter, ..RenderOptions::default() };
     let (image, _) = renderer.render(input, camera, &options)?;
     Ok(image
         .rgba
@@ -306,9 +306,9 @@ pub fn evaluate(
     renderer: &mut dyn Renderer,
     scene: &GaussianScene,
     dataset: &Dataset,
-    antialiased: bool,
+    filter: ScreenFilter,
 ) -> Result<Evaluation, BackendError> {
-    evaluate_each(renderer, scene, dataset, antialiased, |_, _, _| {})
+    evaluate_each(renderer, scene, dataset, filter, |_, _, _| {})
 }
 
 /// [`evaluate`], calling `visit(view, rendered_rgb, score)` after each view (to report progress or
@@ -317,11 +317,11 @@ pub fn evaluate_each(
     renderer: &mut dyn Renderer,
     scene: &GaussianScene,
     dataset: &Dataset,
-    antialiased: bool,
+    filter: ScreenFilter,
     mut visit: impl FnMut(&View, &[f32], &ImageScore),
 ) -> Result<Evaluation, BackendError> {
     let splats = SceneSplats::new(scene);
-    score_views(renderer, &splats.input(), dataset, antialiased, |i, rendered, score| {
+    score_views(renderer, &splats.input(), dataset, filter, |i, rendered, score| {
         visit(&dataset.views[i], rendered, score)
     })
 }
@@ -332,13 +332,13 @@ pub fn score_views(
     renderer: &mut dyn Renderer,
     input: &SplatInput,
     dataset: &Dataset,
-    antialiased: bool,
+    filter: ScreenFilter,
     mut visit: impl FnMut(usize, &[f32], &ImageScore),
 ) -> Result<Evaluation, BackendError> {
     let mut images = Vec::with_capacity(dataset.views.len());
     for (i, view) in dataset.views.iter().enumerate() {
         let camera = &view.camera;
-        let rendered = render_input_rgb(renderer, input, camera, dataset.background, antialiased)?;
+        let rendered = render_input_rgb(renderer, input, camera, dataset.background, filter)?;
         let (w, h) = (view.camera.width, view.camera.height);
         let score = ImageScore {
             name: view.name.clone(),

@@ -14,7 +14,7 @@ use super::densify::{self, DensifyOptions, DensifyStats};
 use super::diff_raster::{self, Cutoffs, RasterOptions};
 use super::metrics;
 use super::params::GaussianParams;
-use crate::render::Camera;
+use crate::render::{Camera, ScreenFilter};
 use crate::scene::procedural::SplitMix64;
 use crate::scene::{MAX_SH_DEGREE, logit, sh_coeffs_for_degree};
 
@@ -48,9 +48,9 @@ pub struct TrainOptions {
     pub init: Init,
     /// View-space depth below which Gaussians are culled (3DGS: 0.2).
     pub near_plane: f32,
-    /// Train with opacities compensated for the dilation (gsplat's `antialiased` mode); the
-    /// scene must then be rendered that way too.
-    pub antialiased: bool,
+    /// The screen-space filter to train with (`antialiased`: gsplat's mode); the scene must
+    /// then be rendered with it too.
+    pub filter: ScreenFilter,
 }
 
 /// Iterations of a default run (a few minutes on a 2-core CPU at 200×200).
@@ -102,7 +102,7 @@ impl TrainOptions {
             },
             init: Init::Random { count: DEFAULT_INIT_POINTS },
             near_plane: 0.2,
-            antialiased: false,
+            filter: ScreenFilter::default(),
         }
     }
 }
@@ -479,7 +479,7 @@ pub fn train(
             near_plane: options.near_plane,
             sh_degree,
             cutoffs: Cutoffs::Hard,
-            antialiased: options.antialiased,
+            filter: options.filter,
         };
         let fwd = diff_raster::forward(&params, &view.camera, &raster);
         let (w, h) = (view.camera.width, view.camera.height);

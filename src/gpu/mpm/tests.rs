@@ -20,8 +20,8 @@ use crate::physics::boundary::{GridBoundary, ParticleBoundary, Surface};
 use crate::physics::clock::{CflBound, Clock};
 use crate::physics::material::{Material, Model};
 use crate::physics::{
-    CpuSimulation, FrameError, GridSpec, Kinematics, Particles, SimParams, SimState, Simulation,
-    SimulationBackend, Unstable,
+    CpuSimulation, DeformedGaussians, FrameError, FrameStats, GridSpec, Kinematics, Particles,
+    SimParams, SimState, Simulation, SimulationBackend, Unstable,
 };
 use crate::scene::Covariance;
 
@@ -412,6 +412,122 @@ fn deformed_gaussians_match_the_cpu() {
     for i in 0..count {
         assert!((a.positions[i] - b.positions[i]).abs().max_element() < 2e-5 * dx, "{i}");
     }
+}
+
+/// The largest difference of two frames' covariances (relative to each one's largest entry)
+/// and rotations, and how far the rotations turned from the identity.
+fn deformed_gap(a: &DeformedGaussians, b: &DeformedGaussians) -> (f32, f32, f32) {
+    let (mut cov, mut rot, mut turned) = (0.0f32, 0.0f32, 0.0f32);
+    for i in 0..a.len() {
+        let (ca, cb) = (a.covariances[i].0, b.covariances[i].0);
+        let scale = ca.iter().fold(0.0f32, |m, x| m.max(x.abs()));
+        for k in 0..6 {
+            cov = cov.max((ca[k] - cb[k]).abs() / scale);
+        }
+        rot = rot.max(max_abs_mat(&(a.rotations[i] - b.rotations[i])));
+        turned = turned.max(max_abs_mat(&(a.rotations[i] - Mat3::IDENTITY)));
+    }
+    (cov, rot, turned)
+}
+
+#[test]
+fn the_device_deforms_the_gaussians_as_the_host_does_from_the_same_state() {
+    // The kernel against DeformedGaussians::fill on the particles it read: F A⁰ Fᵀ and
+    // polar(F) in f32 on both sides (the same SVD, operation for operation), so only rounding
+    // separates them; a wrong index, layout or transpose shows at 1e-2 or more.
+    for kinematics in [Kinematics::TotalF, Kinematics::Incremental] {
+        let mut sim = ball(Model::NeoHookean, walls(), vec![]);
+        sim.kinematics = kinematics;
+        let mut gpu = GpuSimulation::new(test_gpu(), sim.clone()).unwrap();
+        for frame in 1..=3 {
+            gpu.advance_frame(frame).unwrap();
+        }
+        let count = sim.rest_covariances.len() - 5;
+        let (particles, kin) = gpu.read_particles().unwrap();
+        let mut host = DeformedGaussians::default();
+        host.fill(&particles, &sim.rest_covariances, kin.as_ref(), count);
+        let mut device = DeformedGaussians::default();
+        gpu.deformed_gaussians(count, &mut device).unwrap();
+        assert_eq!(device.len(), count);
+        assert!(host.positions == device.positions, "{kinematics:?}: positions differ");
+        let (cov, rot, turned) = deformed_gap(&host, &device);
+        println!("{kinematics:?}: covariance {cov:.2e}, rotation {rot:.2e}, turned {turned:.2e}");
+        assert!(turned > 1e-2, "{kinematics:?}: the Gaussians did not turn ({turned})");
+        assert!(cov < 1e-5 && rot < 1e-5, "{kinematics:?}: covariances {cov}, rotations {rot}");
+    }
+}
+
+/// Every bit of a frame as the host receives it.
+fn frame_bits(time: f64, stats: &FrameStats, d: &DeformedGaussians) -> Vec<u64> {
+    let mut out = vec![time.to_bits(), u64::from(stats.substeps), stats.clamped as u64];
+    out.push(u64::from(stats.max_speed.to_bits()));
+    let floats = d.positions.iter().flat_map(|x| x.to_array());
+    let floats = floats.chain(d.covariances.iter().flat_map(|c| c.0));
+    let floats = floats.chain(d.rotations.iter().flat_map(|r| r.to_cols_array()));
+    out.extend(floats.map(|v| u64::from(v.to_bits())));
+    out
+}
+
+#[test]
+fn queued_frames_are_the_frames_of_a_frame_by_frame_run_bit_for_bit() {
+    let sim = ball(Model::FixedCorotated, walls(), vec![]);
+    let count = sim.rest_covariances.len();
+    let mut one_by_one = GpuSimulation::new(test_gpu(), sim.clone()).unwrap();
+    let mut want = Vec::new();
+    for frame in 1..=4 {
+        let stats = one_by_one.advance_frame(frame).unwrap();
+        let mut d = DeformedGaussians::default();
+        one_by_one.deformed_gaussians(count, &mut d).unwrap();
+        want.push((frame, frame_bits(one_by_one.time(), &stats, &d)));
+    }
+    let mut queued = GpuSimulation::new(test_gpu(), sim.clone()).unwrap();
+    let mut got = Vec::new();
+    let done = queued
+        .run_frames(1..5, count, &mut |f| {
+            got.push((f.frame, frame_bits(f.time, &f.stats, f.gaussians)));
+            true
+        })
+        .unwrap();
+    assert_eq!(done, 4);
+    assert!(got == want, "the queued frames differ");
+    let (a, b) = (one_by_one.checkpoint_state().unwrap().0, queued.checkpoint_state().unwrap().0);
+    assert!(bits(&a) == bits(&b), "the states differ");
+    assert_eq!((a.time, a.substep), (b.time, b.substep));
+
+    // Stopped after its first frame, the run hands over the frame already under way too,
+    // and its state is that frame's.
+    let mut stopped = GpuSimulation::new(test_gpu(), sim.clone()).unwrap();
+    let mut frames = Vec::new();
+    let done = stopped
+        .run_frames(1..5, count, &mut |f| {
+            frames.push(f.frame);
+            false
+        })
+        .unwrap();
+    assert_eq!((done, frames), (2, vec![1, 2]));
+    let mut two = GpuSimulation::new(test_gpu(), sim).unwrap();
+    for frame in 1..=2 {
+        two.advance_frame(frame).unwrap();
+    }
+    let (a, b) = (two.checkpoint_state().unwrap().0, stopped.checkpoint_state().unwrap().0);
+    assert!(bits(&a) == bits(&b), "the stopped run's state is not its last frame's");
+    assert_eq!((a.time, a.substep), (b.time, b.substep));
+}
+
+#[test]
+fn an_unstable_queued_frame_is_reported_with_its_own_frame_and_substep() {
+    let mut sim = ball(Model::FixedCorotated, walls(), vec![]);
+    sim.state.particles.v[7] = Vec3::new(f32::NAN, 0.0, 0.0);
+    let mut gpu = GpuSimulation::new(test_gpu(), sim).unwrap();
+    let mut handed = 0;
+    match gpu.run_frames(1..4, 10, &mut |_| {
+        handed += 1;
+        true
+    }) {
+        Err(FrameError::Unstable(Unstable::NonFinite { frame: 1, substep: 1, .. })) => {}
+        other => panic!("{other:?}"),
+    }
+    assert_eq!(handed, 0, "an unstable frame was handed over");
 }
 
 #[test]

@@ -4,9 +4,9 @@ use glam::{Mat3, Vec3};
 
 use super::*;
 use crate::gpu::test_gpu;
-use crate::render::SceneSplats;
 use crate::render::rasterize::rasterize_with_stats;
 use crate::render::rasterize::tests::{Scene, camera, random_camera, random_scene};
+use crate::render::{DILATION, SceneSplats, ScreenFilter};
 use crate::scene::Covariance;
 use crate::scene::procedural::{Builtin, generate};
 
@@ -183,6 +183,60 @@ fn unchanged_inputs_stay_on_the_device_and_changed_ones_are_copied() {
 #[test]
 fn antialiased_mode_matches_the_cpu() {
     let s = random_scene(3000, 9);
-    let options = RenderOptions { antialiased: true, ..Default::default() };
-    compare(&mut renderer(), &s, &random_camera(), &options, 1e-3);
+    for dilation in [DILATION, 0.043, 1.5] {
+        for antialiased in [true, false] {
+            let filter = ScreenFilter { dilation, antialiased };
+            let options = RenderOptions { filter, ..Default::default() };
+            compare(&mut renderer(), &s, &random_camera(), &options, 1e-3);
+        }
+    }
+}
+
+/// Runs the 8-bit conversion alone on `values` (four a pixel).
+fn pack_on_the_device(r: &GpuRenderer, values: &[f32]) -> Vec<u8> {
+    let gpu = &r.gpu;
+    let pixels = (values.len() / 4) as u32;
+    let image = gpu.upload("test image", bytemuck::cast_slice(values)).unwrap();
+    let packed = gpu.storage("test packed", u64::from(pixels) * 4).unwrap();
+    let (px, py) = grid_2d(pixels, GROUP, r.max_groups);
+    let params = PackParams { pixels, row_threads: px * GROUP, _pad: [0; 2] };
+    let params = gpu.uniform("pack params", bytemuck::bytes_of(&params));
+    let bind = gpu.bind(&r.pack, &[&params, &r.thresholds, &image, &packed]);
+    let mut encoder = gpu.encoder();
+    dispatch(&mut encoder, &r.pack, &bind, (px, py, 1));
+    gpu.submit_and_read(encoder, &[(&packed, u64::from(pixels) * 4)]).unwrap().remove(0)
+}
+
+#[test]
+fn the_device_rounds_to_8_bits_as_the_host_does() {
+    // Every level's least value and the float just below it (where a fused v·255 + ½ and
+    // the host's two roundings part), the ends, values outside [0, 1], and a spread between.
+    let mut values = vec![0.0f32, 1.0, -0.5, 2.0, f32::MIN_POSITIVE, 1e-30, 0.99999994];
+    for t in crate::render::image::u8_thresholds().into_iter().skip(1) {
+        values.extend([t, f32::from_bits(t.to_bits() - 1), f32::from_bits(t.to_bits() + 1)]);
+    }
+    values.extend((0..20_000).map(|i| i as f32 / 19_999.0));
+    values.resize(values.len().next_multiple_of(4), 0.5);
+    let want: Vec<u8> = values.iter().map(|&v| crate::render::image::to_u8(v)).collect();
+    let got = pack_on_the_device(&renderer(), &values);
+    let wrong: Vec<_> = (0..values.len()).filter(|&i| got[i] != want[i]).collect();
+    assert!(
+        wrong.is_empty(),
+        "{} values differ, first {:?}",
+        wrong.len(),
+        wrong.first().map(|&i| (values[i], got[i], want[i]))
+    );
+}
+
+#[test]
+fn an_8_bit_render_is_the_f32_render_in_8_bits() {
+    let mut r = renderer().with_max_groups(3);
+    let options = RenderOptions { background: Vec3::new(0.2, 0.7, 0.4), ..Default::default() };
+    for (scene, (w, h)) in [(random_scene(2000, 5), (53, 41)), (Scene::with_degree(0), (9, 7))] {
+        let cam = Camera::look_at(Vec3::new(0.0, 0.0, -4.0), Vec3::ZERO, Vec3::Y, 50.0, w, h);
+        let (float, a) = r.render(&scene.input(), &cam, &options).unwrap();
+        let (byte, b) = r.render8(&scene.input(), &cam, &options).unwrap();
+        assert_eq!(a, b);
+        assert!(byte == float.to_image8(), "the 8-bit render differs at {w}×{h}");
+    }
 }

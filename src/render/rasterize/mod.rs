@@ -40,8 +40,50 @@ pub(crate) const ALPHA_MIN: f32 = 1.0 / 255.0;
 pub(crate) const ALPHA_MAX: f32 = 0.99;
 /// A pixel stops before the Gaussian that would take its transmittance below this (3DGS).
 pub(crate) const T_MIN: f32 = 0.0001;
-/// Low-pass dilation added to the 2D covariance's diagonal (3DGS `computeCov2D`).
-pub(crate) const DILATION: f32 = 0.3;
+/// Low-pass dilation added to the 2D covariance's diagonal (3DGS `computeCov2D`), pixels².
+pub const DILATION: f32 = 0.3;
+/// The largest dilation accepted (pixels²): past a few pixels² the filter, not the scene,
+/// sets what every splat looks like.
+pub const MAX_DILATION: f32 = 16.0;
+
+/// The screen-space filter of every projected Gaussian: `dilation` pixels² added to its 2D
+/// covariance's diagonal (3DGS: 0.3, [`DILATION`]), and with `antialiased` its opacity
+/// compensated for it (gsplat's `antialiased` mode), so a footprint smaller than the filter
+/// keeps its integral. A scene renders best with the filter it was trained with; one that
+/// matches the pixel filter of the training images (Cycles' default Blackman–Harris of width
+/// 1.5 has a variance of 0.043 pixels²) lets the Gaussians hold the object's own edges rather
+/// than the images' blur.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScreenFilter {
+    pub dilation: f32,
+    pub antialiased: bool,
+}
+
+impl Default for ScreenFilter {
+    fn default() -> Self {
+        Self { dilation: DILATION, antialiased: false }
+    }
+}
+
+impl ScreenFilter {
+    /// gsplat's `antialiased` mode with the 3DGS dilation.
+    pub fn antialiased() -> Self {
+        Self { antialiased: true, ..Self::default() }
+    }
+
+    /// How the filter differs from 3DGS's, for labels: "" for the default,
+    /// else e.g. "antialiased, dilation 0.043".
+    pub fn describe(&self) -> String {
+        let mut parts = Vec::new();
+        if self.antialiased {
+            parts.push("antialiased".to_string());
+        }
+        if self.dilation != DILATION {
+            parts.push(format!("dilation {}", self.dilation));
+        }
+        parts.join(", ")
+    }
+}
 
 /// Which of the 3DGS cuts a pass applies. A type parameter rather than a flag, so the reference
 /// path is compiled without a branch on it.
@@ -225,14 +267,19 @@ pub struct RenderOptions {
     pub near_plane: f32,
     /// Evaluate SH only up to this degree (None: the input's degree).
     pub max_sh_degree: Option<u32>,
-    /// Compensate opacities for the 0.3-pixel dilation (gsplat's `antialiased` mode), for
-    /// scenes trained that way (`physsplat train --antialiased`).
-    pub antialiased: bool,
+    /// The screen-space filter: the scene's training filter (`physsplat train --antialiased
+    /// --dilation`).
+    pub filter: ScreenFilter,
 }
 
 impl Default for RenderOptions {
     fn default() -> Self {
-        Self { background: Vec3::ZERO, near_plane: 0.2, max_sh_degree: None, antialiased: false }
+        Self {
+            background: Vec3::ZERO,
+            near_plane: 0.2,
+            max_sh_degree: None,
+            filter: ScreenFilter::default(),
+        }
     }
 }
 
@@ -290,8 +337,7 @@ fn project_input(
     grid: &TileGrid,
 ) -> Projected {
     let sh_degree = input.sh_degree.min(options.max_sh_degree.unwrap_or(u32::MAX));
-    let projector =
-        Projector::new(camera, options.near_plane, sh_degree, options.antialiased, grid);
+    let projector = Projector::new(camera, options.near_plane, sh_degree, options.filter, grid);
     let stride = input.sh_stride();
     projector.project_all::<HardLimits>(input.len(), |i| input.gaussian(i, stride), |_, _| {})
 }

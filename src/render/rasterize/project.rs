@@ -11,7 +11,7 @@ use glam::{Mat3, Vec3};
 use rayon::prelude::*;
 
 use super::bin::TileGrid;
-use super::{ALPHA_MIN, DILATION, Limits};
+use super::{ALPHA_MIN, Limits, ScreenFilter};
 use crate::render::{Camera, sh};
 use crate::scene::{Covariance, MAX_SH_DEGREE};
 
@@ -142,7 +142,7 @@ impl ViewProjection {
     /// EWA splatting (Zwicker et al. 2002, 3DGS Eq. 5): Σ' = J W Σ Wᵀ Jᵀ plus the dilation, for
     /// the view-space centre `t` and world covariance `sigma`. The mean's x/z and y/z are clamped
     /// before forming J so that off-screen Gaussians do not blow up.
-    pub(crate) fn ewa(&self, t: Vec3, sigma: &Mat3) -> Ewa {
+    pub(crate) fn ewa(&self, t: Vec3, sigma: &Mat3, dilation: f32) -> Ewa {
         let rx = t.x / t.z;
         let ry = t.y / t.z;
         let txtz = rx.max(-self.lim_x_neg).min(self.lim_x_pos);
@@ -161,9 +161,9 @@ impl ViewProjection {
             clamped_y: tytz != ry,
             m0,
             m1,
-            cov_xx: m0.dot(s0) + DILATION,
+            cov_xx: m0.dot(s0) + dilation,
             cov_xy: m0.dot(s1),
-            cov_yy: m1.dot(s1) + DILATION,
+            cov_yy: m1.dot(s1) + dilation,
         }
     }
 }
@@ -175,8 +175,8 @@ pub(crate) struct Projector {
     near_plane: f32,
     /// SH degree evaluated, at most 3.
     pub(crate) sh_degree: u32,
-    /// Whether opacities are compensated for the dilation ([`compensation`]).
-    pub(crate) antialiased: bool,
+    /// The dilation, and whether opacities are compensated for it ([`compensation`]).
+    pub(crate) filter: ScreenFilter,
     grid: TileGrid,
 }
 
@@ -185,9 +185,9 @@ pub(crate) struct Projector {
 /// undilated 2D covariance Σ′, given the dilated entries. Without it, a Gaussian whose footprint
 /// shrinks below the dilation (a zoom-out, or a deformation that compresses it) draws a wider
 /// edge than it should. 0 for a degenerate Σ′.
-pub(crate) fn compensation(cov_xx: f32, cov_xy: f32, cov_yy: f32) -> f32 {
+pub(crate) fn compensation(cov_xx: f32, cov_xy: f32, cov_yy: f32, dilation: f32) -> f32 {
     let det = cov_xx * cov_yy - cov_xy * cov_xy;
-    let raw = (cov_xx - DILATION) * (cov_yy - DILATION) - cov_xy * cov_xy;
+    let raw = (cov_xx - dilation) * (cov_yy - dilation) - cov_xy * cov_xy;
     (raw / det).max(0.0).sqrt()
 }
 
@@ -196,14 +196,14 @@ impl Projector {
         camera: &Camera,
         near_plane: f32,
         sh_degree: u32,
-        antialiased: bool,
+        filter: ScreenFilter,
         grid: &TileGrid,
     ) -> Self {
         Self {
             view: ViewProjection::new(camera),
             near_plane,
             sh_degree: sh_degree.min(MAX_SH_DEGREE),
-            antialiased,
+            filter,
             grid: *grid,
         }
     }
@@ -225,7 +225,8 @@ impl Projector {
             return Err(Cull::Invisible);
         }
 
-        let Ewa { cov_xx, cov_xy, cov_yy, .. } = self.view.ewa(t, &g.covariance.to_mat3());
+        let Ewa { cov_xx, cov_xy, cov_yy, .. } =
+            self.view.ewa(t, &g.covariance.to_mat3(), self.filter.dilation);
 
         // Conic and radius (3DGS `preprocessCUDA`).
         let det = cov_xx * cov_yy - cov_xy * cov_xy;
@@ -235,8 +236,8 @@ impl Projector {
         if det <= 0.0 {
             return Err(Cull::Invisible);
         }
-        let opacity = if self.antialiased {
-            g.opacity * compensation(cov_xx, cov_xy, cov_yy)
+        let opacity = if self.filter.antialiased {
+            g.opacity * compensation(cov_xx, cov_xy, cov_yy, self.filter.dilation)
         } else {
             g.opacity
         };

@@ -639,18 +639,31 @@ fn check_reports_mismatched_lengths() {
 #[test]
 fn antialiased_opacity_is_compensated_for_the_dilation() {
     // An isotropic Gaussian of world variance v at depth z on the axis has the undilated screen
-    // covariance s·I, s = (f / z)² v, so with the compensation its centre's α is o·s / (s + 0.3)
-    // (√ of the determinants' ratio), and o without.
+    // covariance s·I, s = (f / z)² v, so with the compensation its centre's α is o·s / (s + d)
+    // for the dilation d (√ of the determinants' ratio), and o without; a pixel one to the side
+    // has α · exp(−½ / (s + d)).
     let cam = camera(33, 33, 40.0, 16.5, 16.5);
-    let aa = RenderOptions { antialiased: true, ..RenderOptions::default() };
-    for v in [1e-4f32, 4e-4, 1e-2, 1.0] {
-        let mut s = Scene::with_degree(0);
-        s.push(Vec3::new(0.0, 0.0, 2.0), v, 0.8, [1.0, 1.0, 1.0]);
-        let plain = rasterize(&s.input(), &cam, &RenderOptions::default()).pixel(16, 16)[3];
-        let compensated = rasterize(&s.input(), &cam, &aa).pixel(16, 16)[3];
-        let sp = (40.0f32 / 2.0).powi(2) * v;
-        let want = 0.8 * sp / (sp + DILATION);
-        assert!((plain - 0.8).abs() < 1e-6, "{v}: {plain}");
-        assert!((compensated - want).abs() < 1e-5, "{v}: {compensated} against {want}");
+    for dilation in [DILATION, 0.043, 2.0] {
+        let plain = RenderOptions {
+            filter: ScreenFilter { dilation, antialiased: false },
+            ..RenderOptions::default()
+        };
+        let aa = RenderOptions { filter: ScreenFilter { dilation, antialiased: true }, ..plain };
+        for v in [1e-4f32, 4e-4, 1e-2, 1.0] {
+            let mut s = Scene::with_degree(0);
+            s.push(Vec3::new(0.0, 0.0, 2.0), v, 0.8, [1.0, 1.0, 1.0]);
+            let image = rasterize(&s.input(), &cam, &plain);
+            let (centre, side) = (image.pixel(16, 16)[3], image.pixel(17, 16)[3]);
+            let compensated = rasterize(&s.input(), &cam, &aa).pixel(16, 16)[3];
+            let sp = (40.0f32 / 2.0).powi(2) * v;
+            let want = 0.8 * sp / (sp + dilation);
+            let spread = (-0.5 / (sp + dilation)).exp();
+            assert!((centre - 0.8).abs() < 1e-6, "{dilation} {v}: {centre}");
+            if 0.8 * spread > 2.0 / 255.0 {
+                let want_side = 0.8 * spread;
+                assert!((side - want_side).abs() < 1e-4, "{dilation} {v}: {side}, {want_side}");
+            }
+            assert!((compensated - want).abs() < 1e-5, "{dilation} {v}: {compensated}, {want}");
+        }
     }
 }
