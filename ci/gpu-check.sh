@@ -83,7 +83,8 @@ for n in "${counts[@]}"; do
     gpu_fps=$(awk '/^fps/ {print $2; exit}' "$work/render-$n.txt")
     cpu_fps=$(awk '/^fps/ {v=$2} END {print v}' "$work/render-$n.txt")
     psnr=$(awk '/^PSNR/ {print $2}' "$work/render-$n.txt")
-    row "render $n @ ${width}x${height}" "GPU $gpu_fps fps, CPU $cpu_fps fps, PSNR $psnr dB"
+    gpu_fps8=$(awk '/^8-bit/ {print $5; exit}' "$work/render-$n.txt")
+    row "render $n @ ${width}x${height}" "GPU $gpu_fps fps ($gpu_fps8 in 8 bits), CPU $cpu_fps fps, PSNR $psnr dB"
     # As a simulated job renders: the geometry is copied to the device every frame.
     PHYSSPLAT_ADAPTER="$adapter" "$ps" bench render --count "$n" --width "$width" --height "$height" \
         --repeats 10 --backend gpu --moving | tee "$work/render-moving-$n.txt"

@@ -523,3 +523,24 @@ fn render_scene_and_train_check_their_outputs_before_working() {
     assert_eq!(code(&out), 3, "{}", stderr(&out));
     assert!(!d.join("made").exists());
 }
+
+#[test]
+fn bench_segment_prints_both_precisions_and_leaves_nothing_behind() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().to_str().unwrap();
+    let out = physsplat(
+        tmp.path(),
+        &["bench", "segment", "--count", "3000", "--frames", "2", "--dir", dir],
+    );
+    assert_eq!(code(&out), 0, "{}", stderr(&out));
+    let text = stdout(&out);
+    for precision in ["f32", "f16"] {
+        let line = text.lines().find(|l| l.trim_start().starts_with(precision)).unwrap_or_default();
+        let bytes: f64 = line.split_whitespace().nth(4).and_then(|v| v.parse().ok()).unwrap_or(0.0);
+        // Payload and point cloud: 52 + 16 bytes (f32) or 36 + 16 (f16) before compression.
+        assert!(bytes > 5.0 && bytes < 80.0, "{precision}: {line}\n{text}");
+    }
+    assert_eq!(std::fs::read_dir(tmp.path()).unwrap().count(), 0, "the scratch folder stayed");
+    let out = physsplat(tmp.path(), &["bench", "segment", "--count", "0"]);
+    assert_eq!(code(&out), 2);
+}

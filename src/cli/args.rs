@@ -141,6 +141,33 @@ pub enum BenchCommand {
     /// operator's scores in REPORT_DIR/cells/, so a rerun (or a run killed halfway) keeps them.
     /// Exit code 5 when --baseline is given and a cell dropped by more than --tolerance.
     Lattice(BenchLatticeArgs),
+    /// Time writing a simulated job's frames to an MCAP segment, as the simulate stage's writer
+    /// thread does: seconds and bytes per frame and per Gaussian, in f32 and f16 precision
+    /// (`output.segment_precision`). Give --dir on the disk a job writes to.
+    Segment(BenchSegmentArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct BenchSegmentArgs {
+    /// Gaussians a frame.
+    #[arg(long, default_value_t = 1_000_000, value_name = "N")]
+    pub count: usize,
+    /// Frames in the segment.
+    #[arg(long, default_value_t = 10, value_name = "N")]
+    pub frames: u32,
+    /// Which precisions to time.
+    #[arg(long, value_enum, default_value_t = SegmentPrecisionArg::Both)]
+    pub precision: SegmentPrecisionArg,
+    /// Where to write the segments (a temporary folder in it, removed afterwards).
+    #[arg(long, default_value_os_t = std::env::temp_dir(), value_name = "DIR")]
+    pub dir: PathBuf,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum SegmentPrecisionArg {
+    F32,
+    F16,
+    Both,
 }
 
 #[derive(Debug, Args)]

@@ -3,6 +3,7 @@
 
 pub mod args;
 pub mod bench;
+pub mod bench_segment;
 pub mod dashboard;
 pub mod devices;
 pub mod eval;
@@ -83,6 +84,7 @@ pub fn main() -> ExitCode {
         Command::Bench(args::BenchCommand::Render(a)) => bench::bench_render(a),
         Command::Bench(args::BenchCommand::Sim(a)) => bench::bench_sim(a),
         Command::Bench(args::BenchCommand::Lattice(a)) => bench::bench_lattice(a, &cli.global),
+        Command::Bench(args::BenchCommand::Segment(a)) => bench_segment::bench_segment(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -685,6 +685,9 @@ struct PendingFrame {
 /// [`GpuSimulation::deformed_parts`] lists them) into `out`.
 fn copy_deformed(parts: &[&[u8]], count: usize, out: &mut DeformedGaussians) {
     out.resize(count);
+    if count == 0 {
+        return; // nothing was read back
+    }
     bytemuck::cast_slice_mut::<Vec3, u8>(&mut out.positions).copy_from_slice(parts[0]);
     bytemuck::cast_slice_mut::<Covariance, u8>(&mut out.covariances).copy_from_slice(parts[1]);
     bytemuck::cast_slice_mut::<Mat3, u8>(&mut out.rotations).copy_from_slice(parts[2]);

@@ -515,6 +515,23 @@ fn queued_frames_are_the_frames_of_a_frame_by_frame_run_bit_for_bit() {
 }
 
 #[test]
+fn frames_without_gaussians_come_back_empty() {
+    let sim = ball(Model::FixedCorotated, walls(), vec![]);
+    let mut gpu = GpuSimulation::new(test_gpu(), sim).unwrap();
+    let mut lengths = Vec::new();
+    let done = gpu
+        .run_frames(1..3, 0, &mut |f| {
+            lengths.push(f.gaussians.len());
+            true
+        })
+        .unwrap();
+    assert_eq!((done, lengths), (2, vec![0, 0]));
+    let mut d = DeformedGaussians::default();
+    gpu.deformed_gaussians(0, &mut d).unwrap();
+    assert!(d.is_empty());
+}
+
+#[test]
 fn an_unstable_queued_frame_is_reported_with_its_own_frame_and_substep() {
     let mut sim = ball(Model::FixedCorotated, walls(), vec![]);
     sim.state.particles.v[7] = Vec3::new(f32::NAN, 0.0, 0.0);
