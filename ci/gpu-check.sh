@@ -93,6 +93,13 @@ for n in "${counts[@]}"; do
     row "render $n moving" "GPU $moving_fps fps, $upload MB a frame copied to the device"
 done
 
+# The host's side of a GPU job: writing a frame's Gaussians to MCAP on this machine's disk.
+echo "== bench segment: $job_count Gaussians a frame"
+"$ps" bench segment --count "$job_count" --frames 10 --dir "$work" | tee "$work/segment.txt"
+for precision in f32 f16; do
+    row "segment write, $precision" "$(awk -v p="$precision" '$1 == p {print $2 " s a frame, " $5 " B a Gaussian"}' "$work/segment.txt")"
+done
+
 # The encode needs ffmpeg; without it the frames are kept and the encode is left out.
 if command -v ffmpeg >/dev/null; then output="video = true"; else output=$'video = false\nkeep_frames = true'; fi
 echo "== end to end: $job_count Gaussians, $frames frames (simulated and rendered on the GPU)"
