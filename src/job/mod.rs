@@ -406,6 +406,28 @@ mod tests {
     }
 
     #[test]
+    fn a_stop_requested_before_a_segment_starts_still_checkpoints_a_frame_later() {
+        // Resuming mid-run with the stop already requested (a SIGTERM during set-up): the new
+        // segment gets its one frame and a checkpoint, and the run is interrupted, not failed.
+        let tmp = tempfile::tempdir().unwrap();
+        let (mut job, _) = open_job(tmp.path());
+        let stopped = AtomicBool::new(true);
+        // Frame 0, then the stop: interrupted at frame 0.
+        match job.simulate(false, &stopped, &mut NoProgress) {
+            Err(JobError::Interrupted { frame: 0 }) => {}
+            other => panic!("{other:?}"),
+        }
+        // Resumed with the stop still set: frame 1 starts a segment, is simulated and
+        // checkpointed.
+        match job.simulate(false, &stopped, &mut NoProgress) {
+            Err(JobError::Interrupted { frame: 1 }) => {}
+            other => panic!("{other:?}"),
+        }
+        job.simulate(false, &AtomicBool::new(false), &mut NoProgress).unwrap();
+        assert!(job.simulation_incomplete().is_none());
+    }
+
+    #[test]
     fn the_size_estimate_bounds_the_simulation_within_30_percent() {
         // 4 segments and 4 kept checkpoints of 5000 Gaussians and their (visible) filled particles.
         let tmp = tempfile::tempdir().unwrap();

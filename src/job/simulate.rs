@@ -143,6 +143,7 @@ pub fn simulate_stage(
                     }
                     progress.set(frame as u64 + 1);
                 };
+                let segment_start = frame;
                 if frame == 0 {
                     sim.deformed_gaussians(rendered, &mut deformed)?;
                     let state = frame_state(&deformed, &map, 0, sim.time());
@@ -150,10 +151,12 @@ pub fn simulate_stage(
                     report(0, substeps);
                     frame = 1;
                 }
-                // The frames of the segment after the first; the backend may compute one while
-                // the one before is converted and sent to the writer.
+                // The segment's other frames; the backend may compute one while the one before
+                // is converted and sent to the writer. A stop already requested still runs one
+                // frame when the segment has none yet (a segment holds at least one).
                 let mut failed = None;
-                if frame <= last && !stop.load(Ordering::Relaxed) {
+                let stopped = frame > segment_start && stop.load(Ordering::Relaxed);
+                if frame <= last && !stopped {
                     let mut each = |out: FrameOutput<'_>| {
                         if failed.is_some() {
                             return false;
