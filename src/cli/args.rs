@@ -520,7 +520,6 @@ impl From<BuiltinArg> for Builtin {
     }
 }
 
-/// Parses `r,g,b` with each value in [0, 1].
 /// The screen-space filter of training and rendering; a scene renders best with the one it
 /// was trained with.
 #[derive(Debug, Clone, Copy, Args)]
@@ -561,6 +560,7 @@ fn parse_dilation(s: &str) -> Result<f32, String> {
     Ok(v)
 }
 
+/// Parses `r,g,b` with each value in [0, 1].
 fn parse_rgb(s: &str) -> Result<[f32; 3], String> {
     let parts: Vec<&str> = s.split(',').map(str::trim).collect();
     let bad =

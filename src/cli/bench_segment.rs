@@ -21,7 +21,7 @@ pub fn bench_segment(args: &BenchSegmentArgs) -> Result<(), Failure> {
     let rest = scene.covariances();
     let colours: Vec<[u8; 4]> = (0..n)
         .map(|i| {
-            let dc = Vec3::from_slice(&scene.sh[i * 3..i * 3 + 3]);
+            let dc = Vec3::from_slice(&scene.sh_of(i)[..3]);
             point_colour(dc, scene.opacity(i))
         })
         .collect();

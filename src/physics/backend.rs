@@ -138,8 +138,8 @@ pub trait SimulationBackend {
     /// Runs the frames of `frames` in order and hands each one's stats and deformed Gaussians
     /// (ids `0..count`) to `each`, which says whether to go on. A device backend computes the
     /// next frame while `each` handles one, so when `each` says stop, the frame already under
-    /// way is finished and handed over too (its answer is not asked again: the state is at
-    /// that frame). Returns how many frames were handed over; the state is at the last of them.
+    /// way is finished and handed over too, whatever `each` answers for it. Returns how many
+    /// frames were handed over; the state is at the last of them.
     fn run_frames(
         &mut self,
         frames: std::ops::Range<u32>,

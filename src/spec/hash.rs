@@ -59,19 +59,15 @@ mod tests {
     }
 
     #[test]
-    fn the_antialiased_key_changes_the_hash_only_when_set() {
+    fn the_screen_filter_keys_change_the_hash_only_when_not_the_default() {
         let base = "[job]\nname = \"a\"\n[scene]\nbuiltin = \"ball\"\n";
         let a = hash(base);
-        assert_eq!(a, hash(&format!("{base}[render]\nantialiased = false\n")));
-        assert_ne!(a, hash(&format!("{base}[render]\nantialiased = true\n")));
-    }
-
-    #[test]
-    fn the_dilation_key_changes_the_hash_only_when_not_the_default() {
-        let base = "[job]\nname = \"a\"\n[scene]\nbuiltin = \"ball\"\n";
-        let a = hash(base);
-        assert_eq!(a, hash(&format!("{base}[render]\ndilation = 0.3\n")));
-        assert_ne!(a, hash(&format!("{base}[render]\ndilation = 0.043\n")));
+        for (default, other) in
+            [("antialiased = false", "antialiased = true"), ("dilation = 0.3", "dilation = 0.043")]
+        {
+            assert_eq!(a, hash(&format!("{base}[render]\n{default}\n")), "{default}");
+            assert_ne!(a, hash(&format!("{base}[render]\n{other}\n")), "{other}");
+        }
     }
 
     #[test]

@@ -454,10 +454,9 @@ fn gaussian_backward(
     let det = a * c - b * b;
     let det2_inv = 1.0 / (det * det);
     let (ga, gb, gc) = (g2[2], g2[3], g2[4]);
-    let d_cxx = det2_inv * (-c * c * ga + b * c * gb - b * b * gc);
-    let d_cyy = det2_inv * (-b * b * ga + a * b * gb - a * a * gc);
+    let mut d_cxx = det2_inv * (-c * c * ga + b * c * gb - b * b * gc);
+    let mut d_cyy = det2_inv * (-b * b * ga + a * b * gb - a * a * gc);
     let mut d_cxy = det2_inv * (2.0 * b * c * ga - (det + 2.0 * b * b) * gb + 2.0 * a * b * gc);
-    let (mut d_cxx, mut d_cyy) = (d_cxx, d_cyy);
     if proj.filter.antialiased {
         // The splat's opacity is o·k, k = √(det_raw / det) (`compensation`): dL/do = g·k, and
         // through k, dk = ½ k (d det_raw / det_raw − d det / det) with det_raw of the undilated

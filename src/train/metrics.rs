@@ -281,8 +281,8 @@ pub struct Evaluation {
 }
 
 /// Renders `input` from `camera` on `background` with `renderer` through `filter` (the one the
-/// scene was trained with): `width · height · 3` values clamped
-/// to [0, 1], as 3DGS clamps a render before scoring it.
+/// scene was trained with): `width · height · 3` values clamped to [0, 1], as 3DGS clamps a
+/// render before scoring it.
 pub fn render_input_rgb(
     renderer: &mut dyn Renderer,
     input: &SplatInput,
