@@ -97,7 +97,7 @@ done
 echo "== bench segment: $job_count Gaussians a frame"
 "$ps" bench segment --count "$job_count" --frames 10 --dir "$work" | tee "$work/segment.txt"
 for precision in f32 f16; do
-    row "segment write, $precision" "$(awk -v p="$precision" '$1 == p {print $2 " s a frame, " $5 " B a Gaussian"}' "$work/segment.txt")"
+    row "segment write, $precision" "$(awk -v p="$precision" '$1 == p {print $2 " s a frame (" $7 " on the writer threads), " $6 " B a Gaussian, read " $8 " s a frame"}' "$work/segment.txt")"
 done
 
 # The encode needs ffmpeg; without it the frames are kept and the encode is left out.

@@ -536,7 +536,7 @@ fn bench_segment_prints_both_precisions_and_leaves_nothing_behind() {
     let text = stdout(&out);
     for precision in ["f32", "f16"] {
         let line = text.lines().find(|l| l.trim_start().starts_with(precision)).unwrap_or_default();
-        let bytes: f64 = line.split_whitespace().nth(4).and_then(|v| v.parse().ok()).unwrap_or(0.0);
+        let bytes: f64 = line.split_whitespace().nth(5).and_then(|v| v.parse().ok()).unwrap_or(0.0);
         // Payload and point cloud: 52 + 16 bytes (f32) or 36 + 16 (f16) before compression.
         assert!(bytes > 5.0 && bytes < 80.0, "{precision}: {line}\n{text}");
     }

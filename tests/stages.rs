@@ -46,7 +46,17 @@ fn reference_frames() -> Vec<Vec<u8>> {
 
 /// Starts `simulate`, waits `after`, then sends `signal`; returns the exit code (None: killed).
 fn interrupt(dir: &Path, spec: &Path, after: Duration, signal: &str) -> Option<i32> {
-    let mut child = bin()
+    interrupt_with(bin(), dir, spec, after, signal)
+}
+
+fn interrupt_with(
+    mut command: Command,
+    dir: &Path,
+    spec: &Path,
+    after: Duration,
+    signal: &str,
+) -> Option<i32> {
+    let mut child = command
         .args(["simulate", spec.to_str().unwrap()])
         .current_dir(dir)
         .stdout(Stdio::null())
@@ -83,6 +93,41 @@ fn sigkill_at_five_points_then_resume_gives_identical_frames() {
     for e in std::fs::read_dir(tmp.path().join("out/resume/sim")).unwrap() {
         let name = e.unwrap().file_name().to_string_lossy().into_owned();
         assert!(!name.ends_with(".partial"), "{name}");
+    }
+}
+
+#[test]
+fn several_writer_threads_cut_each_interval_and_resume_to_the_same_frames() {
+    let want = reference_frames();
+    let threads = || {
+        let mut c = bin();
+        c.env("PHYSSPLAT_FILE_THREADS", "3");
+        c
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let spec = job_in(tmp.path());
+    let out = threads().args(["run", spec.to_str().unwrap()]).current_dir(tmp.path()).output();
+    let out = out.unwrap();
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    assert!(stderr(&out).contains("writing frames on 3 threads"), "{}", stderr(&out));
+    // Checkpoints every 3 frames, 3 threads: a segment a frame, a state every third.
+    let sim = tmp.path().join("out/resume/sim");
+    let segments = names(&sim, "seg-");
+    assert_eq!(segments.len(), 24, "{segments:?}");
+    assert!(segments.iter().enumerate().all(|(k, n)| *n == format!("seg-{k:05}-{k:05}.mcap")));
+    assert_eq!(frames_of(&tmp.path().join("out/resume")), want);
+
+    let tmp = tempfile::tempdir().unwrap();
+    let spec = job_in(tmp.path());
+    for ms in [180u64, 450, 300] {
+        interrupt_with(threads(), tmp.path(), &spec, Duration::from_millis(ms), "KILL");
+    }
+    let out = threads().args(["run", spec.to_str().unwrap()]).current_dir(tmp.path()).output();
+    let out = out.unwrap();
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let got = frames_of(&tmp.path().join("out/resume"));
+    for (k, (a, b)) in want.iter().zip(&got).enumerate() {
+        assert!(a == b, "frame {k} differs after resuming");
     }
 }
 

@@ -104,6 +104,13 @@ pub struct FrameState {
     pub rotations: Vec<Quat>,
 }
 
+impl FrameState {
+    /// Bytes a recorded Gaussian takes in memory (position, covariance, rotation).
+    pub const BYTES_PER_GAUSSIAN: u64 = (std::mem::size_of::<Vec3>()
+        + std::mem::size_of::<Covariance>()
+        + std::mem::size_of::<Quat>()) as u64;
+}
+
 /// The full solver state after output frame `frame`: what a resumed run continues from.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SolverCheckpoint {

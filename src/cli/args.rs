@@ -152,7 +152,7 @@ pub struct BenchSegmentArgs {
     /// Gaussians a frame.
     #[arg(long, default_value_t = 1_000_000, value_name = "N")]
     pub count: usize,
-    /// Frames in the segment.
+    /// Frames to write (one checkpoint interval: one segment, or one a writer thread).
     #[arg(long, default_value_t = 10, value_name = "N")]
     pub frames: u32,
     /// Which precisions to time.
@@ -161,6 +161,10 @@ pub struct BenchSegmentArgs {
     /// Where to write the segments (a temporary folder in it, removed afterwards).
     #[arg(long, default_value_os_t = std::env::temp_dir(), value_name = "DIR")]
     pub dir: PathBuf,
+    /// Writer threads and reader threads [default: as the stages have them,
+    /// `PHYSSPLAT_FILE_THREADS` or a quarter of the CPUs, 1 to 4].
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..=64))]
+    pub file_threads: Option<u16>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]

@@ -105,6 +105,8 @@ struct FrameTiming {
     first: crate::render::Image,
     /// Median seconds of a frame rendered into 8 bits a channel, as the render stage asks.
     median8: f64,
+    /// Median seconds of encoding that frame as the PNG the render stage writes, on one thread.
+    png: f64,
 }
 
 impl FrameTiming {
@@ -123,6 +125,12 @@ impl FrameTiming {
             "8-bit      median {:.4} s, {:.2} fps (the frame in 8 bits a channel, as jobs write it)",
             self.median8,
             1.0 / self.median8
+        );
+        println!(
+            "png        median {:.4} s a frame on one thread ({} encoder threads in the render \
+             stage here)",
+            self.png,
+            crate::job::ahead::file_threads()
         );
         println!("tile pairs {} (most in one frame)", self.pairs);
         if let Some(bytes) = self.upload {
@@ -151,14 +159,19 @@ fn time_frames(
         first.get_or_insert(image);
     }
     times.sort_by(f64::total_cmp);
-    let mut times8 = Vec::new();
+    let (mut times8, mut png) = (Vec::new(), Vec::new());
     for k in 0..repeats {
         let start = Instant::now();
-        renderer.render8(input, &orbit.camera_at(k), options)?;
+        let (image, _) = renderer.render8(input, &orbit.camera_at(k), options)?;
         times8.push(start.elapsed().as_secs_f64());
+        let start = Instant::now();
+        std::hint::black_box(image.encode_png(false));
+        png.push(start.elapsed().as_secs_f64());
     }
     times8.sort_by(f64::total_cmp);
+    png.sort_by(f64::total_cmp);
     Ok(FrameTiming {
+        png: png[png.len() / 2],
         median8: times8[times8.len() / 2],
         median: times[times.len() / 2],
         min: times[0],

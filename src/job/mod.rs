@@ -8,6 +8,7 @@
 //!
 //! With `cli`, `farm`, `video` and `checkpoint`, one of the modules that touch the output folder.
 
+pub mod ahead;
 pub mod backend;
 pub mod check;
 pub mod clean;
@@ -21,6 +22,7 @@ pub mod progress;
 pub mod render;
 pub mod setup;
 pub mod simulate;
+pub mod writers;
 
 use std::path::Path;
 use std::sync::atomic::AtomicBool;

@@ -92,13 +92,15 @@ pub fn render_stage(
     progress.end();
     let secs = started.elapsed().as_secs_f64();
     tracing::info!(
-        "rendered {} frames in {secs:.2} s ({:.3} s per frame; on their own threads, reading \
-         frames took {:.2} s, rendering {:.2} s, PNG encoding and writing {:.2} s)",
+        "rendered {} frames in {secs:.2} s ({:.3} s per frame; reading frames took {:.2} s on \
+         {} threads of their own, rendering {:.2} s, PNG encoding and writing {:.2} s on {})",
         todo.len(),
         secs / todo.len() as f64,
         times.reading,
+        times.readers,
         times.rendering,
-        times.encoding
+        times.encoding,
+        times.encoders
     );
     Ok(RenderOutcome { rendered: todo.len() as u32, complete: complete(layout), info })
 }
@@ -107,6 +109,9 @@ pub fn render_stage(
 #[derive(Debug, Clone, Copy, Default)]
 struct StageTimes {
     reading: f64,
+    /// Threads that read frames, and that encode PNGs.
+    readers: usize,
+    encoders: usize,
     rendering: f64,
     encoding: f64,
 }
@@ -132,7 +137,8 @@ fn render_frames(
     use std::sync::mpsc::sync_channel;
     use std::sync::{Arc, Mutex};
 
-    let encoders = std::thread::available_parallelism().map_or(1, |n| (n.get() / 4).clamp(1, 4));
+    let threads = super::ahead::file_threads();
+    let read = source.reader();
     let written = AtomicU64::new(0);
     let encode_nanos = AtomicU64::new(0);
     let mut times = StageTimes::default();
@@ -141,7 +147,7 @@ fn render_frames(
         let (image_tx, image_rx) = sync_channel::<(u32, crate::render::Image8)>(PIPELINE_DEPTH);
         let image_rx = Arc::new(Mutex::new(image_rx));
         let frames_dir = &layout.frames_dir;
-        let encoder_threads: Vec<_> = (0..encoders)
+        let encoder_threads: Vec<_> = (0..threads)
             .map(|_| {
                 let rx = image_rx.clone();
                 let (written, encode_nanos) = (&written, &encode_nanos);
@@ -161,28 +167,20 @@ fn render_frames(
             .collect();
         drop(image_rx);
 
-        // Recorded frames, read ahead in order (simulated jobs only).
-        let (frame_tx, frame_rx) =
-            sync_channel::<(Result<Recorded, JobError>, f64)>(PIPELINE_DEPTH);
-        let reader = source.reader().map(|read| {
-            let todo = todo.to_vec();
-            scope.spawn(move || {
-                for frame in todo {
-                    let start = Instant::now();
-                    let recorded = read(frame);
-                    let failed = recorded.is_err();
-                    if frame_tx.send((recorded, start.elapsed().as_secs_f64())).is_err() || failed {
-                        return;
-                    }
-                }
-            })
-        });
+        // Recorded frames, read ahead on their own threads and taken in order (simulated
+        // jobs only): decompressing a frame of a million Gaussians takes longer than a GPU
+        // takes to draw it.
+        let mut ahead = read
+            .as_ref()
+            .map(|read| super::ahead::in_order(scope, todo, threads, PIPELINE_DEPTH - 1, read));
+        times.readers = ahead.as_ref().map_or(0, |a| a.threads());
+        times.encoders = threads;
 
         let mut outcome = Ok(());
         for &frame in todo {
-            let recorded = match reader {
-                Some(_) => match frame_rx.recv() {
-                    Ok((recorded, secs)) => {
+            let recorded = match ahead.as_mut() {
+                Some(ahead) => match ahead.next() {
+                    Some((recorded, secs)) => {
                         times.reading += secs;
                         match recorded {
                             Ok(r) => Some(r),
@@ -192,7 +190,7 @@ fn render_frames(
                             }
                         }
                     }
-                    Err(_) => break,
+                    None => break,
                 },
                 None => None,
             };
@@ -215,17 +213,12 @@ fn render_frames(
             progress.set(written.load(Ordering::Relaxed));
         }
         drop(image_tx);
-        drop(frame_rx);
+        drop(ahead);
         for t in encoder_threads {
             match t.join() {
                 Ok(Ok(())) => {}
                 Ok(Err(e)) => outcome = outcome.and(Err(e)),
                 Err(panic) => std::panic::resume_unwind(panic),
-            }
-        }
-        if let Some(t) = reader {
-            if let Err(panic) = t.join() {
-                std::panic::resume_unwind(panic);
             }
         }
         progress.set(written.load(Ordering::Relaxed));
@@ -340,7 +333,7 @@ impl<'a> FrameSource<'a> {
 
     /// What reads a frame's recorded Gaussians, on any thread; `None` for a static job, whose
     /// frames need nothing read.
-    fn reader(&self) -> Option<impl Fn(u32) -> Result<Recorded, JobError> + Send + 'a> {
+    fn reader(&self) -> Option<impl Fn(u32) -> Result<Recorded, JobError> + Send + Sync + 'a> {
         let Self::Simulated { sim_dir, owner, .. } = self else { return None };
         let (sim_dir, owner) = (sim_dir.clone(), *owner);
         Some(move |frame| {

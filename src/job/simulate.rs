@@ -22,9 +22,10 @@ use super::inputs::JobInputs;
 use super::output::{OutputLayout, stamp_folder, stamped_with};
 use super::progress::Progress;
 use super::setup::{self, SimulationSetup};
+use super::writers::{WriterPlan, WriterSetup, Writers};
 use crate::backend::BackendInfo;
 use crate::checkpoint::{
-    self, FrameState, GaussianMap, Owner, Precision, RunInfo, SegmentWriter, SolverCheckpoint,
+    self, FrameState, GaussianMap, Owner, Precision, RunInfo, SolverCheckpoint,
 };
 use crate::physics::simulation::ClampWatch;
 use crate::physics::{DeformedGaussians, FrameError, FrameOutput};
@@ -125,16 +126,23 @@ pub fn simulate_stage(
     let (mut clamped, mut substeps) = (0usize, 0u64);
     let mut clamp_watch = ClampWatch::default();
     let mut frame = next_frame;
-    // The files are written on their own thread, a frame or two behind the simulation, so MCAP
-    // encoding and compression overlap the next frames' compute. It writes in the order sent:
-    // a segment is finished before the checkpoint of its last frame, as a resume requires.
+    // The files are written on threads of their own, behind the simulation, so MCAP encoding
+    // and compression overlap the next frames' compute; a checkpoint is written once every
+    // segment up to its frame is finished, as a resume requires.
+    let files = WriterSetup { dir, run: &run, colours: &colours, keep, owner, precision };
+    let frame_bytes = rendered as u64 * FrameState::BYTES_PER_GAUSSIAN;
+    let plan = WriterPlan::new(super::ahead::file_threads(), every, frame_bytes);
+    if plan.threads > 1 {
+        tracing::info!(
+            "writing frames on {} threads, in segments of up to {} frames",
+            plan.threads,
+            plan.segment_frames
+        );
+    }
     let outcome = std::thread::scope(|scope| -> Result<Option<u32>, JobError> {
-        let (tx, rx) = std::sync::mpsc::sync_channel::<Write>(2);
-        let writer = scope.spawn(|| write_outputs(rx, dir, &run, &colours, keep, owner, precision));
+        let mut writers = Writers::start(scope, plan, &files);
         let mut simulate = || -> Result<Option<u32>, JobError> {
-            let send = |w: Write| tx.send(w).map_err(|_| JobError::Writer);
             while frame < frames {
-                send(Write::Begin { first: frame })?;
                 let last = (frame / every * every + every - 1).min(frames - 1);
                 let mut report = |frame: u32, substeps: u64| {
                     let secs = started.elapsed().as_secs_f64();
@@ -147,7 +155,7 @@ pub fn simulate_stage(
                 if frame == 0 {
                     sim.deformed_gaussians(rendered, &mut deformed)?;
                     let state = frame_state(&deformed, &map, 0, sim.time());
-                    send(Write::Frame { state, stats: json!({}) })?;
+                    writers.frame(state, json!({}))?;
                     report(0, substeps);
                     frame = 1;
                 }
@@ -170,7 +178,7 @@ pub fn simulate_stage(
                         substeps += s.substeps as u64;
                         let stats = json!({ "substeps": s.substeps, "max_speed": s.max_speed, "clamped": s.clamped });
                         let state = frame_state(out.gaussians, &map, out.frame, out.time);
-                        if let Err(e) = send(Write::Frame { state, stats }) {
+                        if let Err(e) = writers.frame(state, stats) {
                             failed = Some(e);
                             return false;
                         }
@@ -185,9 +193,7 @@ pub fn simulate_stage(
                 let interrupted = frame <= last;
                 let done = frame - 1;
                 let (state, incremental) = sim.checkpoint_state()?;
-                send(Write::End {
-                    checkpoint: SolverCheckpoint { frame: done, state, incremental },
-                })?;
+                writers.checkpoint(SolverCheckpoint { frame: done, state, incremental })?;
                 if interrupted || (stop.load(Ordering::Relaxed) && frame < frames) {
                     return Ok(Some(done));
                 }
@@ -195,10 +201,8 @@ pub fn simulate_stage(
             Ok(None)
         };
         let simulated = simulate();
-        drop(tx);
-        let written = writer.join().unwrap_or(Err(JobError::Writer));
-        // A failed write stops the simulation (its channel closes): report the write's error.
-        written?;
+        // A failed write stops the simulation (its thread hangs up): report the write's error.
+        writers.finish()?;
         simulated
     })?;
     if let Some(done) = outcome {
@@ -217,48 +221,6 @@ pub fn simulate_stage(
         tracing::info!("no particle left the grid's safe region");
     }
     Ok(SimulateOutcome::Done { substeps, clamped, info })
-}
-
-/// What the simulation hands the writer thread, in order.
-enum Write {
-    /// Start a segment at this frame.
-    Begin { first: u32 },
-    /// A frame of the current segment.
-    Frame { state: FrameState, stats: serde_json::Value },
-    /// Finish the segment, then write this checkpoint of its last frame and prune old ones.
-    End { checkpoint: SolverCheckpoint },
-}
-
-/// Writes what `rx` brings until the simulation hangs up; the first error stops it (and, as
-/// the channel closes, the simulation).
-fn write_outputs(
-    rx: std::sync::mpsc::Receiver<Write>,
-    dir: &std::path::Path,
-    run: &RunInfo,
-    colours: &[[u8; 4]],
-    keep: usize,
-    owner: Owner,
-    precision: Precision,
-) -> Result<(), JobError> {
-    let mut segment = None;
-    for w in rx {
-        match w {
-            Write::Begin { first } => {
-                segment = Some(SegmentWriter::create(dir, first, run)?.with_precision(precision))
-            }
-            Write::Frame { state, stats } => {
-                let s = segment.as_mut().ok_or(JobError::Writer)?;
-                s.write_frame(&state, colours, &stats)?;
-            }
-            Write::End { checkpoint } => {
-                segment.take().ok_or(JobError::Writer)?.finish()?;
-                checkpoint::write_checkpoint(dir, &checkpoint, run)?;
-                drop(checkpoint);
-                checkpoint::prune_states(dir, keep, owner)?;
-            }
-        }
-    }
-    Ok(())
 }
 
 /// Logs a resume from a checkpoint another backend or device wrote: the run goes on, within
