@@ -295,6 +295,23 @@ impl McapIn {
         index: &ChunkIndex,
         keep: impl Fn(&MessageHeader) -> bool,
     ) -> Result<Vec<(MessageHeader, Vec<u8>)>, Unusable> {
+        let mut out = Vec::new();
+        self.visit_chunk(index, |header, data| {
+            if keep(header) {
+                out.push((*header, data.to_vec()));
+            }
+        })?;
+        Ok(out)
+    }
+
+    /// Calls `visit` with each message of one chunk, in place in the decompressed chunk (a frame
+    /// is decoded without a copy of its bytes), after the checks of
+    /// [`chunk_messages`](Self::chunk_messages).
+    pub fn visit_chunk(
+        &mut self,
+        index: &ChunkIndex,
+        mut visit: impl FnMut(&MessageHeader, &[u8]),
+    ) -> Result<(), Unusable> {
         // The summary (CRC-checked) is the trusted source of sizes; the chunk header must agree.
         let mut head = [0u8; 9 + 32];
         if index.chunk_length < head.len() as u64 {
@@ -320,7 +337,6 @@ impl McapIn {
         );
         self.file.seek(SeekFrom::Start(index.chunk_start_offset)).map_err(io_reason)?;
         let mut remaining = index.chunk_length;
-        let mut out = Vec::new();
         while let Some(event) = reader.next_event() {
             match event.map_err(mcap_reason)? {
                 LinearReadEvent::ReadRequest(n) => {
@@ -340,11 +356,7 @@ impl McapIn {
                         continue;
                     }
                     match mcap::parse_record(opcode, data).map_err(mcap_reason)? {
-                        mcap::records::Record::Message { header, data } => {
-                            if keep(&header) {
-                                out.push((header, data.into_owned()));
-                            }
-                        }
+                        mcap::records::Record::Message { header, data } => visit(&header, &data),
                         _ => return Err(Unusable::Invalid("a message record is damaged".into())),
                     }
                 }
@@ -353,7 +365,7 @@ impl McapIn {
         if remaining != 0 {
             return Err(Unusable::Invalid("a chunk does not match its index".into()));
         }
-        Ok(out)
+        Ok(())
     }
 }
 

@@ -272,8 +272,8 @@ impl SegmentReader {
     /// Reads frame `frame` through the chunk index: only the chunks whose time range holds the
     /// frame's log time are read (and CRC-checked).
     pub fn read_frame(&mut self, frame: u32) -> Result<FrameState, CheckpointError> {
-        let data = self.message(frame, self.frame_channel)?;
-        let f = payload::decode_frame(&data).map_err(|e| self.unusable(Unusable::Payload(e)))?;
+        let decoded = self.message(frame, self.frame_channel, payload::decode_frame)?;
+        let f = decoded.map_err(|e| self.unusable(Unusable::Payload(e)))?;
         if f.frame != frame {
             let why = format!("the message for frame {frame} holds frame {}", f.frame);
             return Err(self.unusable(Unusable::Invalid(why)));
@@ -284,8 +284,7 @@ impl SegmentReader {
     /// The statistics JSON of frame `frame`.
     pub fn read_stats(&mut self, frame: u32) -> Result<serde_json::Value, CheckpointError> {
         let id = self.file.channel(STATS_TOPIC).map(|c| c.0).unwrap_or(0);
-        let data = self.message(frame, id)?;
-        serde_json::from_slice(&data)
+        self.message(frame, id, |d| serde_json::from_slice::<serde_json::Value>(d))?
             .map_err(|e| self.unusable(Unusable::Invalid(format!("stats of frame {frame}: {e}"))))
     }
 
@@ -293,7 +292,13 @@ impl SegmentReader {
         CheckpointError::unusable(&self.path, reason)
     }
 
-    fn message(&mut self, frame: u32, channel: u16) -> Result<Vec<u8>, CheckpointError> {
+    /// `decode` of the message of `channel` for `frame`, decoded where it lies in its chunk.
+    fn message<T>(
+        &mut self,
+        frame: u32,
+        channel: u16,
+        decode: impl Fn(&[u8]) -> T,
+    ) -> Result<T, CheckpointError> {
         if !self.frames().contains(&frame) {
             let dir = self.path.parent().unwrap_or(Path::new("")).to_path_buf();
             return Err(CheckpointError::NoSuchFrame { dir, frame });
@@ -312,14 +317,17 @@ impl SegmentReader {
             .collect();
         chunks.sort_by_key(|c| c.chunk_start_offset);
         for c in &chunks {
-            let found = self
-                .file
-                .chunk_messages(c, |h| {
-                    h.channel_id == channel && h.sequence == frame && h.log_time == t
+            let mut found = None;
+            self.file
+                .visit_chunk(c, |h, data| {
+                    let wanted = h.channel_id == channel && h.sequence == frame && h.log_time == t;
+                    if wanted && found.is_none() {
+                        found = Some(decode(data));
+                    }
                 })
                 .map_err(|r| self.unusable(r))?;
-            if let Some((_, data)) = found.into_iter().next() {
-                return Ok(data);
+            if let Some(decoded) = found {
+                return Ok(decoded);
             }
         }
         let why = format!("frame {frame} is in its frame table but in none of its chunks");
