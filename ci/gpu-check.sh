@@ -95,9 +95,14 @@ done
 
 # The host's side of a GPU job: writing a frame's Gaussians to MCAP on this machine's disk.
 echo "== bench segment: $job_count Gaussians a frame"
-"$ps" bench segment --count "$job_count" --frames 10 --dir "$work" | tee "$work/segment.txt"
-for precision in f32 f16; do
-    row "segment write, $precision" "$(awk -v p="$precision" '$1 == p {print $2 " s a frame (" $7 " on the writer threads), " $6 " B a Gaussian, read " $8 " s a frame"}' "$work/segment.txt")"
+# One writer and reader thread, then as many as the stages take here (a quarter of the CPUs).
+for threads in 1 default; do
+    flag=(); [ "$threads" = 1 ] && flag=(--file-threads 1)
+    "$ps" bench segment --count "$job_count" --frames 12 --dir "$work" "${flag[@]}" | tee "$work/segment.txt"
+    n=$(awk '/^bench segment/ {for (i = 1; i <= NF; i++) if ($i == "writer") print $(i - 1)}' "$work/segment.txt")
+    for precision in f32 f16; do
+        row "segment, $precision, $n writers" "$(awk -v p="$precision" '$1 == p {print "write " $7 " s a frame (one thread alone " $2 "), " $6 " B a Gaussian, read " $8 " s a frame"}' "$work/segment.txt")"
+    done
 done
 
 # The encode needs ffmpeg; without it the frames are kept and the encode is left out.
@@ -139,6 +144,10 @@ PY
 )
 table+=("${stages[@]}")
 row "end to end, whole" "$(elapsed "$start")"
+# Where each stage's time went, as the stages log it.
+split() { grep -o "$1.*" "$work/job.log" | sed 's/\x1b\[[0-9;]*m//g' | tail -1; }
+row "  simulate split" "$(split 'the backend computed')"
+row "  render split" "$(split 'reading frames took')"
 
 echo
 echo "== summary"

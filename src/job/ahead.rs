@@ -14,6 +14,11 @@ pub fn file_threads() -> usize {
     threads_for(std::env::var("PHYSSPLAT_FILE_THREADS").ok().as_deref(), cpus)
 }
 
+/// "1 thread", "3 threads": for logs.
+pub fn threads_text(n: usize) -> String {
+    if n == 1 { "1 thread".into() } else { format!("{n} threads") }
+}
+
 fn threads_for(setting: Option<&str>, cpus: usize) -> usize {
     let default = (cpus / 4).clamp(1, 4);
     let Some(text) = setting else { return default };

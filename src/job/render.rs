@@ -93,14 +93,14 @@ pub fn render_stage(
     let secs = started.elapsed().as_secs_f64();
     tracing::info!(
         "rendered {} frames in {secs:.2} s ({:.3} s per frame; reading frames took {:.2} s on \
-         {} threads of their own, rendering {:.2} s, PNG encoding and writing {:.2} s on {})",
+         {} of their own, rendering {:.2} s, PNG encoding and writing {:.2} s on {})",
         todo.len(),
         secs / todo.len() as f64,
         times.reading,
-        times.readers,
+        super::ahead::threads_text(times.readers),
         times.rendering,
         times.encoding,
-        times.encoders
+        super::ahead::threads_text(times.encoders)
     );
     Ok(RenderOutcome { rendered: todo.len() as u32, complete: complete(layout), info })
 }

@@ -22,7 +22,7 @@ use super::inputs::JobInputs;
 use super::output::{OutputLayout, stamp_folder, stamped_with};
 use super::progress::Progress;
 use super::setup::{self, SimulationSetup};
-use super::writers::{WriterPlan, WriterSetup, Writers};
+use super::writers::{WriterPlan, WriterSetup, WriterTimes, Writers};
 use crate::backend::BackendInfo;
 use crate::checkpoint::{
     self, FrameState, GaussianMap, Owner, Precision, RunInfo, SolverCheckpoint,
@@ -139,6 +139,10 @@ pub fn simulate_stage(
             plan.segment_frames
         );
     }
+    // Seconds the simulation's thread spent converting frames to world space and waiting for
+    // the writer threads; the rest of its time is the backend's (compute and readback).
+    let (mut converting, mut waiting) = (0.0, 0.0);
+    let mut written = WriterTimes::default();
     let outcome = std::thread::scope(|scope| -> Result<Option<u32>, JobError> {
         let mut writers = Writers::start(scope, plan, &files);
         let mut simulate = || -> Result<Option<u32>, JobError> {
@@ -154,8 +158,12 @@ pub fn simulate_stage(
                 let segment_start = frame;
                 if frame == 0 {
                     sim.deformed_gaussians(rendered, &mut deformed)?;
+                    let start = Instant::now();
                     let state = frame_state(&deformed, &map, 0, sim.time());
+                    converting += start.elapsed().as_secs_f64();
+                    let start = Instant::now();
                     writers.frame(state, json!({}))?;
+                    waiting += start.elapsed().as_secs_f64();
                     report(0, substeps);
                     frame = 1;
                 }
@@ -177,8 +185,13 @@ pub fn simulate_stage(
                         clamped += s.clamped;
                         substeps += s.substeps as u64;
                         let stats = json!({ "substeps": s.substeps, "max_speed": s.max_speed, "clamped": s.clamped });
+                        let start = Instant::now();
                         let state = frame_state(out.gaussians, &map, out.frame, out.time);
-                        if let Err(e) = writers.frame(state, stats) {
+                        converting += start.elapsed().as_secs_f64();
+                        let start = Instant::now();
+                        let handed = writers.frame(state, stats);
+                        waiting += start.elapsed().as_secs_f64();
+                        if let Err(e) = handed {
                             failed = Some(e);
                             return false;
                         }
@@ -193,7 +206,9 @@ pub fn simulate_stage(
                 let interrupted = frame <= last;
                 let done = frame - 1;
                 let (state, incremental) = sim.checkpoint_state()?;
+                let start = Instant::now();
                 writers.checkpoint(SolverCheckpoint { frame: done, state, incremental })?;
+                waiting += start.elapsed().as_secs_f64();
                 if interrupted || (stop.load(Ordering::Relaxed) && frame < frames) {
                     return Ok(Some(done));
                 }
@@ -202,7 +217,7 @@ pub fn simulate_stage(
         };
         let simulated = simulate();
         // A failed write stops the simulation (its thread hangs up): report the write's error.
-        writers.finish()?;
+        written = writers.finish()?;
         simulated
     })?;
     if let Some(done) = outcome {
@@ -212,7 +227,18 @@ pub fn simulate_stage(
     progress.end();
     let secs = started.elapsed().as_secs_f64();
     let rate = substeps as f64 * sim.particle_count() as f64 / secs.max(1e-9);
-    tracing::info!("simulated {substeps} substeps in {secs:.2} s ({rate:.3e} particle-substeps/s)");
+    tracing::info!(
+        "simulated {substeps} substeps in {secs:.2} s ({rate:.3e} particle-substeps/s): the \
+         backend computed and returned frames for {:.2} s, this thread converted them for {:.2} s \
+         and waited {:.2} s for the writers, which wrote segments for {:.2} s on {} and \
+         checkpoints for {:.2} s",
+        (secs - converting - waiting).max(0.0),
+        converting,
+        waiting,
+        written.segments,
+        super::ahead::threads_text(plan.threads),
+        written.checkpoints
+    );
     if clamped > 0 {
         tracing::warn!(
             "{clamped} particle positions were clamped back into the grid's safe region"

@@ -10,6 +10,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::mpsc::{Receiver, Sender, SyncSender, channel, sync_channel};
 use std::thread::{Scope, ScopedJoinHandle};
+use std::time::Instant;
 
 use super::error::JobError;
 use crate::checkpoint::{
@@ -84,6 +85,15 @@ enum Work {
     },
 }
 
+/// Seconds the writer threads spent, summed over them (they overlap the simulation).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct WriterTimes {
+    /// Creating, writing and finishing segments.
+    pub segments: f64,
+    /// Writing and pruning checkpoints.
+    pub checkpoints: f64,
+}
+
 /// A finished segment, for the committer.
 struct Finished {
     index: usize,
@@ -97,8 +107,8 @@ struct Finished {
 pub struct Writers<'scope> {
     plan: WriterPlan,
     lanes: Vec<SyncSender<Work>>,
-    threads: Vec<ScopedJoinHandle<'scope, Result<(), JobError>>>,
-    committer: Option<ScopedJoinHandle<'scope, Result<(), JobError>>>,
+    threads: Vec<ScopedJoinHandle<'scope, Result<f64, JobError>>>,
+    committer: Option<ScopedJoinHandle<'scope, Result<f64, JobError>>>,
     /// Segments begun so far, and the open one's first frame and frame count.
     begun: usize,
     open: Option<(u32, u32)>,
@@ -161,13 +171,13 @@ impl<'scope> Writers<'scope> {
         self.end(None)
     }
 
-    /// Waits for every thread and returns the first error (a thread's own before the hang-up
-    /// it caused). A segment still open is abandoned: its partial file is deleted, as after a
-    /// failed simulation.
-    pub fn finish(mut self) -> Result<(), JobError> {
-        let mut errors = self.join();
+    /// Waits for every thread and returns the seconds they spent, or the first error (a
+    /// thread's own before the hang-up it caused). A segment still open is abandoned: its
+    /// partial file is deleted, as after a failed simulation.
+    pub fn finish(mut self) -> Result<WriterTimes, JobError> {
+        let (times, mut errors) = self.join();
         errors.sort_by_key(|e| matches!(e, JobError::Writer));
-        errors.into_iter().next().map_or(Ok(()), Err)
+        errors.into_iter().next().map_or(Ok(times), Err)
     }
 
     fn end(&mut self, checkpoint: Option<SolverCheckpoint>) -> Result<(), JobError> {
@@ -182,26 +192,29 @@ impl<'scope> Writers<'scope> {
         self.lanes[self.begun % self.lanes.len()].send(work).map_err(|_| JobError::Writer)
     }
 
-    /// Hangs up and waits for the threads; their errors, the committer's first.
-    fn join(&mut self) -> Vec<JobError> {
+    /// Hangs up and waits for the threads: their seconds and their errors, the committer's
+    /// first.
+    fn join(&mut self) -> (WriterTimes, Vec<JobError>) {
         self.lanes.clear();
         let mut errors = Vec::new();
         let handles = std::mem::take(&mut self.threads);
         let results: Vec<_> = handles.into_iter().map(|t| t.join()).collect();
+        let mut times = WriterTimes::default();
         if let Some(c) = self.committer.take() {
-            results_into(c.join(), &mut errors);
+            times.checkpoints = seconds_of(c.join(), &mut errors);
         }
-        for r in results {
-            results_into(r, &mut errors);
-        }
-        errors
+        times.segments = results.into_iter().map(|r| seconds_of(r, &mut errors)).sum();
+        (times, errors)
     }
 }
 
-fn results_into(r: std::thread::Result<Result<(), JobError>>, errors: &mut Vec<JobError>) {
+fn seconds_of(r: std::thread::Result<Result<f64, JobError>>, errors: &mut Vec<JobError>) -> f64 {
     match r {
-        Ok(Ok(())) => {}
-        Ok(Err(e)) => errors.push(e),
+        Ok(Ok(secs)) => secs,
+        Ok(Err(e)) => {
+            errors.push(e);
+            0.0
+        }
         Err(panic) => std::panic::resume_unwind(panic),
     }
 }
@@ -212,21 +225,23 @@ impl Drop for Writers<'_> {
             if std::thread::panicking() {
                 self.lanes.clear();
             } else {
-                self.join();
+                let _ = self.join();
             }
         }
     }
 }
 
-/// One writer thread: the segments `rx` brings, until the simulation hangs up. A segment left
-/// unfinished then deletes its partial file.
+/// One writer thread: the segments `rx` brings, until the simulation hangs up; returns the
+/// seconds it spent writing. A segment left unfinished then deletes its partial file.
 fn write_segments(
     rx: Receiver<Work>,
     done: Sender<Finished>,
     setup: &WriterSetup,
-) -> Result<(), JobError> {
+) -> Result<f64, JobError> {
     let mut segment = None;
+    let mut busy = 0.0;
     for work in rx {
+        let start = Instant::now();
         match work {
             Work::Begin { index, first } => {
                 let w = SegmentWriter::create(setup.dir, first, setup.run)?;
@@ -242,28 +257,32 @@ fn write_segments(
                 done.send(Finished { index, checkpoint }).map_err(|_| JobError::Writer)?;
             }
         }
+        busy += start.elapsed().as_secs_f64();
     }
-    Ok(())
+    Ok(busy)
 }
 
 /// The committer: writes each checkpoint once its segment and every earlier one are finished,
 /// in order, and prunes old ones. Segments that finished after a segment that never did (its
 /// thread failed) get no checkpoint.
-fn commit_checkpoints(rx: Receiver<Finished>, setup: &WriterSetup) -> Result<(), JobError> {
+fn commit_checkpoints(rx: Receiver<Finished>, setup: &WriterSetup) -> Result<f64, JobError> {
     let mut waiting = BTreeMap::new();
     let mut next = 0;
+    let mut busy = 0.0;
     for f in rx {
         waiting.insert(f.index, f.checkpoint);
         while let Some(checkpoint) = waiting.remove(&next) {
             next += 1;
             if let Some(checkpoint) = checkpoint {
+                let start = Instant::now();
                 checkpoint::write_checkpoint(setup.dir, &checkpoint, setup.run)?;
                 drop(checkpoint);
                 checkpoint::prune_states(setup.dir, setup.keep, setup.owner)?;
+                busy += start.elapsed().as_secs_f64();
             }
         }
     }
-    Ok(())
+    Ok(busy)
 }
 
 #[cfg(test)]
