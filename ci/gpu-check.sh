@@ -99,9 +99,9 @@ echo "== bench segment: $job_count Gaussians a frame"
 for threads in 1 default; do
     flag=(); [ "$threads" = 1 ] && flag=(--file-threads 1)
     "$ps" bench segment --count "$job_count" --frames 12 --dir "$work" "${flag[@]}" | tee "$work/segment.txt"
-    n=$(awk '/^bench segment/ {for (i = 1; i <= NF; i++) if ($i == "writer") print $(i - 1)}' "$work/segment.txt")
+    n=$(awk '/^bench segment/ {for (i = 1; i <= NF; i++) if ($i == "threads:") {print $(i + 1); exit}}' "$work/segment.txt")
     for precision in f32 f16; do
-        row "segment, $precision, $n writers" "$(awk -v p="$precision" '$1 == p {print "write " $7 " s a frame (one thread alone " $2 "), " $6 " B a Gaussian, read " $8 " s a frame"}' "$work/segment.txt")"
+        row "segment, $precision, $n writer threads" "$(awk -v p="$precision" '$1 == p {print "write " $7 " s a frame (one thread alone " $2 "), " $6 " B a Gaussian, read " $8 " s a frame"}' "$work/segment.txt")"
     done
 done
 
@@ -147,7 +147,7 @@ row "end to end, whole" "$(elapsed "$start")"
 # Where each stage's time went, as the stages log it.
 split() { grep -o "$1.*" "$work/job.log" | sed 's/\x1b\[[0-9;]*m//g' | tail -1; }
 row "  simulate split" "$(split 'the backend computed')"
-row "  render split" "$(split 'reading frames took')"
+row "  render split" "$(split 'reading frames took' | sed 's/)$//')"
 
 echo
 echo "== summary"

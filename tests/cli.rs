@@ -276,6 +276,26 @@ fn nan_gaussians_are_dropped_or_refused_as_the_spec_says() {
 }
 
 #[test]
+fn output_into_a_closed_pipe_ends_quietly() {
+    use std::os::unix::process::ExitStatusExt;
+    let tmp = tempfile::tempdir().unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_physsplat"))
+        .current_dir(tmp.path())
+        .args(["bench", "segment", "--count", "100", "--frames", "1", "--dir", "."])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The reader hangs up before the table is printed.
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let err = stderr(&out);
+    assert!(!err.contains("panicked"), "{err}");
+    let signal = out.status.signal();
+    assert!(out.status.success() || signal == Some(libc::SIGPIPE), "{:?} {err}", out.status);
+}
+
+#[test]
 fn schema_is_json_with_every_section() {
     let out = physsplat(&repo(), &["schema"]);
     assert_eq!(code(&out), 0);

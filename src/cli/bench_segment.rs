@@ -55,7 +55,7 @@ pub fn bench_segment(args: &BenchSegmentArgs) -> Result<(), Failure> {
     let plan = WriterPlan::new(threads, args.frames, n as u64 * FrameState::BYTES_PER_GAUSSIAN);
     println!(
         "bench segment: {n} Gaussians (a ball, swirling), {} frames, zstd level 1, into {}; \
-         {} writer threads (segments of up to {} frames), {threads} readers",
+         writer threads: {} (segments of up to {} frames), reader threads: {threads}",
         args.frames,
         args.dir.display(),
         plan.threads,
@@ -86,6 +86,10 @@ pub fn bench_segment(args: &BenchSegmentArgs) -> Result<(), Failure> {
         let pooled = dir.0.join(format!("{name}-pool"));
         let pool = write_pooled(&pooled, plan, &frames, &colours, precision)?;
         let read = read_back(&one, args.frames, n, threads)?;
+        // Gone before the row is printed: a reader that hung up ends the process at the print.
+        for d in [&one, &pooled] {
+            let _ = std::fs::remove_dir_all(d);
+        }
         println!(
             "{:>9} {:>10.4} {:>10.4} {:>12.4} {:>10.2} {:>12.1} {:>10.4} {:>12.4}",
             name,

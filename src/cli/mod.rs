@@ -47,6 +47,15 @@ pub fn main() -> ExitCode {
     unsafe {
         libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
     }
+    // A command whose output goes to a reader that has gone (`physsplat status | head`) ends
+    // quietly, as Unix tools do, instead of panicking on the failed print. The long-running
+    // servers keep the default of ignoring it: a client that hangs up must not end them.
+    if !matches!(cli.command, Command::Worker(_) | Command::Dashboard(_)) {
+        // SAFETY: as above, at start-up before any thread exists.
+        unsafe {
+            libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+        }
+    }
     if let Err(e) = logging::init(&cli.global.log_level) {
         eprintln!("error: {e}");
         return ExitCode::from(Exit::InvalidSpec.code());
