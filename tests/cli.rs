@@ -354,6 +354,26 @@ fn help_explains_commands_and_exit_codes_and_bad_flags_exit_2() {
 }
 
 #[test]
+fn densification_flags_are_checked_before_training() {
+    let cases: [(&[&str], &str); 4] = [
+        (&["--densify-threshold", "-1"], "is not a gradient threshold: give a number above 0"),
+        (&["--densify-threshold", "inf"], "is not a gradient threshold"),
+        (&["--densify-threshold", "x"], "`x` is not a number"),
+        (&["--max-gaussians", "0"], "must be at least 1"),
+    ];
+    for (flags, message) in cases {
+        for command in
+            [&["train", "data", "--out", "out"][..], &["bench", "lattice", "--out", "out"]]
+        {
+            let args: Vec<&str> = command.iter().chain(flags).copied().collect();
+            let out = physsplat(&repo(), &args);
+            assert_eq!(code(&out), 2, "{args:?}");
+            assert!(stderr(&out).contains(message), "{args:?}: {}", stderr(&out));
+        }
+    }
+}
+
+#[test]
 fn a_missing_ffmpeg_is_explained_before_rendering() {
     let tmp = tempfile::tempdir().unwrap();
     let spec = write(

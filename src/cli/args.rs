@@ -198,9 +198,8 @@ pub struct BenchLatticeArgs {
     /// Random initial points of training.
     #[arg(long, default_value_t = crate::train::trainer::DEFAULT_INIT_POINTS, value_name = "N")]
     pub init_count: usize,
-    /// Densification never takes the Gaussian count above this.
-    #[arg(long, default_value_t = crate::train::trainer::DEFAULT_MAX_GAUSSIANS, value_name = "N")]
-    pub max_gaussians: usize,
+    #[command(flatten)]
+    pub densify: DensifyArgs,
     /// Highest SH degree of training (0..=3), as `physsplat train`.
     #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(0..=3))]
     pub sh_degree: u32,
@@ -522,6 +521,49 @@ impl From<BuiltinArg> for Builtin {
             BuiltinArg::Lattice => Builtin::Lattice,
         }
     }
+}
+
+/// How far training's densification goes.
+#[derive(Debug, Clone, Copy, Args)]
+pub struct DensifyArgs {
+    /// Densification never takes the Gaussian count above this.
+    #[arg(long, default_value_t = crate::train::trainer::DEFAULT_MAX_GAUSSIANS, value_name = "N", value_parser = parse_count)]
+    pub max_gaussians: usize,
+    /// Mean screen-space positional gradient above which a Gaussian is cloned or split (3DGS's
+    /// `densify_grad_threshold`). Lower values make more, smaller Gaussians.
+    #[arg(
+        long,
+        default_value_t = crate::train::densify::DensifyOptions::default().grad_threshold,
+        value_name = "G",
+        value_parser = parse_densify_threshold,
+        allow_hyphen_values = true
+    )]
+    pub densify_threshold: f32,
+}
+
+impl DensifyArgs {
+    pub fn apply(&self, options: &mut crate::train::densify::DensifyOptions) {
+        options.max_gaussians = self.max_gaussians;
+        options.grad_threshold = self.densify_threshold;
+    }
+}
+
+fn parse_count(s: &str) -> Result<usize, String> {
+    match s.trim().parse::<usize>() {
+        Ok(0) => Err("must be at least 1".into()),
+        Ok(n) => Ok(n),
+        Err(_) => Err(format!("`{s}` is not a whole number")),
+    }
+}
+
+fn parse_densify_threshold(s: &str) -> Result<f32, String> {
+    let v: f32 = s.trim().parse().map_err(|_| format!("`{s}` is not a number"))?;
+    if !(v > 0.0 && v.is_finite()) {
+        return Err(format!(
+            "{v} is not a gradient threshold: give a number above 0 (3DGS uses 0.0002)"
+        ));
+    }
+    Ok(v)
 }
 
 /// The screen-space filter of training and rendering; a scene renders best with the one it

@@ -447,7 +447,7 @@ fn train_options(args: &BenchLatticeArgs) -> TrainOptions {
     options.background = Background::Black;
     options.aniso_ratio = args.aniso_ratio;
     options.aniso_weight = args.aniso_weight;
-    options.densify.max_gaussians = args.max_gaussians;
+    args.densify.apply(&mut options.densify);
     options.init = Init::Random { count: args.init_count };
     options.sh_degree = args.sh_degree;
     options.filter = args.filter.filter();
@@ -465,10 +465,8 @@ fn check_lattice_args(args: &BenchLatticeArgs) -> Result<(), Failure> {
     if !(args.aniso_weight >= 0.0 && args.aniso_weight.is_finite()) {
         return spec(format!("--aniso-weight must be a number ≥ 0, got {}", args.aniso_weight));
     }
-    if args.init_count == 0 || args.max_gaussians == 0 || args.incremental_steps == 0 {
-        return spec(
-            "--init-count, --max-gaussians and --incremental-steps must be at least 1".into(),
-        );
+    if args.init_count == 0 || args.incremental_steps == 0 {
+        return spec("--init-count and --incremental-steps must be at least 1".into());
     }
     if args.views == Some(0) {
         return spec("--views must be at least 1".into());
@@ -859,7 +857,8 @@ pub fn bench_lattice(args: &BenchLatticeArgs, global: &GlobalArgs) -> Result<(),
         "aniso_ratio": args.aniso_ratio,
         "seed": args.seed,
         "init_count": args.init_count,
-        "max_gaussians": args.max_gaussians,
+        "max_gaussians": args.densify.max_gaussians,
+        "densify_threshold": args.densify.densify_threshold,
         "sh_degree": args.sh_degree,
         "antialiased": args.filter.antialiased,
         "dilation": args.filter.dilation,
@@ -876,14 +875,16 @@ pub fn bench_lattice(args: &BenchLatticeArgs, global: &GlobalArgs) -> Result<(),
     });
     let notes = format!(
         "physsplat {version}; training: {} iterations, anisotropy weight {} (r = {}), seed {}, \
-         {} initial points, at most {} Gaussians, SH degree {}{}; {} lattice steps for the \
+         {} initial points, at most {} Gaussians (densified above a gradient of {}), SH degree \
+         {}{}; {} lattice steps for the \
          incremental row; {} test views per split; {:.0} s in all.",
         args.iterations,
         args.aniso_weight,
         args.aniso_ratio,
         args.seed,
         args.init_count,
-        args.max_gaussians,
+        args.densify.max_gaussians,
+        args.densify.densify_threshold,
         args.sh_degree,
         match args.filter.filter().describe() {
             d if d.is_empty() => d,

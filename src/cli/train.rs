@@ -58,9 +58,8 @@ pub struct TrainArgs {
     /// Random initial points (without --init-points).
     #[arg(long, default_value_t = trainer::DEFAULT_INIT_POINTS, value_name = "N")]
     pub init_count: usize,
-    /// Densification never takes the Gaussian count above this.
-    #[arg(long, default_value_t = trainer::DEFAULT_MAX_GAUSSIANS, value_name = "N")]
-    pub max_gaussians: usize,
+    #[command(flatten)]
+    pub densify: super::args::DensifyArgs,
     /// Highest SH degree (0..=3).
     #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(0..=3))]
     pub sh_degree: u32,
@@ -77,10 +76,8 @@ pub fn train(args: &TrainArgs, global: &GlobalArgs) -> Result<(), Failure> {
     }
     let (aniso_ratio, aniso_weight) =
         anisotropy(args.aniso_ratio, args.aniso_weight).map_err(Failure::spec)?;
-    if args.init_count == 0 || args.max_gaussians == 0 {
-        return Err(Failure::spec(anyhow::anyhow!(
-            "--init-count and --max-gaussians must be at least 1"
-        )));
+    if args.init_count == 0 {
+        return Err(Failure::spec(anyhow::anyhow!("--init-count must be at least 1")));
     }
     let created = prepare_output(&args.out)?;
     let result = train_into(args, global, aniso_ratio, aniso_weight);
@@ -127,7 +124,7 @@ fn train_into(
     options.aniso_weight = aniso_weight;
     options.sh_degree = args.sh_degree;
     options.filter = args.filter.filter();
-    options.densify.max_gaussians = args.max_gaussians;
+    args.densify.apply(&mut options.densify);
     options.init = match &args.init_points {
         Some(path) => point_cloud(path)?,
         None => Init::Random { count: args.init_count },
