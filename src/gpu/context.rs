@@ -17,16 +17,41 @@ pub enum GpuError {
     #[error("the adapter {adapter} refused a device: {reason}")]
     Device { adapter: String, reason: String },
     #[error(
-        "{what} needs {bytes} bytes in one buffer, over the adapter's limit of {limit} bytes \
-         (render fewer Gaussians or use the CPU backend)"
+        "{what} needs {bytes} bytes in one buffer, over the adapter's limit of {limit} bytes ({fix})"
     )]
-    OverLimit { what: String, bytes: u64, limit: u64 },
+    OverLimit { what: String, bytes: u64, limit: u64, fix: String },
     #[error("the GPU ran out of memory: {0}")]
     OutOfMemory(String),
     #[error("the GPU device was lost: {0}")]
     Lost(String),
     #[error("the GPU rejected a command: {0}")]
     Validation(String),
+}
+
+/// What to do about a buffer over the limit when the caller knows no better.
+pub const SMALLER_OR_CPU: &str = "render or simulate less, or use the CPU backend";
+
+impl GpuError {
+    /// A buffer of `bytes` over `limit`.
+    pub fn over_limit(
+        what: impl Into<String>,
+        bytes: u64,
+        limit: u64,
+        fix: impl Into<String>,
+    ) -> Self {
+        GpuError::OverLimit { what: what.into(), bytes, limit, fix: fix.into() }
+    }
+
+    /// The same error with `fix` as its advice, when it is a buffer over the limit.
+    pub fn with_fix(self, fix: impl FnOnce(&str, u64) -> String) -> Self {
+        match self {
+            GpuError::OverLimit { what, bytes, limit, .. } => {
+                let fix = fix(&what, limit);
+                GpuError::OverLimit { what, bytes, limit, fix }
+            }
+            other => other,
+        }
+    }
 }
 
 impl From<GpuError> for BackendError {
@@ -168,7 +193,7 @@ impl Gpu {
     pub fn check_binding(&self, what: &str, bytes: u64) -> Result<(), GpuError> {
         if bytes > self.binding_limit {
             let limit = self.binding_limit;
-            return Err(GpuError::OverLimit { what: what.to_string(), bytes, limit });
+            return Err(GpuError::over_limit(what, bytes, limit, SMALLER_OR_CPU));
         }
         Ok(())
     }
@@ -180,7 +205,7 @@ impl Gpu {
         let size = bytes.max(4).next_multiple_of(4);
         let limit = self.limits.max_buffer_size;
         if size > limit {
-            return Err(GpuError::OverLimit { what: what.to_string(), bytes: size, limit });
+            return Err(GpuError::over_limit(what, size, limit, SMALLER_OR_CPU));
         }
         Ok(self.create_storage(what, size))
     }

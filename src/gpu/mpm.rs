@@ -130,6 +130,27 @@ struct GpuKin {
 
 const TRANSFER_BYTES: u64 = 80;
 
+/// What to do when the solver's buffer `what` exceeds the adapter's binding `limit`: the grid's
+/// arrays grow with the resolution, every other with the particles (the 80-byte P2G record is
+/// the widest, so it sets how many fit).
+fn too_large(what: &str, limit: u64) -> String {
+    if what == "mpm grid" || what == "mpm cell ranges" {
+        let nodes = limit / 16;
+        format!(
+            "this adapter's bindings hold at most {nodes} grid nodes (about {}³): lower \
+             simulation.grid_resolution, or use the CPU backend",
+            (nodes as f64).cbrt() as u64
+        )
+    } else {
+        format!(
+            "this adapter's bindings hold at most {} particles ({TRANSFER_BYTES} bytes each in \
+             the widest array): simulate fewer (fewer Gaussians or a sparser interior fill), or \
+             use the CPU backend",
+            limit / TRANSFER_BYTES
+        )
+    }
+}
+
 /// The deform kernel's `DeformParams`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
@@ -485,16 +506,18 @@ impl GpuSimulation {
     pub fn new(gpu: Gpu, mut sim: Simulation) -> Result<Self, GpuError> {
         let nodes = sim.params.grid.node_count() as u64;
         if nodes >= u64::from(u32::MAX) / 2 {
-            return Err(GpuError::OverLimit {
-                what: "grid nodes".into(),
-                bytes: nodes * 16,
-                limit: u64::from(u32::MAX) / 2 * 16,
-            });
+            return Err(GpuError::over_limit(
+                "grid nodes",
+                nodes * 16,
+                u64::from(u32::MAX) / 2 * 16,
+                "lower simulation.grid_resolution, or use the CPU backend",
+            ));
         }
         let kernels = Kernels::new(&gpu);
         let incremental = sim.kinematics == Kinematics::Incremental;
         let kin = sim.incremental_state();
-        let buffers = Buffers::new(&gpu, &kernels, &sim, &sim.state.particles, kin.as_ref())?;
+        let buffers = Buffers::new(&gpu, &kernels, &sim, &sim.state.particles, kin.as_ref())
+            .map_err(|e| e.with_fix(too_large))?;
         let key_bits = 32 - (nodes.max(2) as u32 - 1).leading_zeros();
         let (time, substep) = (sim.state.time, sim.state.substep);
         // The state lives on the device from here on; a host copy would only double the memory.
@@ -714,10 +737,13 @@ impl Buffers {
     ) -> Result<Self, GpuError> {
         let params = &sim.params;
         let spec = &params.grid;
-        let count = u32::try_from(particles.len()).map_err(|_| GpuError::OverLimit {
-            what: "particles".into(),
-            bytes: particles.len() as u64 * PARTICLE_BYTES,
-            limit: u64::from(u32::MAX),
+        let count = u32::try_from(particles.len()).map_err(|_| {
+            GpuError::over_limit(
+                "particles",
+                particles.len() as u64 * PARTICLE_BYTES,
+                u64::from(u32::MAX),
+                "simulate fewer particles, or use the CPU backend",
+            )
         })?;
         let nodes = spec.node_count() as u32;
         let max = gpu.limits().max_compute_workgroups_per_dimension;

@@ -26,6 +26,9 @@ use crate::render::rasterize::TILE_SIZE;
 use crate::render::rasterize::project::ViewProjection;
 use crate::render::{Camera, Image, Image8, RenderOptions, RenderStats, Renderer, SplatInput};
 
+/// What to do when a frame's buffers exceed the adapter's bindings.
+const RENDER_LESS: &str = "render fewer Gaussians or a smaller image, or use the CPU backend";
+
 const PROJECT: &str = include_str!("../../shaders/splat_project.wgsl");
 const GATHER: &str = include_str!("../../shaders/splat_gather.wgsl");
 const EMIT: &str = include_str!("../../shaders/splat_emit.wgsl");
@@ -210,11 +213,12 @@ impl GpuRenderer {
                 Attempt::NeedsRoom(total) => {
                     let (total, most) = (u64::from(total), self.most_entries());
                     if total > most {
-                        return Err(GpuError::OverLimit {
-                            what: "the frame's (tile, Gaussian) entries".into(),
-                            bytes: total * 4,
-                            limit: self.gpu.binding_limit(),
-                        });
+                        return Err(GpuError::over_limit(
+                            "the frame's (tile, Gaussian) entries",
+                            total * 4,
+                            self.gpu.binding_limit(),
+                            RENDER_LESS,
+                        ));
                     }
                     self.capacity = (total + total / 4).min(most) as u32;
                 }
@@ -277,10 +281,13 @@ impl GpuRenderer {
             gpu.binding_limit(),
             gpu.storage_offset_alignment(),
         )
-        .ok_or_else(|| GpuError::OverLimit {
-            what: "one Gaussian's inputs".into(),
-            bytes: strides.widest(),
-            limit: gpu.binding_limit(),
+        .ok_or_else(|| {
+            GpuError::over_limit(
+                "one Gaussian's inputs",
+                strides.widest(),
+                gpu.binding_limit(),
+                RENDER_LESS,
+            )
         })?;
         pool.uploaded = 0;
         let positions = bytemuck::cast_slice(&input.positions[..nu]);

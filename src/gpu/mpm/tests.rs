@@ -573,3 +573,29 @@ fn a_runaway_particle_is_reported_as_unstable() {
         other => panic!("{other:?}"),
     }
 }
+
+/// The error of loading `sim` onto `gpu`, which must refuse it.
+fn refused(gpu: crate::gpu::Gpu, sim: Simulation) -> String {
+    match GpuSimulation::new(gpu, sim) {
+        Ok(_) => panic!("loaded a simulation over the binding limit"),
+        Err(e) => e.to_string(),
+    }
+}
+
+#[test]
+fn a_solver_over_the_binding_limit_says_how_many_particles_or_nodes_fit() {
+    let sim = ball(Model::FixedCorotated, walls(), vec![]);
+    let n = sim.state.particles.len() as u64;
+    let nodes = sim.params.grid.node_count() as u64;
+    // Half the particles fit the widest array (80 bytes each).
+    let gpu = test_gpu().with_binding_limit(n / 2 * 80);
+    let text = refused(gpu, sim.clone());
+    assert!(text.contains(&format!("at most {} particles", n / 2)), "{text}");
+    assert!(text.contains("use the CPU backend"), "{text}");
+    // Every particle array fits, the grid (16 bytes a node) does not.
+    let limit = n * 80;
+    assert!(nodes * 16 > limit, "the test needs a grid wider than the particles");
+    let text = refused(test_gpu().with_binding_limit(limit), sim);
+    assert!(text.contains(&format!("at most {} grid nodes", limit / 16)), "{text}");
+    assert!(text.contains("lower simulation.grid_resolution"), "{text}");
+}
