@@ -74,6 +74,8 @@ for size in "${sim_sizes[@]}"; do
     n=$(awk '$1 == "gpu" {print $2; exit}' "$work/sim-$size.txt")
     cpu_rate=$(awk '$1 == "cpu" {print " , CPU " $7; exit}' "$work/sim-$size.txt")
     row "sim $n particles ($size)" "GPU $gpu_rate particle-substeps/s$cpu_rate"
+    # Where the device's time goes: each kernel's share of a substep.
+    row "  kernels" "$(sed -nE '/gpu kernels/{s/.*substeps\): //; s/ [0-9.]+ ms \(([0-9]+%)\)/ \1/g; s/; / of /; s/ in all/ a substep/; p}' "$work/sim-$size.txt")"
 done
 
 for n in "${counts[@]}"; do

@@ -275,6 +275,9 @@ pub fn bench_sim(args: &BenchSimArgs) -> Result<(), Failure> {
                 min_z,
                 mean_vz
             );
+            if let Some(k) = &t.kernels {
+                println!("         {} kernels, {k}", backend.short());
+            }
             let (pm, pg, steps, want) = PEER_STATE;
             if (m, n_grid, t.state.substep) == (pm, pg, steps) {
                 let got = [mean_z, min_z, mean_vz];
@@ -302,6 +305,8 @@ struct SimTiming {
     bytes: usize,
     /// Sorts and their share of the time (CPU), or "-".
     sorts: String,
+    /// Where the device's time goes, kernel by kernel (GPU).
+    kernels: Option<String>,
 }
 
 fn time_cpu(
@@ -329,7 +334,26 @@ fn time_cpu(
     let sort_share = (work.sort_seconds - sort_seconds0) / timed;
     let bytes = particle_bytes(&state.particles) + work.bytes();
     let sorts = format!("{}({:.1})", work.sorts - sorts0, 100.0 * sort_share);
-    SimTiming { rates, state, bytes, sorts }
+    SimTiming { rates, state, bytes, sorts, kernels: None }
+}
+
+/// "device time a substep: keys 0.10 ms (3%), sort ..., 3.1 ms in all".
+fn kernel_shares(k: &crate::gpu::mpm::KernelTimes) -> String {
+    let total: f64 = k.stages.iter().map(|s| s.1).sum();
+    let per = |secs: f64| 1e3 * secs / f64::from(k.substeps.max(1));
+    let stages: Vec<String> = k
+        .stages
+        .iter()
+        .map(|&(name, secs)| {
+            format!("{name} {:.3} ms ({:.0}%)", per(secs), 100.0 * secs / total.max(1e-30))
+        })
+        .collect();
+    format!(
+        "device time a substep (over {} substeps): {}; {:.3} ms in all",
+        k.substeps,
+        stages.join(", "),
+        per(total)
+    )
 }
 
 /// The GPU solver: `warmup` substeps as one frame, then `repeats` frames of `window` substeps,
@@ -380,10 +404,18 @@ fn time_gpu(
         rates.push(n as f64 * window as f64 / start.elapsed().as_secs_f64());
     }
     let state = g.checkpoint_state()?.0;
+    drop(g);
+    // One more frame from the end state on a copy, timed stage by stage on the device (the
+    // state printed stays the timed run's).
+    let kernels = open(window, state.clone())?.profile_frame(0)?;
     let nodes = params.grid.node_count();
     let bytes =
         n * crate::gpu::mpm::PARTICLE_BYTES as usize + nodes * crate::gpu::mpm::NODE_BYTES as usize;
-    Ok(SimTiming { rates, state, bytes, sorts: "-".into() })
+    let kernels = Some(kernels.map_or_else(
+        || "no timestamps on this device: no time per kernel".to_string(),
+        |k| kernel_shares(&k),
+    ));
+    Ok(SimTiming { rates, state, bytes, sorts: "-".into(), kernels })
 }
 
 /// Bytes of particle state held (capacities).

@@ -105,6 +105,8 @@ pub struct Gpu {
     binding_limit: u64,
     /// The first error wgpu reported outside an error scope, returned by the next [`Gpu::check`].
     errors: Arc<Mutex<Option<GpuError>>>,
+    /// Whether timestamps can be written between commands (for profiling).
+    timestamps: bool,
 }
 
 impl std::fmt::Debug for Gpu {
@@ -121,9 +123,13 @@ impl Gpu {
         let adapter = &adapters[chosen];
         let report = reports[chosen].clone();
         let limits = adapter.limits();
+        // Timestamps between commands, where the adapter has them: profiling needs nothing else.
+        let stamps =
+            wgpu::Features::TIMESTAMP_QUERY | wgpu::Features::TIMESTAMP_QUERY_INSIDE_ENCODERS;
+        let timestamps = adapter.features().contains(stamps);
         let desc = wgpu::DeviceDescriptor {
             label: Some("physsplat"),
-            required_features: wgpu::Features::empty(),
+            required_features: if timestamps { stamps } else { wgpu::Features::empty() },
             required_limits: limits.clone(),
             ..Default::default()
         };
@@ -147,12 +153,17 @@ impl Gpu {
             }
         });
         let binding_limit = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
-        Ok(Self { device, queue, report, limits, binding_limit, errors })
+        Ok(Self { device, queue, report, limits, binding_limit, errors, timestamps })
     }
 
     /// Opens the adapter the environment asks for ([`AdapterRequest::from_env`]).
     pub fn open_default() -> Result<Self, GpuError> {
         Self::open(&AdapterRequest::from_env())
+    }
+
+    /// Whether [`Gpu::stamps`] can give timestamps on this device.
+    pub fn has_timestamps(&self) -> bool {
+        self.timestamps
     }
 
     /// The backend record for manifests and checkpoints.

@@ -11,6 +11,7 @@ pub mod mpm;
 pub mod render;
 pub mod scan;
 pub mod sort;
+pub mod stamps;
 
 pub use adapter::{ADAPTER_ENV, AdapterReport, AdapterRequest, NoAdapter, choose, qualifying};
 pub use context::{Gpu, GpuError, grid_2d, survey};

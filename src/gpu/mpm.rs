@@ -32,6 +32,7 @@ use glam::{Mat3, Vec3};
 
 use super::context::{Gpu, GpuError, Readback, grid_2d};
 use super::sort::{RadixSort, SortScratch};
+use super::stamps::{MAX_STAMPS, Stamps};
 use crate::backend::{BackendError, BackendInfo};
 use crate::math::Covariance;
 use crate::physics::boundary::{GridBoundary, ParticleBoundary, Surface};
@@ -556,6 +557,18 @@ impl GpuSimulation {
     /// Queues frame `frame`'s substeps and then, for `gaussians > 0`, the deformed Gaussians of
     /// ids `0..gaussians`, with a copy of the frame's stats and those Gaussians for the host.
     fn submit_frame(&mut self, frame: u32, gaussians: usize) -> Result<PendingFrame, FrameError> {
+        self.submit_frame_stamped(frame, gaussians, None)
+    }
+
+    /// [`GpuSimulation::submit_frame`], with timestamps between the stages of each substep
+    /// (as many substeps as `stamps` has room for) when `stamps` is given; those stages then
+    /// run in passes of their own, which computes the same bits.
+    fn submit_frame_stamped(
+        &mut self,
+        frame: u32,
+        gaussians: usize,
+        stamps: Option<&Stamps>,
+    ) -> Result<PendingFrame, FrameError> {
         let substeps = self.sim.clock.substeps_per_frame;
         let dt = self.sim.params.dt;
         let mut words = vec![0u32, substeps];
@@ -569,11 +582,22 @@ impl GpuSimulation {
         queue.write_buffer(&b.frame, 0, bytemuck::cast_slice(&words));
         queue.write_buffer(&b.stats, 0, bytemuck::cast_slice(&[0u32, 0, 0, NONE, NONE]));
         let mut encoder = self.gpu.encoder();
-        for _ in 0..substeps {
+        let later = self.later_stages();
+        let per = later.len() as u32 + 3;
+        for substep in 0..substeps {
+            // Stamps before the keys and after every stage, while the set has room.
+            let stamped = stamps.filter(|s| (substep + 1) * per <= s.count());
+            let mark = |encoder: &mut wgpu::CommandEncoder, k: u32| {
+                if let Some(s) = stamped {
+                    s.write(encoder, substep * per + k);
+                }
+            };
+            mark(&mut encoder, 0);
             {
                 let mut pass = encoder.begin_compute_pass(&Default::default());
                 self.encode_substep(&mut pass, Stage::Keys);
             }
+            mark(&mut encoder, 1);
             self.kernels
                 .sort
                 .encode(
@@ -586,20 +610,30 @@ impl GpuSimulation {
                     &b.scratch,
                 )
                 .map_err(BackendError::from)?;
+            mark(&mut encoder, 2);
             encoder.clear_buffer(&b.cells, 0, None);
-            let mut pass = encoder.begin_compute_pass(&Default::default());
-            for stage in [Stage::Ranges, Stage::Transfer, Stage::Grid, Stage::G2p] {
-                self.encode_substep(&mut pass, stage);
+            if stamped.is_some() {
+                for (k, &stage) in later.iter().enumerate() {
+                    let mut pass = encoder.begin_compute_pass(&Default::default());
+                    self.encode_substep(&mut pass, stage);
+                    drop(pass);
+                    mark(&mut encoder, 3 + k as u32);
+                }
+            } else {
+                let mut pass = encoder.begin_compute_pass(&Default::default());
+                for &stage in &later {
+                    self.encode_substep(&mut pass, stage);
+                }
             }
-            if self.incremental {
-                self.encode_substep(&mut pass, Stage::Kinematics);
-            }
-            self.encode_substep(&mut pass, Stage::Clock);
         }
         let gaussians = if gaussians > 0 { self.encode_deform(&mut encoder, gaussians) } else { 0 };
         let mut parts = vec![(&b.stats, STATS as u64 * 4)];
         if gaussians > 0 {
             parts.extend(self.deformed_parts(gaussians));
+        }
+        if let Some(s) = stamps {
+            s.resolve(&mut encoder);
+            parts.push(s.part());
         }
         let readback = self.gpu.submit_with_readback(encoder, &parts);
         let pending = PendingFrame { frame, first: self.substep, time, gaussians, readback };
@@ -615,11 +649,25 @@ impl GpuSimulation {
         pending: PendingFrame,
         out: Option<&mut DeformedGaussians>,
     ) -> Result<FrameStats, FrameError> {
+        self.finish_frame_with(pending, out, None)
+    }
+
+    /// [`GpuSimulation::finish_frame`], copying the frame's timestamps (its last readback part)
+    /// into `ticks` when asked.
+    fn finish_frame_with(
+        &self,
+        pending: PendingFrame,
+        out: Option<&mut DeformedGaussians>,
+        ticks: Option<&mut Vec<u8>>,
+    ) -> Result<FrameStats, FrameError> {
         let PendingFrame { frame, first, gaussians, readback, .. } = pending;
         let s = readback
             .wait_with(&self.gpu, |parts| {
                 if let Some(out) = out {
                     copy_deformed(&parts[1..], gaussians, out);
+                }
+                if let (Some(ticks), Some(last)) = (ticks, parts.last()) {
+                    ticks.extend_from_slice(last);
                 }
                 bytemuck::pod_collect_to_vec::<u8, u32>(parts[0])
             })
@@ -676,6 +724,46 @@ impl GpuSimulation {
             .collect()
     }
 
+    /// The stages of a substep after the sort, in order.
+    fn later_stages(&self) -> Vec<Stage> {
+        let mut stages = vec![Stage::Ranges, Stage::Transfer, Stage::Grid, Stage::G2p];
+        if self.incremental {
+            stages.push(Stage::Kinematics);
+        }
+        stages.push(Stage::Clock);
+        stages
+    }
+
+    /// Runs frame `frame` as [`SimulationBackend::advance_frame`] does (the same state after
+    /// it), timing each stage of its first substeps on the device; `None` where the device
+    /// has no timestamps.
+    pub fn profile_frame(&mut self, frame: u32) -> Result<Option<KernelTimes>, FrameError> {
+        let later = self.later_stages();
+        let per = later.len() as u32 + 3;
+        let substeps = self.sim.clock.substeps_per_frame.min(MAX_STAMPS / per);
+        let Some(stamps) = self.gpu.stamps(substeps * per) else {
+            return Ok(None);
+        };
+        let pending = self.submit_frame_stamped(frame, 0, Some(&stamps))?;
+        let mut ticks = Vec::new();
+        self.finish_frame_with(pending, None, Some(&mut ticks))?;
+        let ticks = Stamps::ticks(&ticks);
+        let mut names = vec!["keys", "sort"];
+        names.extend(later.iter().map(|s| s.name()));
+        let stages = names
+            .iter()
+            .enumerate()
+            .map(|(k, &name)| {
+                let k = k as u32;
+                let secs = (0..substeps)
+                    .map(|s| stamps.seconds(&ticks, s * per + k, s * per + k + 1))
+                    .sum::<f64>();
+                (name, secs)
+            })
+            .collect();
+        Ok(Some(KernelTimes { substeps, stages }))
+    }
+
     fn encode_substep(&self, pass: &mut wgpu::ComputePass, what: Stage) {
         let (k, b) = (&self.kernels, &self.buffers);
         let (pipeline, bind, groups) = match what {
@@ -716,6 +804,13 @@ fn copy_deformed(parts: &[&[u8]], count: usize, out: &mut DeformedGaussians) {
     bytemuck::cast_slice_mut::<Mat3, u8>(&mut out.rotations).copy_from_slice(parts[2]);
 }
 
+/// Device seconds of each stage of a substep, summed over `substeps` substeps.
+#[derive(Debug, Clone, PartialEq)]
+pub struct KernelTimes {
+    pub substeps: u32,
+    pub stages: Vec<(&'static str, f64)>,
+}
+
 #[derive(Debug, Clone, Copy)]
 enum Stage {
     Keys,
@@ -725,6 +820,20 @@ enum Stage {
     G2p,
     Kinematics,
     Clock,
+}
+
+impl Stage {
+    fn name(self) -> &'static str {
+        match self {
+            Stage::Keys => "keys",
+            Stage::Ranges => "ranges",
+            Stage::Transfer => "transfer",
+            Stage::Grid => "grid",
+            Stage::G2p => "g2p",
+            Stage::Kinematics => "kinematics",
+            Stage::Clock => "clock",
+        }
+    }
 }
 
 impl Buffers {

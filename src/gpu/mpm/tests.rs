@@ -599,3 +599,41 @@ fn a_solver_over_the_binding_limit_says_how_many_particles_or_nodes_fit() {
     assert!(text.contains(&format!("at most {} grid nodes", limit / 16)), "{text}");
     assert!(text.contains("lower simulation.grid_resolution"), "{text}");
 }
+
+#[test]
+fn a_profiled_frame_times_every_stage_and_computes_the_same_bits() {
+    for kinematics in [Kinematics::TotalF, Kinematics::Incremental] {
+        let mut sim = ball(Model::FixedCorotated, walls(), vec![]);
+        sim.kinematics = kinematics;
+        let mut plain = GpuSimulation::new(test_gpu(), sim.clone()).unwrap();
+        let mut profiled = GpuSimulation::new(test_gpu(), sim).unwrap();
+        plain.advance_frame(1).unwrap();
+        let start = std::time::Instant::now();
+        let times = profiled.profile_frame(1).unwrap().expect("lavapipe writes timestamps");
+        let wall = start.elapsed().as_secs_f64();
+        // The next frame too: the profiled one left the device's clock where it belongs.
+        plain.advance_frame(2).unwrap();
+        profiled.advance_frame(2).unwrap();
+        let (a, b) = (plain.checkpoint_state().unwrap().0, profiled.checkpoint_state().unwrap().0);
+        assert!(bits(&a) == bits(&b), "{kinematics:?}: profiling changed the state");
+        assert_eq!((a.time, a.substep), (b.time, b.substep));
+
+        let names: Vec<&str> = times.stages.iter().map(|s| s.0).collect();
+        let mut want = vec!["keys", "sort", "ranges", "transfer", "grid", "g2p"];
+        if kinematics == Kinematics::Incremental {
+            want.push("kinematics");
+        }
+        want.push("clock");
+        assert_eq!((times.substeps, names), (SUBSTEPS, want));
+        let total: f64 = times.stages.iter().map(|s| s.1).sum();
+        println!("{kinematics:?}: {times:?}, {total} s of {wall} s");
+        for &(name, secs) in &times.stages {
+            assert!(secs >= 0.0 && secs.is_finite(), "{name}: {secs}");
+        }
+        // Real work takes time on the device, and the device's time fits in the call's.
+        for name in ["sort", "transfer", "grid", "g2p"] {
+            assert!(times.stages.iter().any(|&(n, s)| n == name && s > 0.0), "{name}: {times:?}");
+        }
+        assert!(total <= wall, "{total} s of device time in {wall} s");
+    }
+}
