@@ -87,6 +87,7 @@ for n in "${counts[@]}"; do
     psnr=$(awk '/^PSNR/ {print $2}' "$work/render-$n.txt")
     gpu_fps8=$(awk '/^8-bit/ {print $5; exit}' "$work/render-$n.txt")
     row "render $n @ ${width}x${height}" "GPU $gpu_fps fps ($gpu_fps8 in 8 bits), CPU $cpu_fps fps, PSNR $psnr dB"
+    row "  kernels" "$(sed -nE '/^kernels/{s/.*frame: //; s/ [0-9.]+ ms \(([0-9]+%)\)/ \1/g; s/; / of /; s/ in all/ a frame/; p}' "$work/render-$n.txt")"
     # As a simulated job renders: the geometry is copied to the device every frame.
     PHYSSPLAT_ADAPTER="$adapter" "$ps" bench render --count "$n" --width "$width" --height "$height" \
         --repeats 10 --backend gpu --moving | tee "$work/render-moving-$n.txt"

@@ -75,6 +75,16 @@ pub fn bench_render(args: &BenchRenderArgs) -> Result<(), Failure> {
     println!("image      {}x{}", args.width, args.height);
     println!("load       {load_secs:.3} s");
     timing.print(renderer.as_ref());
+    if renderer.info().backend != "cpu" {
+        // One more frame, timed stage by stage on the device.
+        let (_, _, stages) = renderer.profile8(&input, &orbit.camera_at(0), &options)?;
+        match stages {
+            Some(stages) => {
+                println!("kernels    device time a frame: {}", stage_shares(&stages, 1))
+            }
+            None => println!("kernels    no timestamps on this device: no time per kernel"),
+        }
+    }
     if args.with_cpu && renderer.info().backend != "cpu" {
         let cpu = time_frames(&mut CpuRenderer, &input, &orbit, &options, args.repeats)?;
         cpu.print(&CpuRenderer);
@@ -127,10 +137,10 @@ impl FrameTiming {
             1.0 / self.median8
         );
         println!(
-            "png        median {:.4} s a frame on one thread ({} encoder threads in the render \
-             stage here)",
+            "png        median {:.4} s a frame on one thread (the render stage here encodes on \
+             {})",
             self.png,
-            crate::job::ahead::file_threads()
+            crate::job::ahead::threads_text(crate::job::ahead::file_threads())
         );
         println!("tile pairs {} (most in one frame)", self.pairs);
         if let Some(bytes) = self.upload {
@@ -337,23 +347,27 @@ fn time_cpu(
     SimTiming { rates, state, bytes, sorts, kernels: None }
 }
 
-/// "device time a substep: keys 0.10 ms (3%), sort ..., 3.1 ms in all".
+/// "device time a substep (over 10 substeps): keys 0.100 ms (3%), sort ..., 3.100 ms in all".
 fn kernel_shares(k: &crate::gpu::mpm::KernelTimes) -> String {
-    let total: f64 = k.stages.iter().map(|s| s.1).sum();
-    let per = |secs: f64| 1e3 * secs / f64::from(k.substeps.max(1));
-    let stages: Vec<String> = k
-        .stages
+    format!(
+        "device time a substep (over {} substeps): {}",
+        k.substeps,
+        stage_shares(&k.stages, k.substeps)
+    )
+}
+
+/// "keys 0.100 ms (3%), sort ..., 3.100 ms in all": each stage's milliseconds per one of
+/// `over` repeats and its share.
+fn stage_shares(stages: &[(&str, f64)], over: u32) -> String {
+    let total: f64 = stages.iter().map(|s| s.1).sum();
+    let per = |secs: f64| 1e3 * secs / f64::from(over.max(1));
+    let each: Vec<String> = stages
         .iter()
         .map(|&(name, secs)| {
             format!("{name} {:.3} ms ({:.0}%)", per(secs), 100.0 * secs / total.max(1e-30))
         })
         .collect();
-    format!(
-        "device time a substep (over {} substeps): {}; {:.3} ms in all",
-        k.substeps,
-        stages.join(", "),
-        per(total)
-    )
+    format!("{}; {:.3} ms in all", each.join(", "), per(total))
 }
 
 /// The GPU solver: `warmup` substeps as one frame, then `repeats` frames of `window` substeps,

@@ -20,11 +20,14 @@ use bytemuck::{Pod, Zeroable};
 use super::context::{Gpu, GpuError, grid_2d};
 use super::scan::PrefixSum;
 use super::sort::{RadixSort, SortScratch};
+use super::stamps::Stamps;
 use crate::backend::{BackendError, BackendInfo};
 use crate::render::image::u8_thresholds;
 use crate::render::rasterize::TILE_SIZE;
 use crate::render::rasterize::project::ViewProjection;
-use crate::render::{Camera, Image, Image8, RenderOptions, RenderStats, Renderer, SplatInput};
+use crate::render::{
+    Camera, Image, Image8, RenderOptions, RenderStats, Renderer, SplatInput, StageSeconds,
+};
 
 /// What to do when a frame's buffers exceed the adapter's bindings.
 const RENDER_LESS: &str = "render fewer Gaussians or a smaller image, or use the CPU backend";
@@ -126,7 +129,15 @@ pub struct GpuRenderer {
     entry_scratch: Option<SortScratch>,
     /// Workgroups per dispatch dimension (the adapter's limit; lowered by tests).
     max_groups: u32,
+    /// Timestamps between the stages of the next frames, while one is profiled.
+    stamps: Option<Stamps>,
+    /// The last stamped frame's ticks.
+    ticks: Vec<u64>,
 }
+
+/// The stages of a frame on the device, in order, each timed between two timestamps.
+pub const RENDER_STAGES: [&str; 9] =
+    ["project", "depth sort", "gather", "scan", "emit", "tile sort", "ranges", "blend", "pack"];
 
 impl std::fmt::Debug for GpuRenderer {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -183,6 +194,8 @@ impl GpuRenderer {
             sort: RadixSort::new(&gpu),
             capacity: 1 << 16,
             pool: Pool::default(),
+            stamps: None,
+            ticks: Vec::new(),
             depth_scratch: None,
             entry_scratch: None,
             max_groups,
@@ -260,6 +273,12 @@ impl GpuRenderer {
             _ => unreachable!("both scratch buffers were made above"),
         };
         let pool = &mut self.pool;
+        let stamps = self.stamps.as_ref();
+        let mark = |encoder: &mut wgpu::CommandEncoder, k: u32| {
+            if let Some(s) = stamps {
+                s.write(encoder, k);
+            }
+        };
 
         // Inputs, as the kernels read them: the slices' own bytes (Vec3 is three f32, Mat3 nine
         // by columns, a covariance six), copied only when their keys say they changed.
@@ -357,6 +376,7 @@ impl GpuRenderer {
         let blend_params = gpu.uniform("blend params", bytemuck::bytes_of(&blend_params));
 
         let mut encoder = gpu.encoder();
+        mark(&mut encoder, 0);
         encoder.clear_buffer(&counters, 0, None);
         encoder.clear_buffer(&ranges, 0, None);
         for first in (0..n).step_by(chunk as usize) {
@@ -385,6 +405,7 @@ impl GpuRenderer {
             );
             dispatch(&mut encoder, &self.project, &bind, (cx, cy, 1));
         }
+        mark(&mut encoder, 1);
         self.sort.encode(
             gpu,
             &mut encoder,
@@ -394,14 +415,18 @@ impl GpuRenderer {
             32,
             depth_scratch,
         )?;
+        mark(&mut encoder, 2);
         let bind = gpu.bind(&self.gather, &[&gather_params, &order, &tile_counts, &counts_sorted]);
         dispatch(&mut encoder, &self.gather, &bind, (gx, gy, 1));
+        mark(&mut encoder, 3);
         self.scan.encode(gpu, &mut encoder, &counts_sorted, &offsets, &total, n)?;
+        mark(&mut encoder, 4);
         let bind = gpu.bind(
             &self.emit,
             &[&emit_params, &order, &offsets, &rects, &tile_counts, &entry_tiles, &entry_splats],
         );
         dispatch(&mut encoder, &self.emit, &bind, (gx, gy, 1));
+        mark(&mut encoder, 5);
         let tile_bits = 32 - (tiles - 1).leading_zeros();
         self.sort.encode(
             gpu,
@@ -412,10 +437,13 @@ impl GpuRenderer {
             tile_bits.max(1),
             entry_scratch,
         )?;
+        mark(&mut encoder, 6);
         let bind = gpu.bind(&self.ranges, &[&ranges_params, &total, &entry_tiles, &ranges]);
         dispatch(&mut encoder, &self.ranges, &bind, (ex, ey, 1));
+        mark(&mut encoder, 7);
         let bind = gpu.bind(&self.blend, &[&blend_params, &splats, &entry_splats, &ranges, &image]);
         dispatch(&mut encoder, &self.blend, &bind, (tiles_x, tiles_y, 1));
+        mark(&mut encoder, 8);
         let pixel_count = pixels as u32;
         let image_part = match &packed {
             Some(packed) => {
@@ -429,12 +457,20 @@ impl GpuRenderer {
             }
             None => (&image, pixels * 16),
         };
-        // One round trip: the work, the entry total, the counters and the image.
-        let parts = [(&total, 4), (&counters, 8), image_part];
+        mark(&mut encoder, 9);
+        // One round trip: the work, the entry total, the counters and the image (and the
+        // timestamps of a profiled frame).
+        let mut parts = vec![(&total, 4), (&counters, 8), image_part];
+        if let Some(s) = stamps {
+            s.resolve(&mut encoder);
+            parts.push(s.part());
+        }
+        let mut read = gpu.submit_and_read(encoder, &parts)?;
+        if stamps.is_some() {
+            self.ticks = read.pop().map(|b| Stamps::ticks(&b)).unwrap_or_default();
+        }
         let [total, count, rgba]: [Vec<u8>; 3] =
-            gpu.submit_and_read(encoder, &parts)?
-                .try_into()
-                .map_err(|_| GpuError::Validation("a readback lost a part".into()))?;
+            read.try_into().map_err(|_| GpuError::Validation("a readback lost a part".into()))?;
         let needed: u32 = bytemuck::pod_read_unaligned(&total);
         if needed > capacity {
             return Ok(Attempt::NeedsRoom(needed));
@@ -632,6 +668,29 @@ impl Renderer for GpuRenderer {
 
     fn last_upload_bytes(&self) -> Option<u64> {
         Some(self.pool.uploaded)
+    }
+
+    fn profile8(
+        &mut self,
+        input: &SplatInput,
+        camera: &Camera,
+        options: &RenderOptions,
+    ) -> Result<(Image8, RenderStats, Option<StageSeconds>), BackendError> {
+        let count = RENDER_STAGES.len() as u32 + 1;
+        self.stamps = self.gpu.stamps(count);
+        self.ticks.clear();
+        let rendered = self.render_frame(input, camera, options, true);
+        let stamps = self.stamps.take();
+        let (image, stats) = rendered?;
+        // None also for a frame that never reached the device (nothing to draw).
+        let times = stamps.filter(|_| self.ticks.len() == count as usize).map(|stamps| {
+            RENDER_STAGES
+                .iter()
+                .enumerate()
+                .map(|(k, &name)| (name, stamps.seconds(&self.ticks, k as u32, k as u32 + 1)))
+                .collect()
+        });
+        Ok((image.byte(), stats, times))
     }
 }
 

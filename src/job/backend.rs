@@ -8,6 +8,7 @@ use crate::gpu::{AdapterRequest, Gpu, GpuError, GpuRenderer, GpuSimulation};
 use crate::physics::{CpuSimulation, DeformedGaussians, Simulation, SimulationBackend};
 use crate::render::{
     Camera, CpuRenderer, Image, Image8, RenderOptions, RenderStats, Renderer, SplatInput,
+    StageSeconds,
 };
 use crate::spec::{Backend, JobSpec};
 
@@ -175,6 +176,15 @@ impl<R: Renderer> Renderer for Noted<R> {
 
     fn last_upload_bytes(&self) -> Option<u64> {
         self.inner.last_upload_bytes()
+    }
+
+    fn profile8(
+        &mut self,
+        input: &SplatInput,
+        camera: &Camera,
+        options: &RenderOptions,
+    ) -> Result<(Image8, RenderStats, Option<StageSeconds>), BackendError> {
+        self.inner.profile8(input, camera, options)
     }
 }
 

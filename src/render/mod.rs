@@ -21,4 +21,4 @@ pub use rasterize::{
     DILATION, InputKeys, MAX_DILATION, RenderOptions, RenderStats, SceneSplats, ScreenFilter,
     SplatInput, SplatInputError, rasterize,
 };
-pub use renderer::{CpuRenderer, Renderer};
+pub use renderer::{CpuRenderer, Renderer, StageSeconds};

@@ -37,7 +37,22 @@ pub trait Renderer {
     fn last_upload_bytes(&self) -> Option<u64> {
         None
     }
+
+    /// [`Self::render8`] with the device's seconds for each stage of the frame, in order
+    /// (`None` for renderers without a device or devices without timestamps).
+    fn profile8(
+        &mut self,
+        input: &SplatInput,
+        camera: &Camera,
+        options: &RenderOptions,
+    ) -> Result<(Image8, RenderStats, Option<StageSeconds>), BackendError> {
+        let (image, stats) = self.render8(input, camera, options)?;
+        Ok((image, stats, None))
+    }
 }
+
+/// Seconds a device spent in each stage of a frame, in order.
+pub type StageSeconds = Vec<(&'static str, f64)>;
 
 /// The CPU reference rasteriser, deterministic for any thread count.
 #[derive(Debug, Clone, Copy, Default)]

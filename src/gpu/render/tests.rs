@@ -240,3 +240,30 @@ fn an_8_bit_render_is_the_f32_render_in_8_bits() {
         assert!(byte == float.to_image8(), "the 8-bit render differs at {w}×{h}");
     }
 }
+
+#[test]
+fn a_profiled_frame_is_the_frame_with_the_time_of_each_stage() {
+    let mut r = renderer();
+    let scene = random_scene(3000, 9);
+    let options = RenderOptions::default();
+    let cam = Camera::look_at(Vec3::new(0.0, 0.0, -4.0), Vec3::ZERO, Vec3::Y, 50.0, 67, 45);
+    let (want, want_stats) = r.render8(&scene.input(), &cam, &options).unwrap();
+    let start = std::time::Instant::now();
+    let (got, stats, times) = r.profile8(&scene.input(), &cam, &options).unwrap();
+    let wall = start.elapsed().as_secs_f64();
+    assert!(got == want, "profiling changed the frame");
+    assert_eq!(stats, want_stats);
+    let times = times.expect("lavapipe writes timestamps");
+    let names: Vec<&str> = times.iter().map(|t| t.0).collect();
+    assert_eq!(names, RENDER_STAGES);
+    let total: f64 = times.iter().map(|t| t.1).sum();
+    println!("{times:?}: {total} s of {wall} s");
+    for name in ["project", "depth sort", "tile sort", "blend"] {
+        assert!(times.iter().any(|&(n, s)| n == name && s > 0.0), "{name}: {times:?}");
+    }
+    assert!(total <= wall, "{total} s of device time in {wall} s");
+    // The next frame is stamped no more, and an empty one has nothing to time.
+    assert!(r.render8(&scene.input(), &cam, &options).unwrap().0 == want);
+    let (_, _, none) = r.profile8(&Scene::with_degree(0).input(), &cam, &options).unwrap();
+    assert!(none.is_none());
+}
