@@ -3,7 +3,7 @@
 //
 // Why this shape: the host cannot size dispatches by a count it never reads, so every kernel is
 // dispatched over a fixed number of workgroups G (from the capacity, at most 1024) and each
-// workgroup reads the count and takes its own contiguous chunk of whole 256-pair tiles of the
+// workgroup reads the count and takes its own contiguous chunk of whole 1024-pair tiles of the
 // first min(count, capacity) pairs. Workgroups past the end find an empty chunk and still take
 // part (writing zero counts), so nothing depends on the count but the work done.
 //
@@ -14,20 +14,27 @@
 //                 with digit d in earlier chunks: exactly where chunk g's d-pairs start.
 //   scatter:      every workgroup walks its chunk tile by tile, in order, and sends each pair to
 //                 start[digit] + (pairs of that digit earlier in the chunk). Walking tiles in
-//                 order and ranking within a tile by thread index keeps equal digits in input
-//                 order, which is what makes the LSD passes compose into a sort.
+//                 order, each thread taking 4 consecutive pairs of the tile in order, and ranking
+//                 by thread index keeps equal digits in input order, which is what makes the LSD
+//                 passes compose into a sort.
 //
-// The rank within a tile comes from a workgroup scan of one-hot digit flags: 16 counters per
-// thread, packed two 16-bit lanes to a u32 (a tile has 256 pairs, so a lane never carries into
-// its neighbour), 8 words a thread, 8 KiB of workgroup memory for the tile. Hillis–Steele is
-// log2(256) = 8 steps over the tile; its inclusive result gives both each pair's rank (own lane
-// minus one) and, in the last thread, the tile's digit totals that advance the running starts.
+// The rank within a tile comes from a workgroup scan of each thread's digit counts: 16 counters
+// per thread, packed two 16-bit lanes to a u32 (a tile has 1024 pairs, so a lane never carries
+// into its neighbour), 8 words a thread, 8 KiB of workgroup memory for the tile. Hillis–Steele
+// is log2(256) = 8 steps over the threads; a pair's rank is the count of its digit in earlier
+// threads (the scan's inclusive result less the thread's own counts) plus that of its earlier
+// pairs in the thread, and the last thread's result is the tile's digit totals that advance the
+// running starts. Four pairs a thread scan four times the pairs for the same 8 steps and 16
+// barriers as one would.
 //
 // Loops and barriers depend on the count, which is read from a storage buffer and so is not
 // uniform to the shader compiler; `workgroupUniformLoad` makes it uniform across the workgroup,
 // which it is (every thread reads the same word).
 
-const TILE: u32 = 256u;
+// Threads a workgroup, pairs each takes in a scatter tile, and pairs a tile.
+const THREADS: u32 = 256u;
+const PER_THREAD: u32 = 4u;
+const TILE: u32 = 1024u; // THREADS * PER_THREAD
 const DIGITS: u32 = 16u;
 // u32 words of packed digit flags per thread: two 16-bit lanes each.
 const WORDS: u32 = 8u;
@@ -68,7 +75,7 @@ fn histogram(@builtin(workgroup_id) wid: vec3u, @builtin(local_invocation_index)
     workgroupBarrier();
     let n = min(h_count[0], h_pass.capacity);
     let range = chunk(n, wid.x, h_pass.groups);
-    for (var i = range.x + lid; i < range.y; i += TILE) {
+    for (var i = range.x + lid; i < range.y; i += THREADS) {
         atomicAdd(&h_local[(h_keys[i] >> h_pass.shift) & h_pass.mask], 1u);
     }
     workgroupBarrier();
@@ -82,14 +89,14 @@ fn histogram(@builtin(workgroup_id) wid: vec3u, @builtin(local_invocation_index)
 @group(0) @binding(0) var<uniform> s_pass: Pass;
 @group(0) @binding(1) var<storage, read_write> s_hist: array<u32>;
 
-var<workgroup> s_partial: array<u32, TILE>;
+var<workgroup> s_partial: array<u32, THREADS>;
 
 @compute @workgroup_size(256)
 fn scan_counts(@builtin(local_invocation_index) lid: u32) {
     // Each thread scans a contiguous run of the 16 G counters serially (at most 64 of them);
     // the workgroup scans the runs' sums.
     let counters = DIGITS * s_pass.groups;
-    let per_thread = (counters + TILE - 1u) / TILE;
+    let per_thread = (counters + THREADS - 1u) / THREADS;
     let start = min(lid * per_thread, counters);
     let end = min(start + per_thread, counters);
     var sum = 0u;
@@ -99,7 +106,7 @@ fn scan_counts(@builtin(local_invocation_index) lid: u32) {
     var acc = sum;
     s_partial[lid] = acc;
     workgroupBarrier();
-    for (var offset = 1u; offset < TILE; offset <<= 1u) {
+    for (var offset = 1u; offset < THREADS; offset <<= 1u) {
         var left = 0u;
         if lid >= offset {
             left = s_partial[lid - offset];
@@ -130,8 +137,8 @@ fn scan_counts(@builtin(local_invocation_index) lid: u32) {
 var<workgroup> c_n: u32;
 // Where this chunk's next pair of each digit goes.
 var<workgroup> c_running: array<u32, DIGITS>;
-// Packed digit flags of the tile, word-major: word w of thread t at w * TILE + t.
-var<workgroup> c_flags: array<u32, 2048>; // WORDS * TILE
+// Packed digit counts of the threads, word-major: word w of thread t at w * THREADS + t.
+var<workgroup> c_flags: array<u32, 2048>; // WORDS * THREADS
 
 @compute @workgroup_size(256)
 fn scatter(@builtin(workgroup_id) wid: vec3u, @builtin(local_invocation_index) lid: u32) {
@@ -145,46 +152,59 @@ fn scatter(@builtin(workgroup_id) wid: vec3u, @builtin(local_invocation_index) l
     let n = workgroupUniformLoad(&c_n);
     let range = chunk(n, wid.x, c_pass.groups);
     for (var base = range.x; base < range.y; base += TILE) {
-        let i = base + lid;
-        let valid = i < range.y;
-        var key = 0u;
-        var value = 0u;
-        var digit = 0u;
+        let first = base + lid * PER_THREAD;
+        var keys: array<u32, PER_THREAD>;
+        var values: array<u32, PER_THREAD>;
+        var digits: array<u32, PER_THREAD>;
         var mine: array<u32, WORDS>;
-        if valid {
-            key = c_keys[i];
-            value = c_values[i];
-            digit = (key >> c_pass.shift) & c_pass.mask;
-            mine[digit >> 1u] = 1u << ((digit & 1u) * 16u);
+        for (var j = 0u; j < PER_THREAD; j++) {
+            let i = first + j;
+            if i < range.y {
+                keys[j] = c_keys[i];
+                values[j] = c_values[i];
+                let digit = (keys[j] >> c_pass.shift) & c_pass.mask;
+                digits[j] = digit;
+                mine[digit >> 1u] += 1u << ((digit & 1u) * 16u);
+            }
         }
+        let own = mine;
         for (var w = 0u; w < WORDS; w++) {
-            c_flags[w * TILE + lid] = mine[w];
+            c_flags[w * THREADS + lid] = mine[w];
         }
         workgroupBarrier();
-        for (var offset = 1u; offset < TILE; offset <<= 1u) {
+        for (var offset = 1u; offset < THREADS; offset <<= 1u) {
             var left: array<u32, WORDS>;
             if lid >= offset {
                 for (var w = 0u; w < WORDS; w++) {
-                    left[w] = c_flags[w * TILE + lid - offset];
+                    left[w] = c_flags[w * THREADS + lid - offset];
                 }
             }
             workgroupBarrier();
             for (var w = 0u; w < WORDS; w++) {
                 mine[w] += left[w];
-                c_flags[w * TILE + lid] = mine[w];
+                c_flags[w * THREADS + lid] = mine[w];
             }
             workgroupBarrier();
         }
-        if valid {
-            // Inclusive count of this digit up to this thread, less this pair itself.
-            let rank = ((mine[digit >> 1u] >> ((digit & 1u) * 16u)) & 0xffffu) - 1u;
-            let dst = c_running[digit] + rank;
-            c_out_keys[dst] = key;
-            c_out_values[dst] = value;
+        // Counts of each digit in earlier threads, then in this thread's earlier pairs.
+        var before: array<u32, WORDS>;
+        for (var w = 0u; w < WORDS; w++) {
+            before[w] = mine[w] - own[w];
+        }
+        for (var j = 0u; j < PER_THREAD; j++) {
+            if first + j < range.y {
+                let digit = digits[j];
+                let lane = (digit & 1u) * 16u;
+                let rank = (before[digit >> 1u] >> lane) & 0xffffu;
+                before[digit >> 1u] += 1u << lane;
+                let dst = c_running[digit] + rank;
+                c_out_keys[dst] = keys[j];
+                c_out_values[dst] = values[j];
+            }
         }
         workgroupBarrier();
         if lid < DIGITS {
-            let totals = c_flags[(lid >> 1u) * TILE + TILE - 1u];
+            let totals = c_flags[(lid >> 1u) * THREADS + THREADS - 1u];
             c_running[lid] += (totals >> ((lid & 1u) * 16u)) & 0xffffu;
         }
         workgroupBarrier();
@@ -206,7 +226,7 @@ fn copy_back(@builtin(workgroup_id) wid: vec3u, @builtin(local_invocation_index)
     // the count with whatever the scratch buffers held there.
     let n = min(k_count[0], k_pass.capacity);
     let range = chunk(n, wid.x, k_pass.groups);
-    for (var i = range.x + lid; i < range.y; i += TILE) {
+    for (var i = range.x + lid; i < range.y; i += THREADS) {
         k_out_keys[i] = k_keys[i];
         k_out_values[i] = k_values[i];
     }
