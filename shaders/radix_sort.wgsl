@@ -3,7 +3,7 @@
 //
 // Why this shape: the host cannot size dispatches by a count it never reads, so every kernel is
 // dispatched over a fixed number of workgroups G (from the capacity, at most 1024) and each
-// workgroup reads the count and takes its own contiguous chunk of whole 1024-pair tiles of the
+// workgroup reads the count and takes its own contiguous chunk of whole 2048-pair tiles of the
 // first min(count, capacity) pairs. Workgroups past the end find an empty chunk and still take
 // part (writing zero counts), so nothing depends on the count but the work done.
 //
@@ -14,17 +14,17 @@
 //                 with digit d in earlier chunks: exactly where chunk g's d-pairs start.
 //   scatter:      every workgroup walks its chunk tile by tile, in order, and sends each pair to
 //                 start[digit] + (pairs of that digit earlier in the chunk). Walking tiles in
-//                 order, each thread taking 4 consecutive pairs of the tile in order, and ranking
+//                 order, each thread taking 8 consecutive pairs of the tile in order, and ranking
 //                 by thread index keeps equal digits in input order, which is what makes the LSD
 //                 passes compose into a sort.
 //
 // The rank within a tile comes from a workgroup scan of each thread's digit counts: 16 counters
-// per thread, packed two 16-bit lanes to a u32 (a tile has 1024 pairs, so a lane never carries
+// per thread, packed two 16-bit lanes to a u32 (a tile has 2048 pairs, so a lane never carries
 // into its neighbour), 8 words a thread, 8 KiB of workgroup memory for the tile. Hillis–Steele
 // is log2(256) = 8 steps over the threads; a pair's rank is the count of its digit in earlier
 // threads (the scan's inclusive result less the thread's own counts) plus that of its earlier
 // pairs in the thread, and the last thread's result is the tile's digit totals that advance the
-// running starts. Four pairs a thread scan four times the pairs for the same 8 steps and 16
+// running starts. Eight pairs a thread scan eight times the pairs for the same 8 steps and 16
 // barriers as one would.
 //
 // Loops and barriers depend on the count, which is read from a storage buffer and so is not
@@ -33,8 +33,8 @@
 
 // Threads a workgroup, pairs each takes in a scatter tile, and pairs a tile.
 const THREADS: u32 = 256u;
-const PER_THREAD: u32 = 4u;
-const TILE: u32 = 1024u; // THREADS * PER_THREAD
+const PER_THREAD: u32 = 8u;
+const TILE: u32 = 2048u; // THREADS * PER_THREAD
 const DIGITS: u32 = 16u;
 // u32 words of packed digit flags per thread: two 16-bit lanes each.
 const WORDS: u32 = 8u;
