@@ -296,6 +296,22 @@ fn output_into_a_closed_pipe_ends_quietly() {
 }
 
 #[test]
+fn a_headless_machine_gets_no_display_server_noise() {
+    // Without XDG_RUNTIME_DIR (CI, containers, batch jobs), Mesa's device-select Vulkan layer
+    // made libwayland print "error: XDG_RUNTIME_DIR is invalid ..." on every GPU command.
+    let out = Command::new(env!("CARGO_BIN_EXE_physsplat"))
+        .arg("devices")
+        .env_remove("XDG_RUNTIME_DIR")
+        .env_remove("NODEVICE_SELECT")
+        .env("PHYSSPLAT_ADAPTER", "llvmpipe")
+        .output()
+        .unwrap();
+    assert_eq!(code(&out), 0, "{}", stderr(&out));
+    assert!(stdout(&out).contains("llvmpipe"), "lavapipe is installed here: {}", stdout(&out));
+    assert!(!stderr(&out).contains("XDG_RUNTIME_DIR"), "{}", stderr(&out));
+}
+
+#[test]
 fn schema_is_json_with_every_section() {
     let out = physsplat(&repo(), &["schema"]);
     assert_eq!(code(&out), 0);

@@ -47,6 +47,18 @@ pub fn main() -> ExitCode {
     unsafe {
         libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
     }
+    // Mesa's device-select Vulkan layer asks a Wayland display which GPU to rank first; without
+    // XDG_RUNTIME_DIR (CI, containers, batch jobs) libwayland then prints "error:
+    // XDG_RUNTIME_DIR is invalid" on every GPU command, which reads as ours. physsplat chooses
+    // its adapter itself, so there the layer is turned off (its own switch, unless set).
+    if std::env::var_os("XDG_RUNTIME_DIR").is_none()
+        && std::env::var_os("NODEVICE_SELECT").is_none()
+    {
+        // SAFETY: at start-up, before any thread exists.
+        unsafe {
+            std::env::set_var("NODEVICE_SELECT", "1");
+        }
+    }
     // A command whose output goes to a reader that has gone (`physsplat status | head`) ends
     // quietly, as Unix tools do, instead of panicking on the failed print. The long-running
     // servers keep the default of ignoring it: a client that hangs up must not end them.
