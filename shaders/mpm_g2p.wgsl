@@ -11,12 +11,29 @@
 @group(0) @binding(6) var<storage, read_write> fmat: array<mat3x3<f32>>;
 @group(0) @binding(7) var<storage, read_write> stats: array<atomic<u32>>;
 
+// The workgroup's largest speed (as bits: non-negative floats order as their bits), so one
+// global atomic a workgroup, not one a particle, meets on the frame's single stats word; global
+// atomics on one address serialise. Workgroup memory starts zeroed.
+var<workgroup> fastest: atomic<u32>;
+
 @compute @workgroup_size(64)
-fn gather_particles(@builtin(global_invocation_id) gid: vec3<u32>) {
+fn gather_particles(
+    @builtin(global_invocation_id) gid: vec3<u32>,
+    @builtin(local_invocation_index) lid: u32,
+) {
     let i = linear_id(gid, p.row_threads);
-    if i >= p.count {
-        return;
+    if i < p.count {
+        let speed = move_particle(i);
+        atomicMax(&fastest, bitcast<u32>(speed));
     }
+    workgroupBarrier();
+    if lid == 0u {
+        atomicMax(&stats[STAT_MAX_SPEED], atomicLoad(&fastest));
+    }
+}
+
+// Particle i's G2P; returns its new speed (0 when its state is not finite).
+fn move_particle(i: u32) -> f32 {
     let q = pos[i];
     let s = stencil(q.xyz, p.origin, p.dx);
     let base = vec3<u32>(clamp(s.base, vec3<i32>(0), vec3<i32>(p.n) - vec3<i32>(3)));
@@ -54,11 +71,11 @@ fn gather_particles(@builtin(global_invocation_id) gid: vec3<u32>) {
         if substep + 1u == frame[FRAME_SUBSTEPS] {
             atomicAdd(&stats[STAT_NON_FINITE], 1u);
         }
-        return;
+        return 0.0;
     }
     let speed = length(vel);
-    atomicMax(&stats[STAT_MAX_SPEED], bitcast<u32>(speed));
     if speed * p.dt > p.dx {
         atomicMin(&stats[STAT_FIRST_RUNAWAY], substep);
     }
+    return speed;
 }
