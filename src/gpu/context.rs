@@ -29,7 +29,7 @@ pub enum GpuError {
 }
 
 /// What to do about a buffer over the limit when the caller knows no better.
-pub const SMALLER_OR_CPU: &str = "render or simulate less, or use the CPU backend";
+const SMALLER_OR_CPU: &str = "render or simulate less, or use the CPU backend";
 
 impl GpuError {
     /// A buffer of `bytes` over `limit`.

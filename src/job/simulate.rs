@@ -158,12 +158,9 @@ pub fn simulate_stage(
                 let segment_start = frame;
                 if frame == 0 {
                     sim.deformed_gaussians(rendered, &mut deformed)?;
-                    let start = Instant::now();
-                    let state = frame_state(&deformed, &map, 0, sim.time());
-                    converting += start.elapsed().as_secs_f64();
-                    let start = Instant::now();
-                    writers.frame(state, json!({}))?;
-                    waiting += start.elapsed().as_secs_f64();
+                    let state =
+                        timed(&mut converting, || frame_state(&deformed, &map, 0, sim.time()));
+                    timed(&mut waiting, || writers.frame(state, json!({})))?;
                     report(0, substeps);
                     frame = 1;
                 }
@@ -185,13 +182,10 @@ pub fn simulate_stage(
                         clamped += s.clamped;
                         substeps += s.substeps as u64;
                         let stats = json!({ "substeps": s.substeps, "max_speed": s.max_speed, "clamped": s.clamped });
-                        let start = Instant::now();
-                        let state = frame_state(out.gaussians, &map, out.frame, out.time);
-                        converting += start.elapsed().as_secs_f64();
-                        let start = Instant::now();
-                        let handed = writers.frame(state, stats);
-                        waiting += start.elapsed().as_secs_f64();
-                        if let Err(e) = handed {
+                        let state = timed(&mut converting, || {
+                            frame_state(out.gaussians, &map, out.frame, out.time)
+                        });
+                        if let Err(e) = timed(&mut waiting, || writers.frame(state, stats)) {
                             failed = Some(e);
                             return false;
                         }
@@ -206,9 +200,8 @@ pub fn simulate_stage(
                 let interrupted = frame <= last;
                 let done = frame - 1;
                 let (state, incremental) = sim.checkpoint_state()?;
-                let start = Instant::now();
-                writers.checkpoint(SolverCheckpoint { frame: done, state, incremental })?;
-                waiting += start.elapsed().as_secs_f64();
+                let checkpoint = SolverCheckpoint { frame: done, state, incremental };
+                timed(&mut waiting, || writers.checkpoint(checkpoint))?;
                 if interrupted || (stop.load(Ordering::Relaxed) && frame < frames) {
                     return Ok(Some(done));
                 }
@@ -247,6 +240,14 @@ pub fn simulate_stage(
         tracing::info!("no particle left the grid's safe region");
     }
     Ok(SimulateOutcome::Done { substeps, clamped, info })
+}
+
+/// `f`'s result, its seconds added to `seconds`.
+fn timed<T>(seconds: &mut f64, f: impl FnOnce() -> T) -> T {
+    let start = Instant::now();
+    let out = f();
+    *seconds += start.elapsed().as_secs_f64();
+    out
 }
 
 /// Logs a resume from a checkpoint another backend or device wrote: the run goes on, within

@@ -134,10 +134,6 @@ impl<'scope> Writers<'scope> {
         Self { plan, lanes, threads, committer: Some(committer), begun: 0, open: None }
     }
 
-    pub fn plan(&self) -> WriterPlan {
-        self.plan
-    }
-
     /// Hands over the next frame (frames come in order); blocks while its thread is behind.
     pub fn frame(&mut self, state: FrameState, stats: serde_json::Value) -> Result<(), JobError> {
         match self.open {
