@@ -23,16 +23,28 @@ struct Params {
     row_threads: u32,
 }
 
-// physics::Particles as five arrays, each 16 or 48 bytes a particle so that every binding
-// holds as many particles as it can: `pos` (x, mass), `vel` (v, V⁰), `cmat` (C), `fmat` (F),
-// `aux` (bits of the yield stress and log J_P, material, id).
+// Every per-particle and per-Gaussian array holds at most 16 bytes an element, so one storage
+// binding holds as many particles as it can (the binding limit over 16): physics::Particles as
+// `pos` (x, mass), `vel` (v, V⁰), C and F as three arrays of columns each (`c0`..`c2`,
+// `f0`..`f2`, w unused), `aux` (bits of the yield stress and log J_P, material, id).
+//
+// What P2G gathers of a particle, in cell order, in four arrays (`t0`..`t3`): the fractional
+// offset and mass, the momentum, and the affine matrix m C − dt V⁰ (4/dx²) τ packed by
+// columns into the remaining nine numbers (`pack_affine`, `affine_of`).
+fn pack_affine(a: mat3x3<f32>, momentum: vec3<f32>) -> array<vec4<f32>, 3> {
+    return array<vec4<f32>, 3>(
+        vec4<f32>(momentum, a[0].x),
+        vec4<f32>(a[0].y, a[0].z, a[1].x, a[1].y),
+        vec4<f32>(a[1].z, a[2].x, a[2].y, a[2].z),
+    );
+}
 
-// What P2G gathers of a particle, in cell order: fractional offset and mass, momentum, and
-// the affine matrix m C − dt V⁰ (4/dx²) τ.
-struct Transfer {
-    fx_mass: vec4<f32>,
-    momentum: vec4<f32>,
-    affine: mat3x3<f32>,
+fn affine_of(t1: vec4<f32>, t2: vec4<f32>, t3: vec4<f32>) -> mat3x3<f32> {
+    return mat3x3<f32>(vec3<f32>(t1.w, t2.x, t2.y), vec3<f32>(t2.z, t2.w, t3.x), t3.yzw);
+}
+
+fn columns(a: vec4<f32>, b: vec4<f32>, c: vec4<f32>) -> mat3x3<f32> {
+    return mat3x3<f32>(a.xyz, b.xyz, c.xyz);
 }
 
 // physics::Material: model code (MODEL_*), Lamé parameters, density, model parameters.
@@ -56,11 +68,18 @@ struct Boundary {
     d: vec4<f32>,
 }
 
-// The incremental kinematics of one Gaussian (by id): rotation R and covariance a.
-struct Kin {
-    r: mat3x3<f32>,
-    a0: vec4<f32>,
-    a1: vec4<f32>,
+// The incremental kinematics of one Gaussian (by id) in four arrays (`k0`..`k3`): the
+// columns of its rotation R with the covariance a's xx, xy, xz, then a's yy, yz, zz.
+fn kin_rotation(k0: vec4<f32>, k1: vec4<f32>, k2: vec4<f32>) -> mat3x3<f32> {
+    return columns(k0, k1, k2);
+}
+
+fn kin_covariance(k0: vec4<f32>, k1: vec4<f32>, k2: vec4<f32>, k3: vec4<f32>) -> mat3x3<f32> {
+    return mat3x3<f32>(
+        vec3<f32>(k0.w, k1.w, k2.w),
+        vec3<f32>(k1.w, k3.x, k3.y),
+        vec3<f32>(k2.w, k3.y, k3.z),
+    );
 }
 
 const MODEL_FIXED_COROTATED: u32 = 0u;

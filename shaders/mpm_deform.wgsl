@@ -1,7 +1,9 @@
 // A frame's deformed Gaussians, by particle id, in the host's layout (DeformedGaussians::fill):
 // the position, the covariance F A⁰ Fᵀ (or the incremental state's) as six numbers, and the
 // harmonics' rotation polar(F) = U Vᵀ (or the incremental R) as nine, by columns. Only these
-// cross to the host each frame, not the particle state.
+// cross to the host each frame, not the particle state. Like the particle arrays, each output
+// holds at most 16 bytes a Gaussian: the covariance in two arrays (xx, xy, xz | yy, yz, zz),
+// the rotation in three (its columns); the host interleaves them.
 
 struct DeformParams {
     count: u32,
@@ -12,13 +14,23 @@ struct DeformParams {
 
 @group(0) @binding(0) var<uniform> d: DeformParams;
 @group(0) @binding(1) var<storage, read> pos: array<vec4<f32>>;
-@group(0) @binding(2) var<storage, read> fmat: array<mat3x3<f32>>;
-@group(0) @binding(3) var<storage, read> aux: array<vec4<u32>>;
-@group(0) @binding(4) var<storage, read> rest: array<f32>;
-@group(0) @binding(5) var<storage, read> kin: array<Kin>;
-@group(0) @binding(6) var<storage, read_write> out_positions: array<f32>;
-@group(0) @binding(7) var<storage, read_write> out_covariances: array<f32>;
-@group(0) @binding(8) var<storage, read_write> out_rotations: array<f32>;
+@group(0) @binding(2) var<storage, read> f0: array<vec4<f32>>;
+@group(0) @binding(3) var<storage, read> f1: array<vec4<f32>>;
+@group(0) @binding(4) var<storage, read> f2: array<vec4<f32>>;
+@group(0) @binding(5) var<storage, read> aux: array<vec4<u32>>;
+// The rest covariances by id, as the outputs: xx, xy, xz | yy, yz, zz.
+@group(0) @binding(6) var<storage, read> rest0: array<f32>;
+@group(0) @binding(7) var<storage, read> rest1: array<f32>;
+@group(0) @binding(8) var<storage, read> k0: array<vec4<f32>>;
+@group(0) @binding(9) var<storage, read> k1: array<vec4<f32>>;
+@group(0) @binding(10) var<storage, read> k2: array<vec4<f32>>;
+@group(0) @binding(11) var<storage, read> k3: array<vec4<f32>>;
+@group(0) @binding(12) var<storage, read_write> out_positions: array<f32>;
+@group(0) @binding(13) var<storage, read_write> out_cov0: array<f32>;
+@group(0) @binding(14) var<storage, read_write> out_cov1: array<f32>;
+@group(0) @binding(15) var<storage, read_write> out_rot0: array<f32>;
+@group(0) @binding(16) var<storage, read_write> out_rot1: array<f32>;
+@group(0) @binding(17) var<storage, read_write> out_rot2: array<f32>;
 
 fn symmetric(xx: f32, xy: f32, xz: f32, yy: f32, yz: f32, zz: f32) -> mat3x3<f32> {
     return mat3x3<f32>(vec3<f32>(xx, xy, xz), vec3<f32>(xy, yy, yz), vec3<f32>(xz, yz, zz));
@@ -37,32 +49,37 @@ fn deform_gaussians(@builtin(global_invocation_id) gid: vec3<u32>) {
     var a: mat3x3<f32>;
     var r: mat3x3<f32>;
     if d.incremental == 1u {
-        let k = kin[id];
-        a = symmetric(k.a0.x, k.a0.y, k.a0.z, k.a0.w, k.a1.x, k.a1.y);
-        r = k.r;
+        let r0 = k0[id];
+        let r1 = k1[id];
+        let r2 = k2[id];
+        a = kin_covariance(r0, r1, r2, k3[id]);
+        r = kin_rotation(r0, r1, r2);
     } else {
-        let f = fmat[i];
-        let b = id * 6u;
-        let a0 = symmetric(rest[b], rest[b + 1u], rest[b + 2u], rest[b + 3u], rest[b + 4u], rest[b + 5u]);
+        let f = columns(f0[i], f1[i], f2[i]);
+        let b = id * 3u;
+        let a0 = symmetric(rest0[b], rest0[b + 1u], rest0[b + 2u], rest1[b], rest1[b + 1u], rest1[b + 2u]);
         a = f * a0 * transpose(f);
         let svd = svd3(f);
         r = svd.u * transpose(svd.v);
     }
+    let o = id * 3u;
     let x = pos[i].xyz;
-    out_positions[id * 3u] = x.x;
-    out_positions[id * 3u + 1u] = x.y;
-    out_positions[id * 3u + 2u] = x.z;
-    let c = id * 6u;
-    out_covariances[c] = a[0].x;
-    out_covariances[c + 1u] = a[1].x;
-    out_covariances[c + 2u] = a[2].x;
-    out_covariances[c + 3u] = a[1].y;
-    out_covariances[c + 4u] = a[2].y;
-    out_covariances[c + 5u] = a[2].z;
-    let o = id * 9u;
-    for (var col = 0u; col < 3u; col++) {
-        out_rotations[o + col * 3u] = r[col].x;
-        out_rotations[o + col * 3u + 1u] = r[col].y;
-        out_rotations[o + col * 3u + 2u] = r[col].z;
-    }
+    out_positions[o] = x.x;
+    out_positions[o + 1u] = x.y;
+    out_positions[o + 2u] = x.z;
+    out_cov0[o] = a[0].x;
+    out_cov0[o + 1u] = a[1].x;
+    out_cov0[o + 2u] = a[2].x;
+    out_cov1[o] = a[1].y;
+    out_cov1[o + 1u] = a[2].y;
+    out_cov1[o + 2u] = a[2].z;
+    out_rot0[o] = r[0].x;
+    out_rot0[o + 1u] = r[0].y;
+    out_rot0[o + 2u] = r[0].z;
+    out_rot1[o] = r[1].x;
+    out_rot1[o + 1u] = r[1].y;
+    out_rot1[o + 2u] = r[1].z;
+    out_rot2[o] = r[2].x;
+    out_rot2[o + 1u] = r[2].y;
+    out_rot2[o + 2u] = r[2].z;
 }

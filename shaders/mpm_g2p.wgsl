@@ -7,9 +7,13 @@
 @group(0) @binding(2) var<storage, read> grid: array<vec4<f32>>;
 @group(0) @binding(3) var<storage, read_write> pos: array<vec4<f32>>;
 @group(0) @binding(4) var<storage, read_write> velocities: array<vec4<f32>>;
-@group(0) @binding(5) var<storage, read_write> cmat: array<mat3x3<f32>>;
-@group(0) @binding(6) var<storage, read_write> fmat: array<mat3x3<f32>>;
-@group(0) @binding(7) var<storage, read_write> stats: array<atomic<u32>>;
+@group(0) @binding(5) var<storage, read_write> c0: array<vec4<f32>>;
+@group(0) @binding(6) var<storage, read_write> c1: array<vec4<f32>>;
+@group(0) @binding(7) var<storage, read_write> c2: array<vec4<f32>>;
+@group(0) @binding(8) var<storage, read_write> f0: array<vec4<f32>>;
+@group(0) @binding(9) var<storage, read_write> f1: array<vec4<f32>>;
+@group(0) @binding(10) var<storage, read_write> f2: array<vec4<f32>>;
+@group(0) @binding(11) var<storage, read_write> stats: array<atomic<u32>>;
 
 // The workgroup's largest speed (as bits: non-negative floats order as their bits), so one
 // global atomic a workgroup, not one a particle, meets on the frame's single stats word; global
@@ -53,7 +57,7 @@ fn move_particle(i: u32) -> f32 {
         }
     }
     let cm = b * (4.0 * p.inv_dx);
-    let f = (identity3() + p.dt * cm) * fmat[i];
+    let f = (identity3() + p.dt * cm) * columns(f0[i], f1[i], f2[i]);
     let xn = q.xyz + p.dt * vel;
     let x = clamp_safe(xn, p.safe_lo, p.safe_hi);
     let substep = frame[FRAME_SUBSTEP];
@@ -64,8 +68,12 @@ fn move_particle(i: u32) -> f32 {
     }
     pos[i] = vec4<f32>(x, q.w);
     velocities[i] = vec4<f32>(vel, velocities[i].w);
-    cmat[i] = cm;
-    fmat[i] = f;
+    c0[i] = vec4<f32>(cm[0], 0.0);
+    c1[i] = vec4<f32>(cm[1], 0.0);
+    c2[i] = vec4<f32>(cm[2], 0.0);
+    f0[i] = vec4<f32>(f[0], 0.0);
+    f1[i] = vec4<f32>(f[1], 0.0);
+    f2[i] = vec4<f32>(f[2], 0.0);
     if !(finite3(vel) && finite_mat(cm) && finite_mat(f)) {
         atomicMin(&stats[STAT_FIRST_NON_FINITE], substep);
         if substep + 1u == frame[FRAME_SUBSTEPS] {

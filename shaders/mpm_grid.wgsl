@@ -8,8 +8,11 @@
 @group(0) @binding(1) var<storage, read> frame: array<u32>;
 @group(0) @binding(2) var<storage, read> boundaries: array<Boundary>;
 @group(0) @binding(3) var<storage, read> cells: array<u32>;
-@group(0) @binding(4) var<storage, read> transfer: array<Transfer>;
-@group(0) @binding(5) var<storage, read_write> grid: array<vec4<f32>>;
+@group(0) @binding(4) var<storage, read> t0: array<vec4<f32>>;
+@group(0) @binding(5) var<storage, read> t1: array<vec4<f32>>;
+@group(0) @binding(6) var<storage, read> t2: array<vec4<f32>>;
+@group(0) @binding(7) var<storage, read> t3: array<vec4<f32>>;
+@group(0) @binding(8) var<storage, read_write> grid: array<vec4<f32>>;
 
 @compute @workgroup_size(64)
 fn update_nodes(@builtin(global_invocation_id) gid: vec3<u32>) {
@@ -36,13 +39,14 @@ fn update_nodes(@builtin(global_invocation_id) gid: vec3<u32>) {
                 let cell = ((node.x - a) * n.y + (node.y - b)) * n.z + (node.z - c);
                 let end = cells[2u * cell + 1u];
                 for (var q = cells[2u * cell]; q < end; q++) {
-                    let t = transfer[q];
-                    let fx = t.fx_mass.xyz;
+                    let fx_mass = t0[q];
+                    let m1 = t1[q];
+                    let fx = fx_mass.xyz;
                     var w = bspline(fx);
                     let weight = w[a].x * w[b].y * w[c].z;
                     let dpos = (vec3<f32>(f32(a), f32(b), f32(c)) - fx) * p.dx;
-                    momentum += weight * (t.momentum.xyz + t.affine * dpos);
-                    mass += weight * t.fx_mass.w;
+                    momentum += weight * (m1.xyz + affine_of(m1, t2[q], t3[q]) * dpos);
+                    mass += weight * fx_mass.w;
                 }
             }
         }

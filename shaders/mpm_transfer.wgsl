@@ -6,10 +6,17 @@
 @group(0) @binding(2) var<storage, read> values: array<u32>;
 @group(0) @binding(3) var<storage, read> pos: array<vec4<f32>>;
 @group(0) @binding(4) var<storage, read> vel: array<vec4<f32>>;
-@group(0) @binding(5) var<storage, read> cmat: array<mat3x3<f32>>;
-@group(0) @binding(6) var<storage, read_write> fmat: array<mat3x3<f32>>;
-@group(0) @binding(7) var<storage, read_write> aux: array<vec4<u32>>;
-@group(0) @binding(8) var<storage, read_write> transfer: array<Transfer>;
+@group(0) @binding(5) var<storage, read> c0: array<vec4<f32>>;
+@group(0) @binding(6) var<storage, read> c1: array<vec4<f32>>;
+@group(0) @binding(7) var<storage, read> c2: array<vec4<f32>>;
+@group(0) @binding(8) var<storage, read_write> f0: array<vec4<f32>>;
+@group(0) @binding(9) var<storage, read_write> f1: array<vec4<f32>>;
+@group(0) @binding(10) var<storage, read_write> f2: array<vec4<f32>>;
+@group(0) @binding(11) var<storage, read_write> aux: array<vec4<u32>>;
+@group(0) @binding(12) var<storage, read_write> t0: array<vec4<f32>>;
+@group(0) @binding(13) var<storage, read_write> t1: array<vec4<f32>>;
+@group(0) @binding(14) var<storage, read_write> t2: array<vec4<f32>>;
+@group(0) @binding(15) var<storage, read_write> t3: array<vec4<f32>>;
 
 @compute @workgroup_size(64)
 fn transfer_of_particles(@builtin(global_invocation_id) gid: vec3<u32>) {
@@ -22,11 +29,19 @@ fn transfer_of_particles(@builtin(global_invocation_id) gid: vec3<u32>) {
     let u = vel[i];
     let a = aux[i];
     let mat = materials[a.z];
-    let r = project_and_stress(mat, fmat[i], bitcast<f32>(a.x), bitcast<f32>(a.y), p.dt);
-    fmat[i] = r.f;
+    let f = columns(f0[i], f1[i], f2[i]);
+    let r = project_and_stress(mat, f, bitcast<f32>(a.x), bitcast<f32>(a.y), p.dt);
+    f0[i] = vec4<f32>(r.f[0], 0.0);
+    f1[i] = vec4<f32>(r.f[1], 0.0);
+    f2[i] = vec4<f32>(r.f[2], 0.0);
     aux[i] = vec4<u32>(bitcast<u32>(r.yield_stress), bitcast<u32>(r.log_jp), a.z, a.w);
     let m = x.w;
-    let affine = m * rpic(cmat[i], p.rpic) - (p.dt * u.w * 4.0 * p.inv_dx * p.inv_dx) * r.tau;
+    let c = columns(c0[i], c1[i], c2[i]);
+    let affine = m * rpic(c, p.rpic) - (p.dt * u.w * 4.0 * p.inv_dx * p.inv_dx) * r.tau;
     let s = stencil(x.xyz, p.origin, p.dx);
-    transfer[q] = Transfer(vec4<f32>(s.fx, m), vec4<f32>(m * u.xyz, 0.0), affine);
+    let packed = pack_affine(affine, m * u.xyz);
+    t0[q] = vec4<f32>(s.fx, m);
+    t1[q] = packed[0];
+    t2[q] = packed[1];
+    t3[q] = packed[2];
 }

@@ -21,10 +21,12 @@ pub fn devices() -> Result<(), Failure> {
         };
         lines.push(format!("{}  {}  [{device}]", r.index, r.describe()));
         lines.push(format!(
-            "   largest storage binding {} MiB, largest buffer {} MiB, {} workgroups a dimension",
+            "   largest storage binding {} MiB, largest buffer {} MiB, {} workgroups a dimension, \
+             {} storage buffers a kernel",
             r.max_binding >> 20,
             r.max_buffer >> 20,
-            r.max_workgroups
+            r.max_workgroups,
+            r.max_storage_buffers
         ));
     }
     let named = match &request.name {

@@ -19,10 +19,12 @@ pub struct AdapterReport {
     pub driver: String,
     /// A CPU implementation (lavapipe, WARP, SwiftShader): used only when named.
     pub software: bool,
-    /// The largest storage binding and buffer, and workgroups per dispatch dimension.
+    /// The largest storage binding and buffer, workgroups per dispatch dimension, and storage
+    /// buffers one kernel may bind.
     pub max_binding: u64,
     pub max_buffer: u64,
     pub max_workgroups: u32,
+    pub max_storage_buffers: u32,
 }
 
 impl AdapterReport {
@@ -142,6 +144,7 @@ mod tests {
             max_binding: 1 << 27,
             max_buffer: 1 << 31,
             max_workgroups: 65535,
+            max_storage_buffers: 1024,
         }
     }
 

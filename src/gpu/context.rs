@@ -26,6 +26,9 @@ pub enum GpuError {
     Lost(String),
     #[error("the GPU rejected a command: {0}")]
     Validation(String),
+    /// The adapter lacks a limit or feature the work needs.
+    #[error("the adapter cannot run this: {0}")]
+    Unsupported(String),
 }
 
 /// What to do about a buffer over the limit when the caller knows no better.
@@ -89,6 +92,7 @@ fn survey_adapters() -> (Vec<wgpu::Adapter>, Vec<AdapterReport>) {
                 max_binding: limits.max_storage_buffer_binding_size,
                 max_buffer: limits.max_buffer_size,
                 max_workgroups: limits.max_compute_workgroups_per_dimension,
+                max_storage_buffers: limits.max_storage_buffers_per_shader_stage,
             }
         })
         .collect();
@@ -192,6 +196,14 @@ impl Gpu {
     #[cfg(test)]
     pub(crate) fn with_binding_limit(mut self, bytes: u64) -> Self {
         self.binding_limit = self.binding_limit.min(bytes);
+        self
+    }
+
+    /// Lowers the storage buffers a kernel may bind, to test what needs more.
+    #[cfg(test)]
+    pub(crate) fn with_storage_buffers_per_kernel(mut self, count: u32) -> Self {
+        let limit = &mut self.limits.max_storage_buffers_per_shader_stage;
+        *limit = (*limit).min(count);
         self
     }
 

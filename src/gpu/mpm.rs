@@ -79,19 +79,22 @@ struct Params {
     row_threads: u32,
 }
 
-/// Bytes a particle takes on the device: `pos`, `vel`, `cmat`, `fmat`, `aux` (the shader's
-/// arrays), P2G terms (80), sort keys, values and scratch (16).
-pub const PARTICLE_BYTES: u64 = 16 + 16 + 48 + 48 + 16 + 80 + 16;
+/// Bytes a particle takes on the device: `pos`, `vel`, C, F, `aux` (the shader's arrays), P2G
+/// terms (64), sort keys, values and scratch (16).
+pub const PARTICLE_BYTES: u64 = 16 + 16 + 48 + 48 + 16 + 64 + 16;
+/// The most bytes a particle (or a Gaussian) takes in any one array: every array the shaders
+/// bind is split so, and one binding holds the binding limit over this many particles.
+const ARRAY_BYTES: u64 = 16;
 /// Bytes a grid node takes: velocity and mass (16), its cell's particle range (8).
 pub const NODE_BYTES: u64 = 24;
 
-/// The particle arrays as the shader's five buffers hold them.
+/// The particle arrays as the shader's buffers hold them: C and F by columns, one array each.
 #[derive(Default)]
 struct GpuParticles {
     pos: Vec<[f32; 4]>,
     vel: Vec<[f32; 4]>,
-    c: Vec<[[f32; 4]; 3]>,
-    f: Vec<[[f32; 4]; 3]>,
+    c: [Vec<[f32; 4]>; 3],
+    f: [Vec<[f32; 4]>; 3],
     aux: Vec<[u32; 4]>,
 }
 
@@ -120,23 +123,19 @@ struct GpuBoundary {
     d: [f32; 4],
 }
 
-/// The shader's `Kin`: R and the covariance's six numbers.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
-struct GpuKin {
-    r: [[f32; 4]; 3],
-    a0: [f32; 4],
-    a1: [f32; 4],
-}
+/// The incremental kinematics in the shader's four arrays (`k0`..`k3`): R's columns with the
+/// covariance's xx, xy, xz, then its yy, yz, zz.
+type GpuKin = [Vec<[f32; 4]>; 4];
 
-const TRANSFER_BYTES: u64 = 80;
+/// Storage buffers the solver's widest kernel binds (`mpm_deform`).
+const STORAGE_BUFFERS: u32 = 17;
 
 /// What to do when the solver's buffer `what` exceeds the adapter's binding `limit`: the grid's
-/// arrays grow with the resolution, every other with the particles (the 80-byte P2G record is
-/// the widest, so it sets how many fit).
+/// arrays grow with the resolution, every other with the particles (or Gaussians), 16 bytes
+/// each at most.
 fn too_large(what: &str, limit: u64) -> String {
     if what == "mpm grid" || what == "mpm cell ranges" {
-        let nodes = limit / 16;
+        let nodes = limit / ARRAY_BYTES;
         format!(
             "this adapter's bindings hold at most {nodes} grid nodes (about {}³): lower \
              simulation.grid_resolution, or use the CPU backend",
@@ -144,10 +143,10 @@ fn too_large(what: &str, limit: u64) -> String {
         )
     } else {
         format!(
-            "this adapter's bindings hold at most {} particles ({TRANSFER_BYTES} bytes each in \
-             the widest array): simulate fewer (fewer Gaussians or a sparser interior fill), or \
-             use the CPU backend",
-            limit / TRANSFER_BYTES
+            "this adapter's bindings hold at most {} particles ({ARRAY_BYTES} bytes each in the \
+             widest array): simulate fewer (fewer Gaussians or a sparser interior fill), or use \
+             the CPU backend",
+            limit / ARRAY_BYTES
         )
     }
 }
@@ -162,20 +161,23 @@ struct DeformParams {
     row_threads: u32,
 }
 
-/// Bytes a deformed Gaussian takes on its way to the host: position (12), covariance (24),
-/// harmonics rotation (36).
-const DEFORMED_BYTES: [u64; 3] = [12, 24, 36];
+/// A deformed Gaussian on its way to the host: position, covariance (xx, xy, xz | yy, yz, zz)
+/// and harmonics rotation (three columns), in six arrays of three f32 each.
+const DEFORMED_ARRAYS: usize = 6;
+const DEFORMED_BYTES: u64 = 12;
 
-fn mat_to_gpu(m: &Mat3) -> [[f32; 4]; 3] {
-    [m.x_axis, m.y_axis, m.z_axis].map(|c| c.extend(0.0).to_array())
+/// Matrices as the shader's three arrays of columns.
+fn columns_to_gpu(m: &[Mat3]) -> [Vec<[f32; 4]>; 3] {
+    [0, 1, 2].map(|k| m.iter().map(|m| vec4(m.col(k), 0.0)).collect())
 }
 
-fn mat_from_gpu(m: &[[f32; 4]; 3]) -> Mat3 {
-    Mat3::from_cols(
-        Vec3::from_slice(&m[0][..3]),
-        Vec3::from_slice(&m[1][..3]),
-        Vec3::from_slice(&m[2][..3]),
-    )
+fn xyz(v: &[f32; 4]) -> Vec3 {
+    Vec3::new(v[0], v[1], v[2])
+}
+
+fn columns_from_gpu(c: &[Vec<[f32; 4]>; 3]) -> Vec<Mat3> {
+    let [x, y, z] = c;
+    x.iter().zip(y).zip(z).map(|((x, y), z)| Mat3::from_cols(xyz(x), xyz(y), xyz(z))).collect()
 }
 
 fn vec4(v: Vec3, w: f32) -> [f32; 4] {
@@ -353,8 +355,8 @@ fn particles_to_gpu(p: &Particles) -> GpuParticles {
     GpuParticles {
         pos: (0..n).map(|i| vec4(p.x[i], p.mass[i])).collect(),
         vel: (0..n).map(|i| vec4(p.v[i], p.volume0[i])).collect(),
-        c: p.c.iter().map(mat_to_gpu).collect(),
-        f: p.f.iter().map(mat_to_gpu).collect(),
+        c: columns_to_gpu(&p.c),
+        f: columns_to_gpu(&p.f),
         aux: (0..n)
             .map(|i| {
                 let s = p.plastic[i];
@@ -365,12 +367,11 @@ fn particles_to_gpu(p: &Particles) -> GpuParticles {
 }
 
 fn particles_from_gpu(g: &GpuParticles) -> Particles {
-    let xyz = |v: &[f32; 4]| Vec3::new(v[0], v[1], v[2]);
     Particles {
         x: g.pos.iter().map(xyz).collect(),
         v: g.vel.iter().map(xyz).collect(),
-        c: g.c.iter().map(mat_from_gpu).collect(),
-        f: g.f.iter().map(mat_from_gpu).collect(),
+        c: columns_from_gpu(&g.c),
+        f: columns_from_gpu(&g.f),
         plastic: g
             .aux
             .iter()
@@ -386,27 +387,25 @@ fn particles_from_gpu(g: &GpuParticles) -> Particles {
     }
 }
 
-fn kin_to_gpu(inc: &IncrementalState) -> Vec<GpuKin> {
-    inc.covariances
-        .iter()
-        .zip(&inc.rotations)
-        .map(|(a, r)| {
-            let [xx, xy, xz, yy, yz, zz] = a.0;
-            GpuKin { r: mat_to_gpu(r), a0: [xx, xy, xz, yy], a1: [yz, zz, 0.0, 0.0] }
-        })
-        .collect()
+fn kin_to_gpu(inc: &IncrementalState) -> GpuKin {
+    let [r0, r1, r2] = columns_to_gpu(&inc.rotations);
+    let a = &inc.covariances;
+    let with = |r: Vec<[f32; 4]>, k: usize| -> Vec<[f32; 4]> {
+        r.iter().zip(a).map(|(r, a)| [r[0], r[1], r[2], a.0[k]]).collect()
+    };
+    let last = a.iter().map(|a| [a.0[3], a.0[4], a.0[5], 0.0]).collect();
+    [with(r0, 0), with(r1, 1), with(r2, 2), last]
 }
 
-fn kin_from_gpu(k: &[GpuKin]) -> IncrementalState {
+fn kin_from_gpu(k: &GpuKin, len: usize) -> IncrementalState {
+    let [k0, k1, k2, k3] = k.each_ref().map(|k| &k[..len.min(k.len())]);
     IncrementalState {
-        covariances: k
-            .iter()
-            .map(|k| {
-                let ([xx, xy, xz, yy], [yz, zz, ..]) = (k.a0, k.a1);
-                Covariance::new(xx, xy, xz, yy, yz, zz)
-            })
+        covariances: (0..k0.len())
+            .map(|i| Covariance::new(k0[i][3], k1[i][3], k2[i][3], k3[i][0], k3[i][1], k3[i][2]))
             .collect(),
-        rotations: k.iter().map(|k| mat_from_gpu(&k.r)).collect(),
+        rotations: (0..k0.len())
+            .map(|i| Mat3::from_cols(xyz(&k0[i]), xyz(&k1[i]), xyz(&k2[i])))
+            .collect(),
     }
 }
 
@@ -442,16 +441,32 @@ impl Kernels {
     }
 }
 
+/// The particle arrays on the device, 16 bytes a particle each.
+struct ParticleBuffers {
+    pos: wgpu::Buffer,
+    vel: wgpu::Buffer,
+    c: [wgpu::Buffer; 3],
+    f: [wgpu::Buffer; 3],
+    aux: wgpu::Buffer,
+}
+
+impl ParticleBuffers {
+    /// Every array: `pos`, `vel`, C's columns, F's columns, `aux`.
+    fn all(&self) -> [&wgpu::Buffer; 9] {
+        let ([c0, c1, c2], [f0, f1, f2]) = (&self.c, &self.f);
+        [&self.pos, &self.vel, c0, c1, c2, f0, f1, f2, &self.aux]
+    }
+}
+
 /// The device buffers of one simulation and the bind groups over them.
 struct Buffers {
     count: u32,
-    /// `pos`, `vel`, `cmat`, `fmat`, `aux`.
-    particles: [wgpu::Buffer; 5],
-    kin: wgpu::Buffer,
-    /// Rest covariances by Gaussian id (six f32 each), and the deformed Gaussians' positions,
-    /// covariances and rotations by id, as the host reads them.
-    rest: wgpu::Buffer,
-    deformed: [wgpu::Buffer; 3],
+    particles: ParticleBuffers,
+    kin: [wgpu::Buffer; 4],
+    /// Rest covariances by Gaussian id (xx, xy, xz | yy, yz, zz), and the deformed Gaussians
+    /// by id as the host reads them ([`DEFORMED_ARRAYS`]).
+    rest: [wgpu::Buffer; 2],
+    deformed: [wgpu::Buffer; DEFORMED_ARRAYS],
     /// Gaussians with a rest covariance (ids `0..gaussians`).
     gaussians: u32,
     keys: wgpu::Buffer,
@@ -506,6 +521,13 @@ impl GpuSimulation {
     /// adapter's limits or the grid has more nodes than a u32 counts.
     pub fn new(gpu: Gpu, mut sim: Simulation) -> Result<Self, GpuError> {
         let nodes = sim.params.grid.node_count() as u64;
+        let bindable = gpu.limits().max_storage_buffers_per_shader_stage;
+        if bindable < STORAGE_BUFFERS {
+            return Err(GpuError::Unsupported(format!(
+                "the GPU solver binds {STORAGE_BUFFERS} storage buffers in one kernel and this \
+                 adapter allows {bindable}: use the CPU backend"
+            )));
+        }
         if nodes >= u64::from(u32::MAX) / 2 {
             return Err(GpuError::over_limit(
                 "grid nodes",
@@ -529,28 +551,25 @@ impl GpuSimulation {
 
     fn read_particles(&self) -> Result<(Particles, Option<IncrementalState>), GpuError> {
         let b = &self.buffers;
-        let n = u64::from(b.count);
-        let sizes = [16, 16, 48, 48, 16].map(|bytes| bytes * n);
-        let mut parts: Vec<(&wgpu::Buffer, u64)> = b.particles.iter().zip(sizes).collect();
+        let n = u64::from(b.count) * ARRAY_BYTES;
+        let mut parts: Vec<(&wgpu::Buffer, u64)> =
+            b.particles.all().into_iter().map(|b| (b, n)).collect();
         if self.incremental {
-            parts.push((&b.kin, b.kin.size()));
+            parts.extend(b.kin.iter().map(|k| (k, k.size())));
         }
         let bytes = self.gpu.submit_and_read(self.gpu.encoder(), &parts)?;
+        let vec4s = |k: usize| -> Vec<[f32; 4]> { bytemuck::pod_collect_to_vec(&bytes[k]) };
         let g = GpuParticles {
-            pos: bytemuck::pod_collect_to_vec(&bytes[0]),
-            vel: bytemuck::pod_collect_to_vec(&bytes[1]),
-            c: bytemuck::pod_collect_to_vec(&bytes[2]),
-            f: bytemuck::pod_collect_to_vec(&bytes[3]),
-            aux: bytemuck::pod_collect_to_vec(&bytes[4]),
+            pos: vec4s(0),
+            vel: vec4s(1),
+            c: [vec4s(2), vec4s(3), vec4s(4)],
+            f: [vec4s(5), vec4s(6), vec4s(7)],
+            aux: bytemuck::pod_collect_to_vec(&bytes[8]),
         };
-        let kin = match bytes.get(5) {
-            Some(k) => {
-                let kin: Vec<GpuKin> = bytemuck::pod_collect_to_vec(k);
-                let len = self.sim.rest_covariances.len();
-                Some(kin_from_gpu(&kin[..len.min(kin.len())]))
-            }
-            None => None,
-        };
+        let kin = (bytes.len() > 9).then(|| {
+            let kin = [vec4s(9), vec4s(10), vec4s(11), vec4s(12)];
+            kin_from_gpu(&kin, self.sim.rest_covariances.len())
+        });
         Ok((particles_from_gpu(&g), kin))
     }
 
@@ -701,12 +720,11 @@ impl GpuSimulation {
             row_threads: b.particle_groups.0 * WORKGROUP,
         };
         let params = self.gpu.uniform("mpm deform params", bytemuck::bytes_of(&params));
-        let [pos, _, _, fmat, aux] = &b.particles;
-        let [positions, covariances, rotations] = &b.deformed;
-        let bind = self.gpu.bind(
-            &self.kernels.deform,
-            &[&params, pos, fmat, aux, &b.rest, &b.kin, positions, covariances, rotations],
-        );
+        let p = &b.particles;
+        let [f0, f1, f2] = &p.f;
+        let mut buffers = vec![&params, &p.pos, f0, f1, f2, &p.aux];
+        buffers.extend(b.rest.iter().chain(&b.kin).chain(&b.deformed));
+        let bind = self.gpu.bind(&self.kernels.deform, &buffers);
         let mut pass = encoder.begin_compute_pass(&Default::default());
         pass.set_pipeline(&self.kernels.deform);
         pass.set_bind_group(0, &bind, &[]);
@@ -716,12 +734,7 @@ impl GpuSimulation {
 
     /// The `deformed` buffers' first `count` Gaussians, as readback parts.
     fn deformed_parts(&self, count: usize) -> Vec<(&wgpu::Buffer, u64)> {
-        self.buffers
-            .deformed
-            .iter()
-            .zip(DEFORMED_BYTES)
-            .map(|(b, n)| (b, n * count as u64))
-            .collect()
+        self.buffers.deformed.iter().map(|b| (b, DEFORMED_BYTES * count as u64)).collect()
     }
 
     /// The stages of a substep after the sort, in order.
@@ -799,9 +812,17 @@ fn copy_deformed(parts: &[&[u8]], count: usize, out: &mut DeformedGaussians) {
     if count == 0 {
         return; // nothing was read back
     }
-    bytemuck::cast_slice_mut::<Vec3, u8>(&mut out.positions).copy_from_slice(parts[0]);
-    bytemuck::cast_slice_mut::<Covariance, u8>(&mut out.covariances).copy_from_slice(parts[1]);
-    bytemuck::cast_slice_mut::<Mat3, u8>(&mut out.rotations).copy_from_slice(parts[2]);
+    let [x, a, b, r0, r1, r2] = [0, 1, 2, 3, 4, 5].map(|k| {
+        let v: &[[f32; 3]] = bytemuck::cast_slice(parts[k]);
+        v
+    });
+    bytemuck::cast_slice_mut::<Vec3, [f32; 3]>(&mut out.positions).copy_from_slice(x);
+    for ((out, a), b) in out.covariances.iter_mut().zip(a).zip(b) {
+        *out = Covariance::new(a[0], a[1], a[2], b[0], b[1], b[2]);
+    }
+    for (i, out) in out.rotations.iter_mut().enumerate() {
+        *out = Mat3::from_cols(r0[i].into(), r1[i].into(), r2[i].into());
+    }
 }
 
 /// Device seconds of each stage of a substep, summed over `substeps` substeps.
@@ -897,36 +918,54 @@ impl Buffers {
         let array = |what: &str, data: &[u8], per: u64| {
             if data.is_empty() { gpu.storage(what, per) } else { gpu.upload(what, data) }
         };
-        let particles_buf = [
-            array("mpm positions", bytemuck::cast_slice(&g.pos), 16)?,
-            array("mpm velocities", bytemuck::cast_slice(&g.vel), 16)?,
-            array("mpm affine matrices", bytemuck::cast_slice(&g.c), 48)?,
-            array("mpm deformation gradients", bytemuck::cast_slice(&g.f), 48)?,
-            array("mpm plastic state", bytemuck::cast_slice(&g.aux), 16)?,
-        ];
+        let columns = |what: &str, c: &[Vec<[f32; 4]>; 3]| -> Result<[wgpu::Buffer; 3], GpuError> {
+            Ok([
+                array(what, bytemuck::cast_slice(&c[0]), ARRAY_BYTES)?,
+                array(what, bytemuck::cast_slice(&c[1]), ARRAY_BYTES)?,
+                array(what, bytemuck::cast_slice(&c[2]), ARRAY_BYTES)?,
+            ])
+        };
+        let particles_buf = ParticleBuffers {
+            pos: array("mpm positions", bytemuck::cast_slice(&g.pos), ARRAY_BYTES)?,
+            vel: array("mpm velocities", bytemuck::cast_slice(&g.vel), ARRAY_BYTES)?,
+            c: columns("mpm affine matrices", &g.c)?,
+            f: columns("mpm deformation gradients", &g.f)?,
+            aux: array("mpm plastic state", bytemuck::cast_slice(&g.aux), ARRAY_BYTES)?,
+        };
         drop(g);
         let kin_data = kin.map(kin_to_gpu).unwrap_or_default();
-        let kin_buf = if kin_data.is_empty() {
-            gpu.storage("mpm kinematics", 80)?
-        } else {
-            gpu.upload("mpm kinematics", bytemuck::cast_slice(&kin_data))?
-        };
+        let kin_buf = [0, 1, 2, 3]
+            .map(|k| array("mpm kinematics", bytemuck::cast_slice(&kin_data[k]), ARRAY_BYTES));
+        let [k0, k1, k2, k3] = kin_buf;
+        let kin_buf = [k0?, k1?, k2?, k3?];
         let gaussians = sim.rest_covariances.len() as u32;
-        let rest = if gaussians == 0 {
-            gpu.storage("mpm rest covariances", 24)?
-        } else {
-            gpu.upload("mpm rest covariances", bytemuck::cast_slice(&sim.rest_covariances))?
-        };
-        let deformed = [
-            gpu.storage("deformed positions", u64::from(gaussians.max(1)) * DEFORMED_BYTES[0])?,
-            gpu.storage("deformed covariances", u64::from(gaussians.max(1)) * DEFORMED_BYTES[1])?,
-            gpu.storage("deformed rotations", u64::from(gaussians.max(1)) * DEFORMED_BYTES[2])?,
+        let rest = [0, 3].map(|first| -> Vec<f32> {
+            sim.rest_covariances.iter().flat_map(|a| a.0[first..first + 3].to_vec()).collect()
+        });
+        let [r0, r1] = &rest;
+        let rest = [
+            array("mpm rest covariances", bytemuck::cast_slice(r0), DEFORMED_BYTES)?,
+            array("mpm rest covariances", bytemuck::cast_slice(r1), DEFORMED_BYTES)?,
         ];
+        let deformed_bytes = u64::from(gaussians.max(1)) * DEFORMED_BYTES;
+        let deformed = [
+            "deformed positions",
+            "deformed covariances",
+            "deformed covariances",
+            "deformed rotations",
+            "deformed rotations",
+            "deformed rotations",
+        ]
+        .map(|what| gpu.storage(what, deformed_bytes));
+        let [d0, d1, d2, d3, d4, d5] = deformed;
+        let deformed = [d0?, d1?, d2?, d3?, d4?, d5?];
         let pair_bytes = u64::from(count) * 4;
         let keys = gpu.storage("mpm cell keys", pair_bytes)?;
         let values = gpu.storage("mpm cell values", pair_bytes)?;
         let pair_count = gpu.upload("mpm pair count", bytemuck::bytes_of(&count))?;
-        let transfer = gpu.storage("mpm transfer", u64::from(count) * TRANSFER_BYTES)?;
+        let transfer = [0, 1, 2, 3].map(|_| gpu.storage("mpm transfer", u64::from(count) * 16));
+        let [t0, t1, t2, t3] = transfer;
+        let transfer = [t0?, t1?, t2?, t3?];
         let cells = gpu.storage("mpm cell ranges", u64::from(nodes) * 8)?;
         let grid = gpu.storage("mpm grid", u64::from(nodes) * 16)?;
         let frame_words = FRAME_HEADER + sim.clock.substeps_per_frame as usize;
@@ -934,20 +973,24 @@ impl Buffers {
         let stats = gpu.storage("mpm frame stats", STATS as u64 * 4)?;
         let scratch = kernels.sort.scratch(gpu, count.max(1))?;
         let k = kernels;
-        let [pos, vel, cmat, fmat, aux] = &particles_buf;
+        let ParticleBuffers { pos, vel, c, f, aux } = &particles_buf;
+        let ([c0, c1, c2], [f0, f1, f2], [t0, t1, t2, t3]) = (c, f, &transfer);
+        let [k0, k1, k2, k3] = &kin_buf;
+        let pp = &particle_params;
         let bind = Binds {
             keys: gpu.bind(
                 &k.keys,
-                &[&particle_params, &frame, &particle_b, pos, vel, cmat, &keys, &values, &stats],
+                &[pp, &frame, &particle_b, pos, vel, c0, c1, c2, &keys, &values, &stats],
             ),
-            ranges: gpu.bind(&k.ranges, &[&particle_params, &keys, &cells]),
+            ranges: gpu.bind(&k.ranges, &[pp, &keys, &cells]),
             transfer: gpu.bind(
                 &k.transfer,
-                &[&particle_params, &materials, &values, pos, vel, cmat, fmat, aux, &transfer],
+                &[pp, &materials, &values, pos, vel, c0, c1, c2, f0, f1, f2, aux, t0, t1, t2, t3],
             ),
-            grid: gpu.bind(&k.grid, &[&node_params, &frame, &grid_b, &cells, &transfer, &grid]),
-            g2p: gpu.bind(&k.g2p, &[&particle_params, &frame, &grid, pos, vel, cmat, fmat, &stats]),
-            kinematics: gpu.bind(&k.kinematics, &[&particle_params, cmat, aux, &kin_buf]),
+            grid: gpu
+                .bind(&k.grid, &[&node_params, &frame, &grid_b, &cells, t0, t1, t2, t3, &grid]),
+            g2p: gpu.bind(&k.g2p, &[pp, &frame, &grid, pos, vel, c0, c1, c2, f0, f1, f2, &stats]),
+            kinematics: gpu.bind(&k.kinematics, &[pp, c0, c1, c2, aux, k0, k1, k2, k3]),
             clock: gpu.bind(&k.clock, &[&frame]),
         };
         Ok(Self {

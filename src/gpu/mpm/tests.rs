@@ -14,7 +14,9 @@
 
 use glam::{Mat3, Vec3};
 
-use super::GpuSimulation;
+use super::{
+    CLOCK, DEFORM, G2P, GRID, GpuSimulation, KEYS, KINEMATICS, RANGES, STORAGE_BUFFERS, TRANSFER,
+};
 use crate::gpu::test_gpu;
 use crate::physics::boundary::{GridBoundary, ParticleBoundary, Surface};
 use crate::physics::clock::{CflBound, Clock};
@@ -587,17 +589,61 @@ fn a_solver_over_the_binding_limit_says_how_many_particles_or_nodes_fit() {
     let sim = ball(Model::FixedCorotated, walls(), vec![]);
     let n = sim.state.particles.len() as u64;
     let nodes = sim.params.grid.node_count() as u64;
-    // Half the particles fit the widest array (80 bytes each).
-    let gpu = test_gpu().with_binding_limit(n / 2 * 80);
+    // Half the particles fit the arrays (16 bytes each).
+    let gpu = test_gpu().with_binding_limit(n / 2 * 16);
     let text = refused(gpu, sim.clone());
     assert!(text.contains(&format!("at most {} particles", n / 2)), "{text}");
     assert!(text.contains("use the CPU backend"), "{text}");
     // Every particle array fits, the grid (16 bytes a node) does not.
-    let limit = n * 80;
+    let limit = n * 16;
     assert!(nodes * 16 > limit, "the test needs a grid wider than the particles");
     let text = refused(test_gpu().with_binding_limit(limit), sim);
     assert!(text.contains(&format!("at most {} grid nodes", limit / 16)), "{text}");
     assert!(text.contains("lower simulation.grid_resolution"), "{text}");
+}
+
+#[test]
+fn a_binding_of_16_bytes_a_particle_runs_the_solver_as_an_unlimited_one() {
+    // Every array holds 16 bytes a particle (or Gaussian, or node) at most, so a binding of
+    // 16 bytes times the particles (and nodes) runs the whole solver; one array of wider
+    // records (the P2G terms are 64 bytes, F 48) would not fit it.
+    for kinematics in [Kinematics::TotalF, Kinematics::Incremental] {
+        let mut sim = ball(Model::FixedCorotated, walls(), vec![]);
+        sim.params.grid = GridSpec::cube(10, 1.0);
+        sim.kinematics = kinematics;
+        let n = sim.state.particles.len() as u64;
+        let limit = 16 * n.max(sim.params.grid.node_count() as u64);
+        assert!(limit < 48 * n, "the test needs a limit under three arrays' worth");
+        let count = sim.rest_covariances.len();
+        let mut frames = Vec::new();
+        for gpu in [test_gpu(), test_gpu().with_binding_limit(limit)] {
+            let mut gpu = GpuSimulation::new(gpu, sim.clone()).unwrap();
+            let mut got = Vec::new();
+            gpu.run_frames(1..3, count, &mut |f| {
+                got.push(frame_bits(f.time, &f.stats, f.gaussians));
+                true
+            })
+            .unwrap();
+            got.push(bits(&gpu.checkpoint_state().unwrap().0).into_iter().map(u64::from).collect());
+            frames.push(got);
+        }
+        assert!(frames[0] == frames[1], "{kinematics:?}: the limited run differs");
+    }
+}
+
+#[test]
+fn an_adapter_with_too_few_storage_bindings_a_kernel_is_refused_clearly() {
+    let sim = ball(Model::FixedCorotated, walls(), vec![]);
+    let text = refused(test_gpu().with_storage_buffers_per_kernel(STORAGE_BUFFERS - 1), sim);
+    assert!(text.contains(&format!("binds {STORAGE_BUFFERS} storage buffers")), "{text}");
+    assert!(text.contains("use the CPU backend"), "{text}");
+}
+
+#[test]
+fn the_widest_kernel_binds_as_many_storage_buffers_as_the_solver_asks_of_an_adapter() {
+    let kernels = [KEYS, RANGES, TRANSFER, GRID, G2P, KINEMATICS, CLOCK, DEFORM];
+    let widest = kernels.iter().map(|k| k.matches("var<storage").count()).max();
+    assert_eq!(widest, Some(STORAGE_BUFFERS as usize));
 }
 
 #[test]
