@@ -18,10 +18,13 @@ struct Splat {
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> splats: array<Splat>;
-@group(0) @binding(2) var<storage, read> entry_splats: array<u32>;
-@group(0) @binding(3) var<storage, read> ranges: array<vec2<u32>>;
-@group(0) @binding(4) var<storage, read_write> image: array<vec4<f32>>;
+// A splat's three parts in arrays of their own (splat_project.wgsl).
+@group(0) @binding(1) var<storage, read> splat_a: array<vec4<f32>>;
+@group(0) @binding(2) var<storage, read> splat_b: array<vec4<f32>>;
+@group(0) @binding(3) var<storage, read> splat_c: array<vec4<f32>>;
+@group(0) @binding(4) var<storage, read> entry_splats: array<u32>;
+@group(0) @binding(5) var<storage, read> ranges: array<vec2<u32>>;
+@group(0) @binding(6) var<storage, read_write> image: array<vec4<f32>>;
 
 const ALPHA_MIN: f32 = 0.003921569; // 1 / 255
 const ALPHA_MAX: f32 = 0.99;
@@ -64,7 +67,8 @@ fn blend(
         }
         let e = start + li;
         if e < r.y {
-            batch[li] = splats[entry_splats[e]];
+            let j = entry_splats[e];
+            batch[li] = Splat(splat_a[j], splat_b[j], splat_c[j]);
         }
         workgroupBarrier();
         let in_batch = min(BATCH, r.y - start);

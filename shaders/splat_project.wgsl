@@ -43,14 +43,17 @@ struct Params {
 @group(0) @binding(3) var<storage, read> opacities: array<f32>;
 @group(0) @binding(4) var<storage, read> sh: array<f32>;
 @group(0) @binding(5) var<storage, read> rotations: array<f32>;
-// (x, y, opacity, depth), (conic a, b, c, power_min), (r, g, b, 0)
-@group(0) @binding(6) var<storage, read_write> splats: array<vec4<f32>>;
-@group(0) @binding(7) var<storage, read_write> rects: array<vec4<u32>>;
-@group(0) @binding(8) var<storage, read_write> tile_counts: array<u32>;
-@group(0) @binding(9) var<storage, read_write> depth_keys: array<u32>;
-@group(0) @binding(10) var<storage, read_write> indices: array<u32>;
+// The splat in three arrays, so that none holds more than 16 bytes a Gaussian: (x, y,
+// opacity, depth), (conic a, b, c, power_min), (r, g, b, 0).
+@group(0) @binding(6) var<storage, read_write> splat_a: array<vec4<f32>>;
+@group(0) @binding(7) var<storage, read_write> splat_b: array<vec4<f32>>;
+@group(0) @binding(8) var<storage, read_write> splat_c: array<vec4<f32>>;
+@group(0) @binding(9) var<storage, read_write> rects: array<vec4<u32>>;
+@group(0) @binding(10) var<storage, read_write> tile_counts: array<u32>;
+@group(0) @binding(11) var<storage, read_write> depth_keys: array<u32>;
+@group(0) @binding(12) var<storage, read_write> indices: array<u32>;
 // [visible, non_finite]
-@group(0) @binding(11) var<storage, read_write> counters: array<atomic<u32>>;
+@group(0) @binding(13) var<storage, read_write> counters: array<atomic<u32>>;
 
 const ALPHA_MIN: f32 = 0.003921569; // 1 / 255
 const TILE: f32 = 16.0;
@@ -261,9 +264,9 @@ fn project(@builtin(global_invocation_id) gid: vec3<u32>) {
     let rgb = max(raw + 0.5, vec3<f32>(0.0));
     let power_min = log(ALPHA_MIN / opacity) - 0.01;
 
-    splats[3u * i] = vec4<f32>(x, y, opacity, t.z);
-    splats[3u * i + 1u] = vec4<f32>(conic_a, conic_b, conic_c, power_min);
-    splats[3u * i + 2u] = vec4<f32>(rgb, 0.0);
+    splat_a[i] = vec4<f32>(x, y, opacity, t.z);
+    splat_b[i] = vec4<f32>(conic_a, conic_b, conic_c, power_min);
+    splat_c[i] = vec4<f32>(rgb, 0.0);
     rects[i] = vec4<u32>(x0, y0, x1, y1);
     tile_counts[i] = (x1 - x0) * (y1 - y0);
     // Depths here are > near_plane > 0, so the float bits order as the floats do.

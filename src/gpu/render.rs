@@ -29,6 +29,11 @@ use crate::render::{
     Camera, Image, Image8, RenderOptions, RenderStats, Renderer, SplatInput, StageSeconds,
 };
 
+/// The most bytes a Gaussian takes in any one per-Gaussian output (the splat is split in three
+/// arrays of 16, the tile rectangles are 16), so one binding holds the outputs of its size over
+/// this many Gaussians.
+const OUTPUT_BYTES: u64 = 16;
+
 /// What to do when a frame's buffers exceed the adapter's bindings.
 const RENDER_LESS: &str = "render fewer Gaussians or a smaller image, or use the CPU backend";
 
@@ -321,7 +326,24 @@ impl GpuRenderer {
 
         // Per-Gaussian outputs.
         let n64 = u64::from(n);
-        let splats = pool.storage(gpu, "splats", n64 * 48)?;
+        let limit = gpu.binding_limit();
+        if n64 * OUTPUT_BYTES > limit {
+            return Err(GpuError::over_limit(
+                "the splats",
+                n64 * OUTPUT_BYTES,
+                limit,
+                format!(
+                    "this adapter's bindings hold the per-Gaussian outputs of at most {} \
+                     Gaussians ({OUTPUT_BYTES} bytes each in the widest array): render fewer \
+                     Gaussians, or use the CPU backend",
+                    limit / OUTPUT_BYTES
+                ),
+            ));
+        }
+        let splats = ["splats (position)", "splats (conic)", "splats (colour)"]
+            .map(|what| pool.storage(gpu, what, n64 * OUTPUT_BYTES));
+        let [a, b, c] = splats;
+        let splats = [a?, b?, c?];
         let rects = pool.storage(gpu, "tile rectangles", n64 * 16)?;
         let tile_counts = pool.storage(gpu, "tile counts", n64 * 4)?;
         let depth_keys = pool.storage(gpu, "depth keys", n64 * 4)?;
@@ -395,7 +417,9 @@ impl GpuRenderer {
                     window(&opacities, 4),
                     window(&sh, strides.sh),
                     window(&rotations, strides.rotations),
-                    splats.as_entire_buffer_binding(),
+                    splats[0].as_entire_buffer_binding(),
+                    splats[1].as_entire_buffer_binding(),
+                    splats[2].as_entire_buffer_binding(),
                     rects.as_entire_buffer_binding(),
                     tile_counts.as_entire_buffer_binding(),
                     depth_keys.as_entire_buffer_binding(),
@@ -441,7 +465,8 @@ impl GpuRenderer {
         let bind = gpu.bind(&self.ranges, &[&ranges_params, &total, &entry_tiles, &ranges]);
         dispatch(&mut encoder, &self.ranges, &bind, (ex, ey, 1));
         mark(&mut encoder, 7);
-        let bind = gpu.bind(&self.blend, &[&blend_params, &splats, &entry_splats, &ranges, &image]);
+        let [a, b, c] = &splats;
+        let bind = gpu.bind(&self.blend, &[&blend_params, a, b, c, &entry_splats, &ranges, &image]);
         dispatch(&mut encoder, &self.blend, &bind, (tiles_x, tiles_y, 1));
         mark(&mut encoder, 8);
         let pixel_count = pixels as u32;

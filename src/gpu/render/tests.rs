@@ -129,12 +129,30 @@ fn inputs_larger_than_one_binding_are_projected_in_chunks() {
 
 #[test]
 fn per_gaussian_outputs_over_the_binding_limit_are_a_clear_error() {
-    // 48 bytes of splat a Gaussian: 3000 need 144 000 bytes, over a 64 KiB limit.
-    let s = random_scene(3000, 2);
+    // 16 bytes a Gaussian in the widest output: 5000 need 80 000 bytes, over a 64 KiB limit,
+    // which holds 4096.
+    let s = random_scene(5000, 2);
     let mut r = GpuRenderer::new(test_gpu().with_binding_limit(64 << 10));
     let e = r.render(&s.input(), &random_camera(), &RenderOptions::default()).unwrap_err();
     let message = e.to_string();
     assert!(message.contains("splats") && message.contains("limit"), "{message}");
+    assert!(message.contains("at most 4096 Gaussians"), "{message}");
+}
+
+#[test]
+fn per_gaussian_outputs_of_16_bytes_each_fit_where_a_48_byte_splat_would_not() {
+    // 3000 Gaussians: 48 000 bytes in each splat array, under a 64 KiB limit that one array of
+    // 48-byte splats (144 000 bytes) would exceed; the same bits as without the limit.
+    let s = random_scene(3000, 2);
+    // random_camera's view at 60×40 px, so that the image fits the limit too.
+    let cam = Camera::look_at(Vec3::new(0.4, -0.3, -4.0), Vec3::ZERO, Vec3::Y, 55.0, 60, 40);
+    let options = RenderOptions::default();
+    let (whole, whole_stats) = renderer().render(&s.input(), &cam, &options).expect("unlimited");
+    let mut small = GpuRenderer::new(test_gpu().with_binding_limit(64 << 10));
+    let (split, split_stats) = small.render(&s.input(), &cam, &options).expect("limited");
+    assert_eq!(split_stats, whole_stats);
+    assert!(split_stats.visible > 1000, "{split_stats:?}");
+    assert!(split.rgba == whole.rgba, "largest difference {:e}", max_diff(&split, &whole));
 }
 
 #[test]
