@@ -169,6 +169,17 @@ fn bspline(f: vec3<f32>) -> array<vec3<f32>, 3> {
     return array<vec3<f32>, 3>(0.5 * a * a, vec3<f32>(0.75) - b * b, 0.5 * c * c);
 }
 
+// bspline(f)[o.x].x, [o.y].y, [o.z].z: the weights along each axis of the node at offset o from
+// the base node, the same arithmetic as `bspline`, without an array indexed by a variable
+// (which a GPU keeps in slow local memory rather than registers).
+fn bspline_at(f: vec3<f32>, o: vec3<u32>) -> vec3<f32> {
+    let a = vec3<f32>(1.5) - f;
+    let b = f - vec3<f32>(1.0);
+    let c = f - vec3<f32>(0.5);
+    let middle = select(0.5 * c * c, vec3<f32>(0.75) - b * b, o == vec3<u32>(1u));
+    return select(middle, 0.5 * a * a, o == vec3<u32>(0u));
+}
+
 fn identity3() -> mat3x3<f32> {
     return mat3x3<f32>(vec3<f32>(1.0, 0.0, 0.0), vec3<f32>(0.0, 1.0, 0.0), vec3<f32>(0.0, 0.0, 1.0));
 }

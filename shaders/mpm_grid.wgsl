@@ -38,13 +38,14 @@ fn update_nodes(@builtin(global_invocation_id) gid: vec3<u32>) {
                 }
                 let cell = ((node.x - a) * n.y + (node.y - b)) * n.z + (node.z - c);
                 let end = cells[2u * cell + 1u];
+                let offset = vec3<u32>(a, b, c);
                 for (var q = cells[2u * cell]; q < end; q++) {
                     let fx_mass = t0[q];
                     let m1 = t1[q];
                     let fx = fx_mass.xyz;
-                    var w = bspline(fx);
-                    let weight = w[a].x * w[b].y * w[c].z;
-                    let dpos = (vec3<f32>(f32(a), f32(b), f32(c)) - fx) * p.dx;
+                    let w = bspline_at(fx, offset);
+                    let weight = w.x * w.y * w.z;
+                    let dpos = (vec3<f32>(offset) - fx) * p.dx;
                     momentum += weight * (m1.xyz + affine_of(m1, t2[q], t3[q]) * dpos);
                     mass += weight * fx_mass.w;
                 }
