@@ -64,22 +64,14 @@ fn deform_gaussians(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let o = id * 3u;
     let x = pos[i].xyz;
-    out_positions[o] = x.x;
-    out_positions[o + 1u] = x.y;
-    out_positions[o + 2u] = x.z;
-    out_cov0[o] = a[0].x;
-    out_cov0[o + 1u] = a[1].x;
-    out_cov0[o + 2u] = a[2].x;
-    out_cov1[o] = a[1].y;
-    out_cov1[o + 1u] = a[2].y;
-    out_cov1[o + 2u] = a[2].z;
-    out_rot0[o] = r[0].x;
-    out_rot0[o + 1u] = r[0].y;
-    out_rot0[o + 2u] = r[0].z;
-    out_rot1[o] = r[1].x;
-    out_rot1[o + 1u] = r[1].y;
-    out_rot1[o + 2u] = r[1].z;
-    out_rot2[o] = r[2].x;
-    out_rot2[o + 1u] = r[2].y;
-    out_rot2[o + 2u] = r[2].z;
+    let cov0 = vec3<f32>(a[0].x, a[1].x, a[2].x);
+    let cov1 = vec3<f32>(a[1].y, a[2].y, a[2].z);
+    for (var j = 0u; j < 3u; j++) {
+        out_positions[o + j] = x[j];
+        out_cov0[o + j] = cov0[j];
+        out_cov1[o + j] = cov1[j];
+        out_rot0[o + j] = r[0][j];
+        out_rot1[o + j] = r[1][j];
+        out_rot2[o + j] = r[2][j];
+    }
 }
