@@ -212,6 +212,19 @@ impl Gpu {
         u64::from(self.limits.min_storage_buffer_offset_alignment)
     }
 
+    /// Fails with [`GpuError::Unsupported`] when a kernel of `what` may not bind `count`
+    /// storage buffers on this adapter.
+    pub fn require_storage_buffers(&self, what: &str, count: u32) -> Result<(), GpuError> {
+        let bindable = self.limits.max_storage_buffers_per_shader_stage;
+        if bindable < count {
+            return Err(GpuError::Unsupported(format!(
+                "{what} binds {count} storage buffers in one kernel and this adapter allows \
+                 {bindable}: use the CPU backend"
+            )));
+        }
+        Ok(())
+    }
+
     /// Fails with [`GpuError::OverLimit`] when `bytes` do not fit one storage binding.
     pub fn check_binding(&self, what: &str, bytes: u64) -> Result<(), GpuError> {
         if bytes > self.binding_limit {

@@ -521,13 +521,7 @@ impl GpuSimulation {
     /// adapter's limits or the grid has more nodes than a u32 counts.
     pub fn new(gpu: Gpu, mut sim: Simulation) -> Result<Self, GpuError> {
         let nodes = sim.params.grid.node_count() as u64;
-        let bindable = gpu.limits().max_storage_buffers_per_shader_stage;
-        if bindable < STORAGE_BUFFERS {
-            return Err(GpuError::Unsupported(format!(
-                "the GPU solver binds {STORAGE_BUFFERS} storage buffers in one kernel and this \
-                 adapter allows {bindable}: use the CPU backend"
-            )));
-        }
+        gpu.require_storage_buffers("the GPU solver", STORAGE_BUFFERS)?;
         if nodes >= u64::from(u32::MAX) / 2 {
             return Err(GpuError::over_limit(
                 "grid nodes",

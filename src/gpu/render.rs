@@ -34,6 +34,9 @@ use crate::render::{
 /// this many Gaussians.
 const OUTPUT_BYTES: u64 = 16;
 
+/// Storage buffers the renderer's widest kernel binds (`splat_project`).
+const STORAGE_BUFFERS: u32 = 13;
+
 /// What to do when a frame's buffers exceed the adapter's bindings.
 const RENDER_LESS: &str = "render fewer Gaussians or a smaller image, or use the CPU backend";
 
@@ -256,6 +259,7 @@ impl GpuRenderer {
         options: &RenderOptions,
         byte: bool,
     ) -> Result<Attempt, GpuError> {
+        self.gpu.require_storage_buffers("the GPU renderer", STORAGE_BUFFERS)?;
         let n = input.len().min(u32::MAX as usize / 16) as u32;
         let (width, height) = (camera.width, camera.height);
         let (tiles_x, tiles_y) = (width.div_ceil(TILE_SIZE), height.div_ceil(TILE_SIZE));

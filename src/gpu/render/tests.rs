@@ -156,6 +156,17 @@ fn per_gaussian_outputs_of_16_bytes_each_fit_where_a_48_byte_splat_would_not() {
 }
 
 #[test]
+fn the_widest_kernel_binds_as_many_storage_buffers_as_the_renderer_asks_of_an_adapter() {
+    let kernels = [PROJECT, GATHER, EMIT, RANGES, BLEND, PACK];
+    let widest = kernels.iter().map(|k| k.matches("var<storage").count()).max();
+    assert_eq!(widest, Some(STORAGE_BUFFERS as usize));
+    let mut r = GpuRenderer::new(test_gpu().with_storage_buffers_per_kernel(STORAGE_BUFFERS - 1));
+    let s = random_scene(10, 1);
+    let e = r.render(&s.input(), &random_camera(), &RenderOptions::default()).unwrap_err();
+    assert!(e.to_string().contains("binds 13 storage buffers"), "{e}");
+}
+
+#[test]
 fn projection_chunks_fit_the_limit_and_start_aligned() {
     assert_eq!(projection_chunk(1000, 192, 1 << 20, 256), Some(1000));
     // 65536 / 192 = 341 Gaussians fit; 64 a group keeps 256-byte offsets: 320.
