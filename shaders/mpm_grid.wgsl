@@ -13,6 +13,9 @@
 @group(0) @binding(6) var<storage, read> t2: array<vec4<f32>>;
 @group(0) @binding(7) var<storage, read> t3: array<vec4<f32>>;
 @group(0) @binding(8) var<storage, read_write> grid: array<vec4<f32>>;
+// The base cells' box (mpm_keys.wgsl): a node outside it and its stencil reach is neither
+// written nor read this substep.
+@group(0) @binding(9) var<storage, read> reach: array<u32>;
 
 const NO_CELL: u32 = 0xffffffffu;
 
@@ -24,6 +27,11 @@ fn update_nodes(@builtin(global_invocation_id) gid: vec3<u32>) {
         return;
     }
     let node = vec3<u32>(idx / (n.y * n.z), (idx / n.z) % n.y, idx % n.z);
+    let lo = ~vec3<u32>(reach[0], reach[1], reach[2]);
+    let hi = vec3<u32>(reach[3], reach[4], reach[5]) + vec3<u32>(2u);
+    if any(node < lo) || any(node > hi) {
+        return;
+    }
     var momentum = vec3<f32>(0.0);
     var mass = 0.0;
     for (var a = 0u; a < 3u; a++) {

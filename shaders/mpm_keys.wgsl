@@ -1,5 +1,6 @@
 // MPM substep, first pass, per particle: the particle conditions on (v, C), the clamp into the
-// safe region, and the key of the particle's stencil base cell for the sort by cell.
+// safe region, the key of the particle's stencil base cell for the sort by cell, and the box of
+// base cells in use (`reach`), so the grid pass skips the nodes no particle reaches.
 
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> frame: array<u32>;
@@ -12,13 +13,37 @@
 @group(0) @binding(8) var<storage, read_write> keys: array<u32>;
 @group(0) @binding(9) var<storage, read_write> values: array<u32>;
 @group(0) @binding(10) var<storage, read_write> stats: array<atomic<u32>>;
+// The base cells' box as maxima (cleared each substep): bitwise-not of the least x, y, z, then
+// the greatest x, y, z.
+@group(0) @binding(11) var<storage, read_write> reach: array<atomic<u32>>;
+
+// The workgroup's share of `reach` first, so one global atomic a workgroup meets on each word
+// (global atomics on one address serialise). Workgroup memory starts zeroed.
+var<workgroup> group_reach: array<atomic<u32>, 6>;
 
 @compute @workgroup_size(64)
-fn keys_of_cells(@builtin(global_invocation_id) gid: vec3<u32>) {
+fn keys_of_cells(
+    @builtin(global_invocation_id) gid: vec3<u32>,
+    @builtin(local_invocation_index) lid: u32,
+) {
     let i = linear_id(gid, p.row_threads);
-    if i >= p.count {
-        return;
+    if i < p.count {
+        let base = key_particle(i);
+        atomicMax(&group_reach[0], ~base.x);
+        atomicMax(&group_reach[1], ~base.y);
+        atomicMax(&group_reach[2], ~base.z);
+        atomicMax(&group_reach[3], base.x);
+        atomicMax(&group_reach[4], base.y);
+        atomicMax(&group_reach[5], base.z);
     }
+    workgroupBarrier();
+    if lid < 6u {
+        atomicMax(&reach[lid], atomicLoad(&group_reach[lid]));
+    }
+}
+
+// Particle i's conditions, clamp and key; returns its base cell.
+fn key_particle(i: u32) -> vec3<u32> {
     let time = bitcast<f32>(frame[FRAME_TIMES + frame[FRAME_SUBSTEP]]);
     let q = pos[i];
     let u = vel[i];
@@ -37,7 +62,8 @@ fn keys_of_cells(@builtin(global_invocation_id) gid: vec3<u32>) {
     c1[i] = vec4<f32>(c[1], 0.0);
     c2[i] = vec4<f32>(c[2], 0.0);
     let s = stencil(x, p.origin, p.dx);
-    let base = clamp(s.base, vec3<i32>(0), vec3<i32>(p.n) - vec3<i32>(3));
-    keys[i] = (u32(base.x) * p.n.y + u32(base.y)) * p.n.z + u32(base.z);
+    let base = vec3<u32>(clamp(s.base, vec3<i32>(0), vec3<i32>(p.n) - vec3<i32>(3)));
+    keys[i] = (base.x * p.n.y + base.y) * p.n.z + base.z;
     values[i] = i;
+    return base;
 }

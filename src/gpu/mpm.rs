@@ -473,6 +473,8 @@ struct Buffers {
     values: wgpu::Buffer,
     pair_count: wgpu::Buffer,
     cells: wgpu::Buffer,
+    /// The box of base cells in use this substep (`reach` in the shaders), cleared before each.
+    reach: wgpu::Buffer,
     frame: wgpu::Buffer,
     stats: wgpu::Buffer,
     scratch: SortScratch,
@@ -606,6 +608,7 @@ impl GpuSimulation {
                 }
             };
             mark(&mut encoder, 0);
+            encoder.clear_buffer(&b.reach, 0, None);
             {
                 let mut pass = encoder.begin_compute_pass(&Default::default());
                 self.encode_substep(&mut pass, Stage::Keys);
@@ -961,6 +964,7 @@ impl Buffers {
         let [t0, t1, t2, t3] = transfer;
         let transfer = [t0?, t1?, t2?, t3?];
         let cells = gpu.storage("mpm cell ranges", u64::from(nodes) * 8)?;
+        let reach = gpu.storage("mpm cells reached", 6 * 4)?;
         let grid = gpu.storage("mpm grid", u64::from(nodes) * 16)?;
         let frame_words = FRAME_HEADER + sim.clock.substeps_per_frame as usize;
         let frame = gpu.storage("mpm frame clock", frame_words as u64 * 4)?;
@@ -974,15 +978,17 @@ impl Buffers {
         let bind = Binds {
             keys: gpu.bind(
                 &k.keys,
-                &[pp, &frame, &particle_b, pos, vel, c0, c1, c2, &keys, &values, &stats],
+                &[pp, &frame, &particle_b, pos, vel, c0, c1, c2, &keys, &values, &stats, &reach],
             ),
             ranges: gpu.bind(&k.ranges, &[pp, &keys, &cells]),
             transfer: gpu.bind(
                 &k.transfer,
                 &[pp, &materials, &values, pos, vel, c0, c1, c2, f0, f1, f2, aux, t0, t1, t2, t3],
             ),
-            grid: gpu
-                .bind(&k.grid, &[&node_params, &frame, &grid_b, &cells, t0, t1, t2, t3, &grid]),
+            grid: gpu.bind(
+                &k.grid,
+                &[&node_params, &frame, &grid_b, &cells, t0, t1, t2, t3, &grid, &reach],
+            ),
             g2p: gpu.bind(&k.g2p, &[pp, &frame, &grid, pos, vel, c0, c1, c2, f0, f1, f2, &stats]),
             kinematics: gpu.bind(&k.kinematics, &[pp, c0, c1, c2, aux, k0, k1, k2, k3]),
             clock: gpu.bind(&k.clock, &[&frame]),
@@ -998,6 +1004,7 @@ impl Buffers {
             values,
             pair_count,
             cells,
+            reach,
             frame,
             stats,
             scratch,
