@@ -13,25 +13,23 @@
 @group(0) @binding(6) var<storage, read> t2: array<vec4<f32>>;
 @group(0) @binding(7) var<storage, read> t3: array<vec4<f32>>;
 @group(0) @binding(8) var<storage, read_write> grid: array<vec4<f32>>;
-// The base cells' box (mpm_keys.wgsl): a node outside it and its stencil reach is neither
-// written nor read this substep.
-@group(0) @binding(9) var<storage, read> reach: array<u32>;
+// The nodes the particles reach (mpm_box.wgsl), which this pass is dispatched over: a node
+// outside them is neither written nor read this substep.
+@group(0) @binding(9) var<storage, read> node_box: array<u32>;
 
 const NO_CELL: u32 = 0xffffffffu;
 
 @compute @workgroup_size(64)
 fn update_nodes(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let idx = linear_id(gid, p.row_threads);
+    let k = linear_id(gid, node_box[3]);
+    if k >= node_box[7] {
+        return;
+    }
     let n = p.n;
-    if idx >= n.x * n.y * n.z {
-        return;
-    }
-    let node = vec3<u32>(idx / (n.y * n.z), (idx / n.z) % n.y, idx % n.z);
-    let lo = ~vec3<u32>(reach[0], reach[1], reach[2]);
-    let hi = vec3<u32>(reach[3], reach[4], reach[5]) + vec3<u32>(2u);
-    if any(node < lo) || any(node > hi) {
-        return;
-    }
+    let size = vec3<u32>(node_box[4], node_box[5], node_box[6]);
+    let local = vec3<u32>(k / (size.y * size.z), (k / size.z) % size.y, k % size.z);
+    let node = vec3<u32>(node_box[0], node_box[1], node_box[2]) + local;
+    let idx = (node.x * n.y + node.y) * n.z + node.z;
     var momentum = vec3<f32>(0.0);
     var mass = 0.0;
     for (var a = 0u; a < 3u; a++) {

@@ -199,6 +199,15 @@ impl Gpu {
         self
     }
 
+    /// Lowers the workgroups a dispatch dimension may hold, so tests reach two-dimensional
+    /// dispatches with small inputs.
+    #[cfg(test)]
+    pub(crate) fn with_max_workgroups(mut self, count: u32) -> Self {
+        let limit = &mut self.limits.max_compute_workgroups_per_dimension;
+        *limit = (*limit).min(count);
+        self
+    }
+
     /// Lowers the storage buffers a kernel may bind, to test what needs more.
     #[cfg(test)]
     pub(crate) fn with_storage_buffers_per_kernel(mut self, count: u32) -> Self {
@@ -251,6 +260,17 @@ impl Gpu {
         let size = bytes.max(4).next_multiple_of(4);
         self.check_binding(what, size)?;
         Ok(self.create_storage(what, size))
+    }
+
+    /// A buffer of three u32 workgroup counts that a kernel writes and an indirect dispatch
+    /// reads.
+    pub fn indirect_args(&self, what: &str) -> wgpu::Buffer {
+        self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(what),
+            size: 12,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::INDIRECT,
+            mapped_at_creation: false,
+        })
     }
 
     fn create_storage(&self, what: &str, size: u64) -> wgpu::Buffer {

@@ -46,6 +46,7 @@ const COMMON: &str = include_str!("../../shaders/mpm_common.wgsl");
 const KEYS: &str = include_str!("../../shaders/mpm_keys.wgsl");
 const RANGES: &str = include_str!("../../shaders/mpm_ranges.wgsl");
 const TRANSFER: &str = include_str!("../../shaders/mpm_transfer.wgsl");
+const BOX: &str = include_str!("../../shaders/mpm_box.wgsl");
 const GRID: &str = include_str!("../../shaders/mpm_grid.wgsl");
 const G2P: &str = include_str!("../../shaders/mpm_g2p.wgsl");
 const KINEMATICS: &str = include_str!("../../shaders/mpm_kinematics.wgsl");
@@ -414,6 +415,7 @@ struct Kernels {
     keys: wgpu::ComputePipeline,
     ranges: wgpu::ComputePipeline,
     transfer: wgpu::ComputePipeline,
+    node_box: wgpu::ComputePipeline,
     grid: wgpu::ComputePipeline,
     g2p: wgpu::ComputePipeline,
     kinematics: wgpu::ComputePipeline,
@@ -431,6 +433,7 @@ impl Kernels {
             keys: k("mpm keys", KEYS, "keys_of_cells"),
             ranges: k("mpm ranges", RANGES, "ranges_of_cells"),
             transfer: k("mpm transfer", TRANSFER, "transfer_of_particles"),
+            node_box: k("mpm box", BOX, "size_grid_pass"),
             grid: k("mpm grid", GRID, "update_nodes"),
             g2p: k("mpm g2p", G2P, "gather_particles"),
             kinematics: k("mpm kinematics", KINEMATICS, "advance_kinematics"),
@@ -473,20 +476,22 @@ struct Buffers {
     values: wgpu::Buffer,
     pair_count: wgpu::Buffer,
     cells: wgpu::Buffer,
-    /// The box of base cells in use this substep (`reach` in the shaders), cleared before each.
+    /// The box of base cells in use this substep (`reach` in the shaders), cleared before each,
+    /// and the grid pass's indirect dispatch over the nodes it reaches.
     reach: wgpu::Buffer,
+    grid_dispatch: wgpu::Buffer,
     frame: wgpu::Buffer,
     stats: wgpu::Buffer,
     scratch: SortScratch,
-    /// Workgroups (x, y) of the per-particle and the per-node kernels.
+    /// Workgroups (x, y) of the per-particle kernels (the grid pass sizes its own).
     particle_groups: (u32, u32),
-    node_groups: (u32, u32),
     bind: Binds,
 }
 
 struct Binds {
     keys: wgpu::BindGroup,
     ranges: wgpu::BindGroup,
+    node_box: wgpu::BindGroup,
     transfer: wgpu::BindGroup,
     grid: wgpu::BindGroup,
     g2p: wgpu::BindGroup,
@@ -780,7 +785,16 @@ impl GpuSimulation {
             Stage::Keys => (&k.keys, &b.bind.keys, b.particle_groups),
             Stage::Ranges => (&k.ranges, &b.bind.ranges, b.particle_groups),
             Stage::Transfer => (&k.transfer, &b.bind.transfer, b.particle_groups),
-            Stage::Grid => (&k.grid, &b.bind.grid, b.node_groups),
+            Stage::Grid => {
+                // Sized on the device from the box the keys pass recorded.
+                pass.set_pipeline(&k.node_box);
+                pass.set_bind_group(0, &b.bind.node_box, &[]);
+                pass.dispatch_workgroups(1, 1, 1);
+                pass.set_pipeline(&k.grid);
+                pass.set_bind_group(0, &b.bind.grid, &[]);
+                pass.dispatch_workgroups_indirect(&b.grid_dispatch, 0);
+                return;
+            }
             Stage::G2p => (&k.g2p, &b.bind.g2p, b.particle_groups),
             Stage::Kinematics => (&k.kinematics, &b.bind.kinematics, b.particle_groups),
             Stage::Clock => (&k.clock, &b.bind.clock, (1, 1)),
@@ -875,6 +889,7 @@ impl Buffers {
         let nodes = spec.node_count() as u32;
         let max = gpu.limits().max_compute_workgroups_per_dimension;
         let particle_groups = grid_2d(count, WORKGROUP, max);
+        // The grid pass's rows are at most as wide as the whole grid's would be.
         let node_groups = grid_2d(nodes, WORKGROUP, max);
         let (lo, hi) = spec.safe_bounds(0.0);
         let hi = hi - Vec3::splat(1e-4 * spec.dx);
@@ -965,6 +980,8 @@ impl Buffers {
         let transfer = [t0?, t1?, t2?, t3?];
         let cells = gpu.storage("mpm cell ranges", u64::from(nodes) * 8)?;
         let reach = gpu.storage("mpm cells reached", 6 * 4)?;
+        let grid_dispatch = gpu.indirect_args("mpm grid dispatch");
+        let node_box = gpu.storage("mpm nodes reached", 8 * 4)?;
         let grid = gpu.storage("mpm grid", u64::from(nodes) * 16)?;
         let frame_words = FRAME_HEADER + sim.clock.substeps_per_frame as usize;
         let frame = gpu.storage("mpm frame clock", frame_words as u64 * 4)?;
@@ -981,13 +998,14 @@ impl Buffers {
                 &[pp, &frame, &particle_b, pos, vel, c0, c1, c2, &keys, &values, &stats, &reach],
             ),
             ranges: gpu.bind(&k.ranges, &[pp, &keys, &cells]),
+            node_box: gpu.bind(&k.node_box, &[&node_params, &reach, &grid_dispatch, &node_box]),
             transfer: gpu.bind(
                 &k.transfer,
                 &[pp, &materials, &values, pos, vel, c0, c1, c2, f0, f1, f2, aux, t0, t1, t2, t3],
             ),
             grid: gpu.bind(
                 &k.grid,
-                &[&node_params, &frame, &grid_b, &cells, t0, t1, t2, t3, &grid, &reach],
+                &[&node_params, &frame, &grid_b, &cells, t0, t1, t2, t3, &grid, &node_box],
             ),
             g2p: gpu.bind(&k.g2p, &[pp, &frame, &grid, pos, vel, c0, c1, c2, f0, f1, f2, &stats]),
             kinematics: gpu.bind(&k.kinematics, &[pp, c0, c1, c2, aux, k0, k1, k2, k3]),
@@ -1005,11 +1023,11 @@ impl Buffers {
             pair_count,
             cells,
             reach,
+            grid_dispatch,
             frame,
             stats,
             scratch,
             particle_groups,
-            node_groups,
             bind,
         })
     }

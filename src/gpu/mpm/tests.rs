@@ -15,7 +15,8 @@
 use glam::{Mat3, Vec3};
 
 use super::{
-    CLOCK, DEFORM, G2P, GRID, GpuSimulation, KEYS, KINEMATICS, RANGES, STORAGE_BUFFERS, TRANSFER,
+    BOX, CLOCK, DEFORM, G2P, GRID, GpuSimulation, KEYS, KINEMATICS, RANGES, STORAGE_BUFFERS,
+    TRANSFER,
 };
 use crate::gpu::test_gpu;
 use crate::physics::boundary::{GridBoundary, ParticleBoundary, Surface};
@@ -632,6 +633,28 @@ fn a_binding_of_16_bytes_a_particle_runs_the_solver_as_an_unlimited_one() {
 }
 
 #[test]
+fn two_dimensional_dispatches_compute_the_same_bits() {
+    // At most 3 workgroups a dimension: the per-particle kernels and the grid pass over the
+    // nodes the particles reach (sized on the device) dispatch in two dimensions.
+    let sim = ball(Model::FixedCorotated, walls(), vec![]);
+    assert!(sim.state.particles.len() > 3 * 64, "the test needs more than one row");
+    let count = sim.rest_covariances.len();
+    let mut frames = Vec::new();
+    for gpu in [test_gpu(), test_gpu().with_max_workgroups(3)] {
+        let mut gpu = GpuSimulation::new(gpu, sim.clone()).unwrap();
+        let mut got = Vec::new();
+        gpu.run_frames(1..3, count, &mut |f| {
+            got.push(frame_bits(f.time, &f.stats, f.gaussians));
+            true
+        })
+        .unwrap();
+        got.push(bits(&gpu.checkpoint_state().unwrap().0).into_iter().map(u64::from).collect());
+        frames.push(got);
+    }
+    assert!(frames[0] == frames[1], "the two-dimensional dispatches differ");
+}
+
+#[test]
 fn an_adapter_with_too_few_storage_bindings_a_kernel_is_refused_clearly() {
     let sim = ball(Model::FixedCorotated, walls(), vec![]);
     let text = refused(test_gpu().with_storage_buffers_per_kernel(STORAGE_BUFFERS - 1), sim);
@@ -641,7 +664,7 @@ fn an_adapter_with_too_few_storage_bindings_a_kernel_is_refused_clearly() {
 
 #[test]
 fn the_widest_kernel_binds_as_many_storage_buffers_as_the_solver_asks_of_an_adapter() {
-    let kernels = [KEYS, RANGES, TRANSFER, GRID, G2P, KINEMATICS, CLOCK, DEFORM];
+    let kernels = [KEYS, RANGES, TRANSFER, BOX, GRID, G2P, KINEMATICS, CLOCK, DEFORM];
     let widest = kernels.iter().map(|k| k.matches("var<storage").count()).max();
     assert_eq!(widest, Some(STORAGE_BUFFERS as usize));
 }
