@@ -615,20 +615,8 @@ fn a_binding_of_16_bytes_a_particle_runs_the_solver_as_an_unlimited_one() {
         let n = sim.state.particles.len() as u64;
         let limit = 16 * n.max(sim.params.grid.node_count() as u64);
         assert!(limit < 48 * n, "the test needs a limit under three arrays' worth");
-        let count = sim.rest_covariances.len();
-        let mut frames = Vec::new();
-        for gpu in [test_gpu(), test_gpu().with_binding_limit(limit)] {
-            let mut gpu = GpuSimulation::new(gpu, sim.clone()).unwrap();
-            let mut got = Vec::new();
-            gpu.run_frames(1..3, count, &mut |f| {
-                got.push(frame_bits(f.time, &f.stats, f.gaussians));
-                true
-            })
-            .unwrap();
-            got.push(bits(&gpu.checkpoint_state().unwrap().0).into_iter().map(u64::from).collect());
-            frames.push(got);
-        }
-        assert!(frames[0] == frames[1], "{kinematics:?}: the limited run differs");
+        let limited = two_frames(test_gpu().with_binding_limit(limit), &sim);
+        assert!(two_frames(test_gpu(), &sim) == limited, "{kinematics:?}: the limited run differs");
     }
 }
 
@@ -638,20 +626,22 @@ fn two_dimensional_dispatches_compute_the_same_bits() {
     // nodes the particles reach (sized on the device) dispatch in two dimensions.
     let sim = ball(Model::FixedCorotated, walls(), vec![]);
     assert!(sim.state.particles.len() > 3 * 64, "the test needs more than one row");
+    let narrow = two_frames(test_gpu().with_max_workgroups(3), &sim);
+    assert!(two_frames(test_gpu(), &sim) == narrow, "the two-dimensional dispatches differ");
+}
+
+/// Every bit of two frames of `sim` on `gpu` (their Gaussians and stats) and of the state after.
+fn two_frames(gpu: crate::gpu::Gpu, sim: &Simulation) -> Vec<Vec<u64>> {
     let count = sim.rest_covariances.len();
-    let mut frames = Vec::new();
-    for gpu in [test_gpu(), test_gpu().with_max_workgroups(3)] {
-        let mut gpu = GpuSimulation::new(gpu, sim.clone()).unwrap();
-        let mut got = Vec::new();
-        gpu.run_frames(1..3, count, &mut |f| {
-            got.push(frame_bits(f.time, &f.stats, f.gaussians));
-            true
-        })
-        .unwrap();
-        got.push(bits(&gpu.checkpoint_state().unwrap().0).into_iter().map(u64::from).collect());
-        frames.push(got);
-    }
-    assert!(frames[0] == frames[1], "the two-dimensional dispatches differ");
+    let mut gpu = GpuSimulation::new(gpu, sim.clone()).unwrap();
+    let mut got = Vec::new();
+    gpu.run_frames(1..3, count, &mut |f| {
+        got.push(frame_bits(f.time, &f.stats, f.gaussians));
+        true
+    })
+    .unwrap();
+    got.push(bits(&gpu.checkpoint_state().unwrap().0).into_iter().map(u64::from).collect());
+    got
 }
 
 #[test]
