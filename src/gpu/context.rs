@@ -31,6 +31,12 @@ pub enum GpuError {
     Unsupported(String),
 }
 
+/// The buffers of `results`, or the first error among them: for arrays of buffers made alike.
+pub fn all_ok<T, const N: usize>(results: [Result<T, GpuError>; N]) -> Result<[T; N], GpuError> {
+    let values: Vec<T> = results.into_iter().collect::<Result<_, _>>()?;
+    Ok(values.try_into().unwrap_or_else(|v: Vec<T>| panic!("{} of {N} values", v.len())))
+}
+
 /// What to do about a buffer over the limit when the caller knows no better.
 const SMALLER_OR_CPU: &str = "render or simulate less, or use the CPU backend";
 

@@ -30,7 +30,7 @@
 
 use glam::{Mat3, Vec3};
 
-use super::context::{Gpu, GpuError, Readback, grid_2d};
+use super::context::{Gpu, GpuError, Readback, all_ok, grid_2d};
 use super::sort::{RadixSort, SortScratch};
 use super::stamps::{MAX_STAMPS, Stamps};
 use crate::backend::{BackendError, BackendInfo};
@@ -930,12 +930,8 @@ impl Buffers {
         let array = |what: &str, data: &[u8], per: u64| {
             if data.is_empty() { gpu.storage(what, per) } else { gpu.upload(what, data) }
         };
-        let columns = |what: &str, c: &[Vec<[f32; 4]>; 3]| -> Result<[wgpu::Buffer; 3], GpuError> {
-            Ok([
-                array(what, bytemuck::cast_slice(&c[0]), ARRAY_BYTES)?,
-                array(what, bytemuck::cast_slice(&c[1]), ARRAY_BYTES)?,
-                array(what, bytemuck::cast_slice(&c[2]), ARRAY_BYTES)?,
-            ])
+        let columns = |what: &str, c: &[Vec<[f32; 4]>; 3]| {
+            all_ok([0, 1, 2].map(|k| array(what, bytemuck::cast_slice(&c[k]), ARRAY_BYTES)))
         };
         let particles_buf = ParticleBuffers {
             pos: array("mpm positions", bytemuck::cast_slice(&g.pos), ARRAY_BYTES)?,
@@ -946,38 +942,37 @@ impl Buffers {
         };
         drop(g);
         let kin_data = kin.map(kin_to_gpu).unwrap_or_default();
-        let kin_buf = [0, 1, 2, 3]
-            .map(|k| array("mpm kinematics", bytemuck::cast_slice(&kin_data[k]), ARRAY_BYTES));
-        let [k0, k1, k2, k3] = kin_buf;
-        let kin_buf = [k0?, k1?, k2?, k3?];
+        let kin_buf =
+            all_ok([0, 1, 2, 3].map(|k| {
+                array("mpm kinematics", bytemuck::cast_slice(&kin_data[k]), ARRAY_BYTES)
+            }))?;
         let gaussians = sim.rest_covariances.len() as u32;
-        let rest = [0, 3].map(|first| -> Vec<f32> {
-            sim.rest_covariances.iter().flat_map(|a| a.0[first..first + 3].to_vec()).collect()
-        });
-        let [r0, r1] = &rest;
-        let rest = [
-            array("mpm rest covariances", bytemuck::cast_slice(r0), DEFORMED_BYTES)?,
-            array("mpm rest covariances", bytemuck::cast_slice(r1), DEFORMED_BYTES)?,
-        ];
+        let rest = all_ok([0, 3].map(|first| {
+            let half: Vec<f32> = sim
+                .rest_covariances
+                .iter()
+                .flat_map(|a| [a.0[first], a.0[first + 1], a.0[first + 2]])
+                .collect();
+            array("mpm rest covariances", bytemuck::cast_slice(&half), DEFORMED_BYTES)
+        }))?;
         let deformed_bytes = u64::from(gaussians.max(1)) * DEFORMED_BYTES;
-        let deformed = [
-            "deformed positions",
-            "deformed covariances",
-            "deformed covariances",
-            "deformed rotations",
-            "deformed rotations",
-            "deformed rotations",
-        ]
-        .map(|what| gpu.storage(what, deformed_bytes));
-        let [d0, d1, d2, d3, d4, d5] = deformed;
-        let deformed = [d0?, d1?, d2?, d3?, d4?, d5?];
+        let deformed = all_ok(
+            [
+                "deformed positions",
+                "deformed covariances",
+                "deformed covariances",
+                "deformed rotations",
+                "deformed rotations",
+                "deformed rotations",
+            ]
+            .map(|what| gpu.storage(what, deformed_bytes)),
+        )?;
         let pair_bytes = u64::from(count) * 4;
         let keys = gpu.storage("mpm cell keys", pair_bytes)?;
         let values = gpu.storage("mpm cell values", pair_bytes)?;
         let pair_count = gpu.upload("mpm pair count", bytemuck::bytes_of(&count))?;
-        let transfer = [0, 1, 2, 3].map(|_| gpu.storage("mpm transfer", u64::from(count) * 16));
-        let [t0, t1, t2, t3] = transfer;
-        let transfer = [t0?, t1?, t2?, t3?];
+        let transfer =
+            all_ok([(); 4].map(|_| gpu.storage("mpm transfer", u64::from(count) * ARRAY_BYTES)))?;
         let cells = gpu.storage("mpm cell ranges", u64::from(nodes) * 8)?;
         let reach = gpu.storage("mpm cells reached", 6 * 4)?;
         let grid_dispatch = gpu.indirect_args("mpm grid dispatch");

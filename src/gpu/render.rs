@@ -17,7 +17,7 @@ use std::collections::HashMap;
 
 use bytemuck::{Pod, Zeroable};
 
-use super::context::{Gpu, GpuError, grid_2d};
+use super::context::{Gpu, GpuError, all_ok, grid_2d};
 use super::scan::PrefixSum;
 use super::sort::{RadixSort, SortScratch};
 use super::stamps::Stamps;
@@ -33,6 +33,16 @@ use crate::render::{
 /// arrays of 16, the tile rectangles are 16), so one binding holds the outputs of its size over
 /// this many Gaussians.
 const OUTPUT_BYTES: u64 = 16;
+
+/// What to do when the per-Gaussian outputs exceed the adapter's binding `limit`.
+fn too_many_gaussians(_what: &str, limit: u64) -> String {
+    format!(
+        "this adapter's bindings hold the per-Gaussian outputs of at most {} Gaussians \
+         ({OUTPUT_BYTES} bytes each in the widest array): render fewer Gaussians, or use the CPU \
+         backend",
+        limit / OUTPUT_BYTES
+    )
+}
 
 /// Storage buffers the renderer's widest kernel binds (`splat_project`).
 const STORAGE_BUFFERS: u32 = 13;
@@ -329,25 +339,13 @@ impl GpuRenderer {
         let sh = pool.upload(gpu, "spherical harmonics", sh, appearance)?;
 
         // Per-Gaussian outputs.
+        // The splats are the widest of them and made first, so they are what a binding refuses.
         let n64 = u64::from(n);
-        let limit = gpu.binding_limit();
-        if n64 * OUTPUT_BYTES > limit {
-            return Err(GpuError::over_limit(
-                "the splats",
-                n64 * OUTPUT_BYTES,
-                limit,
-                format!(
-                    "this adapter's bindings hold the per-Gaussian outputs of at most {} \
-                     Gaussians ({OUTPUT_BYTES} bytes each in the widest array): render fewer \
-                     Gaussians, or use the CPU backend",
-                    limit / OUTPUT_BYTES
-                ),
-            ));
-        }
-        let splats = ["splats (position)", "splats (conic)", "splats (colour)"]
-            .map(|what| pool.storage(gpu, what, n64 * OUTPUT_BYTES));
-        let [a, b, c] = splats;
-        let splats = [a?, b?, c?];
+        let splats = all_ok(
+            ["splats (position)", "splats (conic)", "splats (colour)"]
+                .map(|what| pool.storage(gpu, what, n64 * OUTPUT_BYTES)),
+        )
+        .map_err(|e| e.with_fix(too_many_gaussians))?;
         let rects = pool.storage(gpu, "tile rectangles", n64 * 16)?;
         let tile_counts = pool.storage(gpu, "tile counts", n64 * 4)?;
         let depth_keys = pool.storage(gpu, "depth keys", n64 * 4)?;
