@@ -3,13 +3,14 @@
 //! [`SimulationBackend`] seam.
 //!
 //! A substep is, in one command buffer with the rest of its frame:
-//! 1. `keys_of_cells` (per particle): particle conditions, the clamp into the safe region, and
-//!    the key of the stencil base cell;
+//! 1. `keys_of_cells` (per particle): particle conditions, the clamp into the safe region, the
+//!    key of the stencil base cell, and the box of base cells in use;
 //! 2. a stable radix sort of (cell, particle) pairs ([`RadixSort`]), and each cell's range of
 //!    the sorted list (`ranges_of_cells`);
 //! 3. `transfer_of_particles` (in cell order): return mapping, stress and the P2G terms;
-//! 4. `update_nodes` (per node of the dense grid): P2G as a gather over the 27 cells whose
-//!    particles reach the node, then the grid update with every grid condition;
+//! 4. `size_grid_pass`, then `update_nodes` dispatched indirectly over the nodes that box
+//!    reaches: P2G as a gather over the 27 cells whose particles reach the node (nine runs of
+//!    three consecutive cells), then the grid update with every grid condition;
 //! 5. `gather_particles`: G2P, F, advection, clamping and the frame's checks;
 //! 6. `advance_kinematics` (incremental mode only), and the substep counter.
 //!
