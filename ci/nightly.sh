@@ -3,7 +3,7 @@
 # finds, keeps a dated history of results.json and table.md, compares with the previous night and
 # exits 5 on a regression (any other non-zero code: the run itself failed; 1 is worth retrying).
 #
-#   ci/nightly.sh [DATA_DIR] [-- extra bench lattice flags]
+#   ci/nightly.sh [DATA_DIR] [-- bench lattice flags, instead of the nightly's own]
 #
 # DATA_DIR defaults to ../shared/data/lattice (relative to the checkout); a dataset is a folder
 # there with transforms_train.json and lattice_<op>.json files. NIGHTLY_DIR (default nightly, in
@@ -52,7 +52,15 @@ fi
 cd "$root"
 data_dir="${1:-../shared/data/lattice}"
 [ "$#" -gt 0 ] && shift
-[ "${1:-}" = "--" ] && shift
+# The nightly's settings, the ones that meet the benchmark's targets (README): the renderer's
+# filter matched to the images' (Cycles' 1.5-pixel Blackman-Harris window, 0.043 px²), and the
+# emission-only objects, which have no view dependence to learn, trained at SH degree 0 for
+# 12 000 iterations (lit ones at degree 3 for 3000). Flags after `--` replace all of them.
+flags=(--antialiased --dilation 0.043 --for emission:sh-degree=0,iterations=12000)
+if [ "${1:-}" = "--" ]; then
+    shift
+    flags=("$@")
+fi
 nightly="${NIGHTLY_DIR:-nightly}"
 
 if [ ! -d "$data_dir" ]; then
@@ -109,7 +117,7 @@ baseline=()
 
 status=0
 "$physsplat" --progress plain bench lattice "${datasets[@]}" --out "$nightly/work" \
-    "${baseline[@]}" "$@" || status=$?
+    "${baseline[@]}" "${flags[@]}" || status=$?
 # A regression (5) still ran to the end and wrote its report: keep it in the history.
 if [ "$status" -eq 0 ] || [ "$status" -eq 5 ]; then
     today="$(date +%F)"

@@ -323,6 +323,40 @@ fn a_small_run_writes_every_report_file_and_a_rerun_reuses_the_scene() {
     assert!(stderr.contains("suzanne: trained"), "{stderr}");
     // A new scene is scored anew.
     assert!(!stderr.contains("reusing the scores"), "{stderr}");
+
+    // The same setting through `--for`, selected by the shading meta.json records: the same
+    // training inputs, so the scene is reused, and the report says how it was trained.
+    let mut by_shading: Vec<&str> = args.to_vec();
+    by_shading.extend(["--for", "emission:iterations=11", "--for", "lit:iterations=12"]);
+    let fourth = physsplat(tmp.path(), &by_shading);
+    let stderr = String::from_utf8_lossy(&fourth.stderr);
+    assert!(fourth.status.success(), "{stderr}");
+    assert!(!stderr.contains("suzanne: trained"), "{stderr}");
+    let run: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(report.join("results.json")).unwrap())
+            .unwrap();
+    let scene = &run["run"]["scenes"][0];
+    assert_eq!(scene["shading"], "emission", "{scene}");
+    assert_eq!(scene["training_differs"], serde_json::json!(["iterations=11"]), "{scene}");
+    let table = std::fs::read_to_string(report.join("table.md")).unwrap();
+    assert!(table.contains("suzanne trained with iterations=11"), "{table}");
+    // By name, after the shading: trained again, at the name's setting.
+    by_shading.extend(["--for", "suzanne:iterations=12"]);
+    let fifth = physsplat(tmp.path(), &by_shading);
+    let stderr = String::from_utf8_lossy(&fifth.stderr);
+    assert!(fifth.status.success() && stderr.contains("suzanne: trained"), "{stderr}");
+    let run: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(report.join("results.json")).unwrap())
+            .unwrap();
+    let differs = &run["run"]["scenes"][0]["training_differs"];
+    assert_eq!(differs, &serde_json::json!(["iterations=12"]), "{differs}");
+    // A name that is no dataset of the run: refused before anything starts, with the nearest.
+    let mut typo: Vec<&str> = args.to_vec();
+    typo.extend(["--for", "suzane:iterations=12"]);
+    let refused = physsplat(tmp.path(), &typo);
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert_eq!(refused.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("did you mean `suzanne`?"), "{stderr}");
 }
 
 #[test]

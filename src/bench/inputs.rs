@@ -9,6 +9,7 @@ use sha2::{Digest, Sha256};
 
 use super::lattice::op_of_file_name;
 use super::report::REST;
+use super::training::Shading;
 use crate::exit::{Exit, ExitClass};
 use crate::train::dataset::{self, DatasetError, parse_frame_paths, transforms_path};
 
@@ -176,6 +177,29 @@ pub fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
+/// The shading `meta.json` records for the dataset (`tools/lattice_dataset.py` writes it):
+/// `Ok(None)` when the dataset has no `meta.json` or it names no shading, an error (for the
+/// caller to warn of; the file is not required) when it cannot be read or names another.
+pub fn shading(root: &Path) -> Result<Option<Shading>, String> {
+    let path = root.join("meta.json");
+    let text = match std::fs::read_to_string(&path) {
+        Ok(text) => text,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(format!("cannot read `{}`: {e}", path.display())),
+    };
+    let meta: serde_json::Value = serde_json::from_str(&text)
+        .map_err(|e| format!("`{}` is not JSON: {e}", path.display()))?;
+    match meta.get("shading") {
+        None => Ok(None),
+        Some(serde_json::Value::String(s)) => Shading::parse(s).map(Some).ok_or_else(|| {
+            format!("`{}`: shading `{s}` is neither `emission` nor `lit`", path.display())
+        }),
+        Some(other) => {
+            Err(format!("`{}`: shading is {other}, not `emission` or `lit`", path.display()))
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -238,5 +262,25 @@ mod tests {
         assert_ne!(h, scene_hash(&second, "options", "0.1.0+abd"));
         assert_ne!(h, scene_hash(&second, "options2", "0.1.0+abc"));
         assert_eq!(h.len(), 64);
+    }
+
+    #[test]
+    fn shading_is_read_from_meta_json_and_its_absence_is_no_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path();
+        assert_eq!(shading(root), Ok(None));
+        let meta = root.join("meta.json");
+        std::fs::write(&meta, r#"{"object": "knot", "shading": "lit"}"#).unwrap();
+        assert_eq!(shading(root), Ok(Some(Shading::Lit)));
+        std::fs::write(&meta, r#"{"shading": "emission"}"#).unwrap();
+        assert_eq!(shading(root), Ok(Some(Shading::Emission)));
+        std::fs::write(&meta, r#"{"object": "knot"}"#).unwrap();
+        assert_eq!(shading(root), Ok(None));
+        std::fs::write(&meta, r#"{"shading": "toon"}"#).unwrap();
+        assert!(shading(root).unwrap_err().contains("`toon`"));
+        std::fs::write(&meta, r#"{"shading": 3}"#).unwrap();
+        assert!(shading(root).unwrap_err().contains("shading is 3"));
+        std::fs::write(&meta, "{").unwrap();
+        assert!(shading(root).unwrap_err().contains("not JSON"));
     }
 }

@@ -6,8 +6,8 @@
 //! `rows` deforms Gaussians the way each method of the table does (through
 //! `physics::kinematics`), `score` renders and scores one operator's rows, `strip` draws the
 //! comparison images, `report` lays out `table.md`, `results.json`, the CSV files and the plots and
-//! compares results with a baseline, and `inputs` finds a dataset's operators and hashes what
-//! training reads.
+//! compares results with a baseline, `inputs` finds a dataset's operators and shading and hashes
+//! what training reads, and `training` resolves each dataset's training settings (`--for`).
 //!
 //! Pure apart from `lattice::load` and the `inputs` functions that read a dataset's files; the
 //! command (`cli::bench`) trains, writes the report folder and draws progress.
@@ -18,6 +18,7 @@ pub mod report;
 pub mod rows;
 pub mod score;
 pub mod strip;
+pub mod training;
 
 pub use lattice::{Interpolation, Lattice, LatticeError};
 pub use rows::{LatticeAtGaussians, Row};

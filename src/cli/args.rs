@@ -207,6 +207,13 @@ pub struct BenchLatticeArgs {
     /// then rendered with it too).
     #[command(flatten)]
     pub filter: FilterArgs,
+    /// Other training settings for some datasets: WHICH is `emission` or `lit` (the datasets
+    /// whose meta.json records that shading) or a dataset's name, each KEY the name of one of
+    /// the training flags above (iterations, sh-degree, aniso-weight, aniso-ratio, seed,
+    /// init-count, max-gaussians, densify-threshold). Repeatable; a name wins over a shading,
+    /// a later one over an earlier. E.g. `--for emission:sh-degree=0,iterations=12000`.
+    #[arg(long = "for", value_name = "WHICH:KEY=VALUE,...", value_parser = parse_override)]
+    pub for_datasets: Vec<crate::bench::training::Override>,
     /// Score a scene trained elsewhere instead of training: a 3DGS PLY in the dataset's world
     /// frame. DATASET is a dataset folder as given or its name; repeatable.
     #[arg(long, value_name = "DATASET=PLY", value_parser = parse_scene_for)]
@@ -239,6 +246,10 @@ pub struct BenchLatticeArgs {
     /// The PSNR drop, in dB, that --baseline counts as a regression.
     #[arg(long, default_value_t = 0.3, value_name = "DB")]
     pub tolerance: f64,
+}
+
+fn parse_override(s: &str) -> Result<crate::bench::training::Override, String> {
+    crate::bench::training::Override::parse(s)
 }
 
 /// Parses `DATASET=PLY`.

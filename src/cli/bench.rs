@@ -11,6 +11,7 @@ use super::render_scene::parse_axis;
 use crate::atomic_file;
 use crate::bench::rows::Row;
 use crate::bench::score::{ScoreOptions, score_operator};
+use crate::bench::training::{Shading, Training, Which};
 use crate::bench::{inputs, lattice, report, strip};
 use crate::job::backend::SimDevice;
 use crate::job::inputs::fitting_radius;
@@ -463,6 +464,10 @@ struct Planned {
     rest_views: Option<usize>,
     op_views: Vec<usize>,
     source: SceneSource,
+    /// What `meta.json` records, when it does.
+    shading: Option<Shading>,
+    /// The training settings after `--for`.
+    training: Training,
     /// The hash of the training inputs and its parts (for REPORT_DIR/scenes/<name>/inputs.json).
     inputs: serde_json::Value,
     hash: String,
@@ -487,15 +492,30 @@ fn build_version() -> String {
     format!("{version}+{id}")
 }
 
-fn train_options(args: &BenchLatticeArgs) -> TrainOptions {
-    let mut options = TrainOptions::for_iterations(args.iterations);
-    options.seed = args.seed;
+/// The training flags, before `--for`.
+fn flag_training(args: &BenchLatticeArgs) -> Training {
+    Training {
+        iterations: args.iterations,
+        aniso_weight: args.aniso_weight,
+        aniso_ratio: args.aniso_ratio,
+        seed: args.seed,
+        init_count: args.init_count,
+        max_gaussians: args.densify.max_gaussians,
+        densify_threshold: args.densify.densify_threshold,
+        sh_degree: args.sh_degree,
+    }
+}
+
+fn train_options(args: &BenchLatticeArgs, training: &Training) -> TrainOptions {
+    let mut options = TrainOptions::for_iterations(training.iterations);
+    options.seed = training.seed;
     options.background = Background::Black;
-    options.aniso_ratio = args.aniso_ratio;
-    options.aniso_weight = args.aniso_weight;
-    args.densify.apply(&mut options.densify);
-    options.init = Init::Random { count: args.init_count };
-    options.sh_degree = args.sh_degree;
+    options.aniso_ratio = training.aniso_ratio;
+    options.aniso_weight = training.aniso_weight;
+    options.densify.max_gaussians = training.max_gaussians;
+    options.densify.grad_threshold = training.densify_threshold;
+    options.init = Init::Random { count: training.init_count };
+    options.sh_degree = training.sh_degree;
     options.filter = args.filter.filter();
     options
 }
@@ -555,17 +575,43 @@ fn plan(args: &BenchLatticeArgs, version: &str) -> Result<Vec<Planned>, Failure>
             }
         }
     }
-    let options_text = format!("{:?}", train_options(args));
+    let names: Vec<String> = roots.iter().map(|r| object_name(r)).collect();
+    for o in &args.for_datasets {
+        if let Which::Named(n) = &o.which
+            && !names.contains(n)
+        {
+            let hint = crate::spec::errors::nearest(n, names.iter().map(String::as_str))
+                .map_or_else(String::new, |m| format!("did you mean `{m}`? "));
+            return Err(Failure::spec(anyhow::anyhow!(
+                "--for {}: `{n}` is no dataset of this run; {hint}give `emission`, `lit` or one \
+                 of {}",
+                o.text,
+                names.join(", ")
+            )));
+        }
+    }
+    let by_shading = args.for_datasets.iter().any(|o| matches!(o.which, Which::Shading(_)));
+    let flags = flag_training(args);
     let scenes_dir = args.out.join("scenes");
     let mut planned: Vec<Planned> = Vec::new();
-    for (root, given) in roots.into_iter().zip(given) {
-        let name = object_name(&root);
+    for ((root, given), name) in roots.into_iter().zip(given).zip(names) {
         if planned.iter().any(|p| p.name == name) {
             return Err(Failure::spec(anyhow::anyhow!(
                 "two datasets are named `{name}`; the report names objects by folder name, so \
                  give folders of different names"
             )));
         }
+        let shading = inputs::shading(&root).unwrap_or_else(|e| {
+            tracing::warn!("{e}; its shading is taken as unknown");
+            None
+        });
+        if shading.is_none() && by_shading {
+            tracing::info!(
+                "{name}: no shading in meta.json, so no `--for emission:`/`lit:` applies to it"
+            );
+        }
+        let training = flags.for_dataset(&args.for_datasets, &name, shading);
+        let options_text = format!("{:?}", train_options(args, &training));
         let (available, unpaired) = inputs::operators(&root)?;
         for file in unpaired {
             tracing::warn!("{}: {file} has no test split; it is left out", root.display());
@@ -602,7 +648,18 @@ fn plan(args: &BenchLatticeArgs, version: &str) -> Result<Vec<Planned>, Failure>
             }
             None => SceneSource::Train,
         };
-        planned.push(Planned { root, name, ops, rest_views, op_views, source, inputs, hash });
+        planned.push(Planned {
+            root,
+            name,
+            ops,
+            rest_views,
+            op_views,
+            source,
+            shading,
+            training,
+            inputs,
+            hash,
+        });
     }
     Ok(planned)
 }
@@ -668,8 +725,11 @@ pub fn bench_lattice(args: &BenchLatticeArgs, global: &GlobalArgs) -> Result<(),
     let total: u64 = planned
         .iter()
         .map(|p| {
-            let training =
-                if matches!(p.source, SceneSource::Train) { args.iterations as u64 } else { 0 };
+            let training = if matches!(p.source, SceneSource::Train) {
+                p.training.iterations as u64
+            } else {
+                0
+            };
             let scoring: usize =
                 p.rest_views.unwrap_or(0) + p.op_views.iter().sum::<usize>() * rows.len();
             training + scoring as u64
@@ -680,7 +740,7 @@ pub fn bench_lattice(args: &BenchLatticeArgs, global: &GlobalArgs) -> Result<(),
     let mut results = report::Results::default();
     let mut scenes_meta = Vec::new();
     let mut renderer = CpuRenderer;
-    let options = train_options(args);
+    let flags = flag_training(args);
 
     for p in &planned {
         let scene_dir = args.out.join("scenes").join(&p.name);
@@ -700,6 +760,7 @@ pub fn bench_lattice(args: &BenchLatticeArgs, global: &GlobalArgs) -> Result<(),
                 let start = Instant::now();
                 let base = done;
                 let name = p.name.clone();
+                let options = train_options(args, &p.training);
                 let output = trainer::train(&train_set, &options, &mut |t| {
                     progress.set_message(format!(
                         "{name}: training, loss {:.4}, {} Gaussians",
@@ -714,7 +775,7 @@ pub fn bench_lattice(args: &BenchLatticeArgs, global: &GlobalArgs) -> Result<(),
                     };
                     Failure::new(exit, e)
                 })?;
-                done = base + args.iterations as u64;
+                done = base + p.training.iterations as u64;
                 let seconds = start.elapsed().as_secs_f64();
                 let scene = output.params.to_scene();
                 let path = scene_dir.join("scene.ply");
@@ -888,6 +949,8 @@ pub fn bench_lattice(args: &BenchLatticeArgs, global: &GlobalArgs) -> Result<(),
             "scene": source,
             "gaussians": scene.len(),
             "training_seconds": train_seconds,
+            "shading": p.shading.map(Shading::key),
+            "training_differs": p.training.differences(&flags),
             "inputs_hash": p.hash,
         }));
         results.objects.push(object);
@@ -908,6 +971,7 @@ pub fn bench_lattice(args: &BenchLatticeArgs, global: &GlobalArgs) -> Result<(),
         "sh_degree": args.sh_degree,
         "antialiased": args.filter.antialiased,
         "dilation": args.filter.dilation,
+        "for": args.for_datasets.iter().map(|o| o.text.as_str()).collect::<Vec<_>>(),
         "views": args.views,
         "incremental_steps": args.incremental_steps,
         "background": "black",
@@ -919,10 +983,17 @@ pub fn bench_lattice(args: &BenchLatticeArgs, global: &GlobalArgs) -> Result<(),
         "scenes": scenes_meta,
         "seconds": (seconds * 10.0).round() / 10.0,
     });
+    // The datasets trained otherwise (`--for`): `; suzanne trained with iterations=12000, …`.
+    let per_dataset: String = planned
+        .iter()
+        .map(|p| (p, p.training.differences(&flags)))
+        .filter(|(p, d)| !d.is_empty() && !matches!(p.source, SceneSource::Given(_)))
+        .map(|(p, d)| format!("; {} trained with {}", p.name, d.join(", ")))
+        .collect();
     let notes = format!(
         "physsplat {version}; training: {} iterations, anisotropy weight {} (r = {}), seed {}, \
          {} initial points, at most {} Gaussians (densified above a gradient of {}), SH degree \
-         {}{}; {} lattice steps for the \
+         {}{}{}; {} lattice steps for the \
          incremental row; {} test views per split; {:.0} s in all.",
         args.iterations,
         args.aniso_weight,
@@ -936,6 +1007,7 @@ pub fn bench_lattice(args: &BenchLatticeArgs, global: &GlobalArgs) -> Result<(),
             d if d.is_empty() => d,
             d => format!(", {d}"),
         },
+        per_dataset,
         args.incremental_steps,
         args.views.map_or("all".to_string(), |v| format!("at most {v}")),
         seconds
