@@ -164,7 +164,13 @@ fn scatter(@builtin(workgroup_id) wid: vec3u, @builtin(local_invocation_index) l
                 values[j] = c_values[i];
                 let digit = (keys[j] >> c_pass.shift) & c_pass.mask;
                 digits[j] = digit;
-                mine[digit >> 1u] += 1u << ((digit & 1u) * 16u);
+                // Every word, selected by the digit's: a private array indexed by a value
+                // known only at run time lives in slow local memory on a GPU; one indexed by
+                // the counter of an unrolled loop stays in registers.
+                let one = 1u << ((digit & 1u) * 16u);
+                for (var w = 0u; w < WORDS; w++) {
+                    mine[w] += select(0u, one, w == digit >> 1u);
+                }
             }
         }
         let own = mine;
@@ -195,8 +201,13 @@ fn scatter(@builtin(workgroup_id) wid: vec3u, @builtin(local_invocation_index) l
             if first + j < range.y {
                 let digit = digits[j];
                 let lane = (digit & 1u) * 16u;
-                let rank = (before[digit >> 1u] >> lane) & 0xffffu;
-                before[digit >> 1u] += 1u << lane;
+                var packed = 0u;
+                for (var w = 0u; w < WORDS; w++) {
+                    let here = w == digit >> 1u;
+                    packed = select(packed, before[w], here);
+                    before[w] += select(0u, 1u << lane, here);
+                }
+                let rank = (packed >> lane) & 0xffffu;
                 let dst = c_running[digit] + rank;
                 c_out_keys[dst] = keys[j];
                 c_out_values[dst] = values[j];

@@ -14,12 +14,17 @@
 //! 5. `gather_particles`: G2P, F, advection, clamping and the frame's checks;
 //! 6. `advance_kinematics` (incremental mode only), and the substep counter.
 //!
+//! After a frame's substeps the particle arrays are put in cell order (`keys_of_positions`, the
+//! sort, `gather_rows` over each array): a scene's particles come in any order, and the next
+//! frame's passes read neighbours from neighbouring addresses.
+//!
 //! **Determinism.** WGSL has no float atomics; P2G here uses none: each node sums its
 //! contributions itself in a fixed order (cell by cell, particles within a cell in index
 //! order, the order the stable sort leaves them in). Nothing else depends on the order threads
 //! run in (the only atomics are integer counters and a max), so the same state on the same
-//! adapter gives the same bits, and the particle arrays are never reordered: a state read back
-//! and loaded again continues bit for bit, with no canonical form to restore.
+//! adapter gives the same bits. The particle arrays are reordered only at the ends of frames,
+//! where checkpoints are taken, and a state already in cell order keeps it (the sort is
+//! stable): a state read back after a frame and loaded again continues bit for bit.
 //!
 //! **Agreement with the CPU.** Same formulas, f32 throughout (the CPU takes the fixed-corotated
 //! principal stress, snow's hardening and the Herschel–Bulkley root in f64), summation in
@@ -53,6 +58,7 @@ const G2P: &str = include_str!("../../shaders/mpm_g2p.wgsl");
 const KINEMATICS: &str = include_str!("../../shaders/mpm_kinematics.wgsl");
 const CLOCK: &str = include_str!("../../shaders/mpm_clock.wgsl");
 const DEFORM: &str = include_str!("../../shaders/mpm_deform.wgsl");
+const ORDER: &str = include_str!("../../shaders/mpm_order.wgsl");
 
 /// Threads a workgroup in every MPM kernel.
 const WORKGROUP: u32 = 64;
@@ -422,6 +428,8 @@ struct Kernels {
     kinematics: wgpu::ComputePipeline,
     clock: wgpu::ComputePipeline,
     deform: wgpu::ComputePipeline,
+    order_keys: wgpu::ComputePipeline,
+    gather: wgpu::ComputePipeline,
     sort: RadixSort,
 }
 
@@ -440,6 +448,8 @@ impl Kernels {
             kinematics: k("mpm kinematics", KINEMATICS, "advance_kinematics"),
             clock: k("mpm clock", CLOCK, "next_substep"),
             deform: k("mpm deform", DEFORM, "deform_gaussians"),
+            order_keys: k("mpm order keys", ORDER, "keys_of_positions"),
+            gather: k("mpm gather", ORDER, "gather_rows"),
             sort: RadixSort::new(gpu),
         }
     }
@@ -484,6 +494,8 @@ struct Buffers {
     frame: wgpu::Buffer,
     stats: wgpu::Buffer,
     scratch: SortScratch,
+    /// The P2G records; the first also holds an array being reordered between frames.
+    transfer: [wgpu::Buffer; 4],
     /// Workgroups (x, y) of the per-particle kernels (the grid pass sizes its own).
     particle_groups: (u32, u32),
     bind: Binds,
@@ -498,6 +510,10 @@ struct Binds {
     g2p: wgpu::BindGroup,
     kinematics: wgpu::BindGroup,
     clock: wgpu::BindGroup,
+    order_keys: wgpu::BindGroup,
+    /// Each particle array gathered in cell order into the first transfer array (free between
+    /// frames), in the order of [`ParticleBuffers::all`].
+    gather: [wgpu::BindGroup; 9],
 }
 
 /// A simulation on a GPU: the state lives on the device between frames.
@@ -648,6 +664,7 @@ impl GpuSimulation {
                 }
             }
         }
+        self.encode_cell_order(&mut encoder).map_err(BackendError::from)?;
         let gaussians = if gaussians > 0 { self.encode_deform(&mut encoder, gaussians) } else { 0 };
         let mut parts = vec![(&b.stats, STATS as u64 * 4)];
         if gaussians > 0 {
@@ -709,6 +726,44 @@ impl GpuSimulation {
             return Err(Unstable::Runaway { frame, substep, speed: max_speed, dx, dt }.into());
         }
         Ok(FrameStats { substeps, clamped: s[0] as usize, max_speed })
+    }
+
+    /// Encodes the particle arrays' reordering by cell (the module's outline says why).
+    fn encode_cell_order(&self, encoder: &mut wgpu::CommandEncoder) -> Result<(), GpuError> {
+        let (k, b) = (&self.kernels, &self.buffers);
+        if b.count == 0 {
+            return Ok(());
+        }
+        let dispatch = |encoder: &mut wgpu::CommandEncoder, pipeline, bind| {
+            let mut pass = encoder.begin_compute_pass(&Default::default());
+            pass.set_pipeline(pipeline);
+            pass.set_bind_group(0, bind, &[]);
+            pass.dispatch_workgroups(b.particle_groups.0, b.particle_groups.1, 1);
+        };
+        dispatch(encoder, &k.order_keys, &b.bind.order_keys);
+        k.sort.encode(
+            &self.gpu,
+            encoder,
+            &b.keys,
+            &b.values,
+            &b.pair_count,
+            self.key_bits,
+            &b.scratch,
+        )?;
+        let bytes = u64::from(b.count) * ARRAY_BYTES;
+        for (array, bind) in b.particles.all().into_iter().zip(&b.bind.gather) {
+            dispatch(encoder, &k.gather, bind);
+            encoder.copy_buffer_to_buffer(&b.transfer[0], 0, array, 0, bytes);
+        }
+        Ok(())
+    }
+
+    /// Reorders the particle arrays by cell now, as the end of a frame does.
+    #[cfg(test)]
+    fn put_in_cell_order(&mut self) {
+        let mut encoder = self.gpu.encoder();
+        self.encode_cell_order(&mut encoder).unwrap();
+        self.gpu.submit(encoder).unwrap();
     }
 
     /// Encodes the deformed Gaussians of ids `0..count` (at most the Gaussians there are) into
@@ -1006,6 +1061,8 @@ impl Buffers {
             g2p: gpu.bind(&k.g2p, &[pp, &frame, &grid, pos, vel, c0, c1, c2, f0, f1, f2, &stats]),
             kinematics: gpu.bind(&k.kinematics, &[pp, c0, c1, c2, aux, k0, k1, k2, k3]),
             clock: gpu.bind(&k.clock, &[&frame]),
+            order_keys: gpu.bind(&k.order_keys, &[pp, pos, &keys, &values]),
+            gather: particles_buf.all().map(|array| gpu.bind(&k.gather, &[pp, &values, array, t0])),
         };
         Ok(Self {
             count,
@@ -1023,6 +1080,7 @@ impl Buffers {
             frame,
             stats,
             scratch,
+            transfer,
             particle_groups,
             bind,
         })

@@ -15,7 +15,7 @@
 use glam::{Mat3, Vec3};
 
 use super::{
-    BOX, CLOCK, DEFORM, G2P, GRID, GpuSimulation, KEYS, KINEMATICS, RANGES, STORAGE_BUFFERS,
+    BOX, CLOCK, DEFORM, G2P, GRID, GpuSimulation, KEYS, KINEMATICS, ORDER, RANGES, STORAGE_BUFFERS,
     TRANSFER,
 };
 use crate::gpu::test_gpu;
@@ -351,9 +351,75 @@ fn bits(s: &SimState) -> Vec<u32> {
     out
 }
 
+/// `sim` with its particles in a shuffled order (ids travel with them), as a trained scene's
+/// Gaussians come.
+fn shuffled(mut sim: Simulation) -> Simulation {
+    let p = &sim.state.particles;
+    let mut order: Vec<usize> = (0..p.len()).collect();
+    let mut rng = crate::gpu::SplitMix(11);
+    for i in (1..order.len()).rev() {
+        order.swap(i, rng.next_u32() as usize % (i + 1));
+    }
+    let pick = |i: &usize| *i;
+    // Every field by name (no `..`), so a new one cannot be left behind here.
+    let Particles { x, v, c, f, plastic, volume0, mass, material, id } = p;
+    let shuffled = Particles {
+        x: order.iter().map(pick).map(|i| x[i]).collect(),
+        v: order.iter().map(pick).map(|i| v[i]).collect(),
+        c: order.iter().map(pick).map(|i| c[i]).collect(),
+        f: order.iter().map(pick).map(|i| f[i]).collect(),
+        plastic: order.iter().map(pick).map(|i| plastic[i]).collect(),
+        volume0: order.iter().map(pick).map(|i| volume0[i]).collect(),
+        mass: order.iter().map(pick).map(|i| mass[i]).collect(),
+        material: order.iter().map(pick).map(|i| material[i]).collect(),
+        id: order.iter().map(pick).map(|i| id[i]).collect(),
+    };
+    sim.state.particles = shuffled;
+    sim
+}
+
+/// The sort key of each particle as the device computes it: its stencil base cell.
+fn cell_keys(sim: &Simulation, p: &Particles) -> Vec<u32> {
+    let spec = &sim.params.grid;
+    let n = spec.n.map(|n| n as i32);
+    p.x.iter()
+        .map(|x| {
+            let base = ((*x - spec.origin) / spec.dx - Vec3::splat(0.5)).floor();
+            let b = [0, 1, 2].map(|a| (base[a] as i32).clamp(0, n[a] - 3) as u32);
+            (b[0] * n[1] as u32 + b[1]) * n[2] as u32 + b[2]
+        })
+        .collect()
+}
+
+#[test]
+fn a_shuffled_scene_agrees_with_the_cpu_and_leaves_each_frame_in_cell_order() {
+    for kinematics in [Kinematics::TotalF, Kinematics::Incremental] {
+        let mut sim = shuffled(ball(Model::SNOW, walls(), vec![]));
+        sim.kinematics = kinematics;
+        let keys = cell_keys(&sim, &sim.state.particles);
+        assert!(!keys.is_sorted(), "the test needs particles out of cell order");
+        let (g, _, state) = run_both(sim.clone(), 3);
+        assert_close(&format!("shuffled, {kinematics:?}"), &g);
+        assert_deformed("shuffled", &sim, &state);
+        let keys = cell_keys(&sim, &state.particles);
+        assert!(keys.is_sorted(), "{kinematics:?}: the state after a frame is not in cell order");
+        // The sort is stable: a state in cell order keeps its order, bit for bit.
+        let mut again = GpuSimulation::new(test_gpu(), sim.clone()).unwrap();
+        again.load_state(state.clone(), None).unwrap();
+        again.put_in_cell_order();
+        let same = again.checkpoint_state().unwrap().0;
+        assert!(bits(&same) == bits(&state), "{kinematics:?}: a state in cell order was reordered");
+    }
+}
+
 #[test]
 fn the_same_run_twice_is_bit_identical_and_so_is_a_resumed_one() {
-    let sim = ball(Model::SNOW, walls(), vec![]);
+    for sim in [ball(Model::SNOW, walls(), vec![]), shuffled(ball(Model::SNOW, walls(), vec![]))] {
+        same_run_twice_and_resumed(sim);
+    }
+}
+
+fn same_run_twice_and_resumed(sim: Simulation) {
     let run = |frames: std::ops::RangeInclusive<u32>, g: &mut GpuSimulation| {
         for frame in frames {
             g.advance_frame(frame).unwrap();
@@ -654,7 +720,7 @@ fn an_adapter_with_too_few_storage_bindings_a_kernel_is_refused_clearly() {
 
 #[test]
 fn the_widest_kernel_binds_as_many_storage_buffers_as_the_solver_asks_of_an_adapter() {
-    let kernels = [KEYS, RANGES, TRANSFER, BOX, GRID, G2P, KINEMATICS, CLOCK, DEFORM];
+    let kernels = [KEYS, RANGES, TRANSFER, BOX, GRID, G2P, KINEMATICS, CLOCK, DEFORM, ORDER];
     let widest = kernels.iter().map(|k| k.matches("var<storage").count()).max();
     assert_eq!(widest, Some(STORAGE_BUFFERS as usize));
 }
