@@ -379,6 +379,29 @@ fn mistakes_in_the_command_name_what_is_wrong() {
     assert!(stderr.contains("`squash`") && stderr.contains("bend, twist"), "{stderr}");
 }
 
+/// The nightly's own settings (the script's `flags=(…)`, which a test run replaces) are flags
+/// the benchmark takes: a mistake there would only show at night.
+#[test]
+fn the_nightly_settings_are_flags_the_benchmark_takes() {
+    let script =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("ci/nightly.sh"))
+            .unwrap();
+    let line = script.lines().find_map(|l| l.strip_prefix("flags=(")).expect("a flags=( line");
+    let flags: Vec<&str> = line.trim_end_matches(')').split_whitespace().collect();
+    assert!(flags.contains(&"--for"), "{flags:?}");
+    let Some(dir) = data_dir() else { return };
+    let tmp = tempfile::tempdir().unwrap();
+    let dataset = dir.join("suzanne");
+    let mut args = vec!["bench", "lattice", dataset.to_str().unwrap(), "--out", "r"];
+    args.extend(&flags);
+    // An operator the dataset lacks stops the run once every flag is parsed and resolved.
+    args.extend(["--ops", "nosuch"]);
+    let out = physsplat(tmp.path(), &args);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(3), "{stderr}");
+    assert!(stderr.contains("`nosuch`"), "{stderr}");
+}
+
 /// `ci/nightly.sh` on a folder holding one dataset: a dated history, the previous night as the
 /// baseline (exit 5 naming the cell on a planted drop), what a first night finished reused by the
 /// next, and a second night refused while one holds the lock.

@@ -580,7 +580,8 @@ fn plan(args: &BenchLatticeArgs, version: &str) -> Result<Vec<Planned>, Failure>
         if let Which::Named(n) = &o.which
             && !names.contains(n)
         {
-            let hint = crate::spec::errors::nearest(n, names.iter().map(String::as_str))
+            let candidates = names.iter().map(String::as_str).chain(["emission", "lit"]);
+            let hint = crate::spec::errors::nearest(n, candidates)
                 .map_or_else(String::new, |m| format!("did you mean `{m}`? "));
             return Err(Failure::spec(anyhow::anyhow!(
                 "--for {}: `{n}` is no dataset of this run; {hint}give `emission`, `lit` or one \
