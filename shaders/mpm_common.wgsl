@@ -161,6 +161,16 @@ fn stencil(x: vec3<f32>, origin: vec3<f32>, dx: f32) -> Stencil {
     return Stencil(base, xg - vec3<f32>(base));
 }
 
+// A stencil's base cell kept inside a grid of n nodes a side, so its 3×3×3 nodes exist.
+fn grid_base(s: Stencil, n: vec3<u32>) -> vec3<u32> {
+    return vec3<u32>(clamp(s.base, vec3<i32>(0), vec3<i32>(n) - vec3<i32>(3)));
+}
+
+// A node's index in the grid's arrays; of a base cell, its key for the sort by cell.
+fn node_index(node: vec3<u32>, n: vec3<u32>) -> u32 {
+    return (node.x * n.y + node.y) * n.z + node.z;
+}
+
 // grid::bspline_weights, axis by axis: w[a] for the nodes base + a.
 fn bspline(f: vec3<f32>) -> array<vec3<f32>, 3> {
     let a = vec3<f32>(1.5) - f;

@@ -40,7 +40,7 @@ fn gather_particles(
 fn move_particle(i: u32) -> f32 {
     let q = pos[i];
     let s = stencil(q.xyz, p.origin, p.dx);
-    let base = vec3<u32>(clamp(s.base, vec3<i32>(0), vec3<i32>(p.n) - vec3<i32>(3)));
+    let base = grid_base(s, p.n);
     var w = bspline(s.fx);
     var vel = vec3<f32>(0.0);
     var b = mat3x3<f32>();
@@ -48,7 +48,7 @@ fn move_particle(i: u32) -> f32 {
         for (var bb = 0u; bb < 3u; bb++) {
             for (var c = 0u; c < 3u; c++) {
                 let node = base + vec3<u32>(a, bb, c);
-                let gv = grid[(node.x * p.n.y + node.y) * p.n.z + node.z].xyz;
+                let gv = grid[node_index(node, p.n)].xyz;
                 let weight = w[a].x * w[bb].y * w[c].z;
                 let d = vec3<f32>(f32(a), f32(bb), f32(c)) - s.fx;
                 vel += weight * gv;

@@ -29,7 +29,7 @@ fn update_nodes(@builtin(global_invocation_id) gid: vec3<u32>) {
     let size = vec3<u32>(node_box[4], node_box[5], node_box[6]);
     let local = vec3<u32>(k / (size.y * size.z), (k / size.z) % size.y, k % size.z);
     let node = vec3<u32>(node_box[0], node_box[1], node_box[2]) + local;
-    let idx = (node.x * n.y + node.y) * n.z + node.z;
+    let idx = node_index(node, n);
     var momentum = vec3<f32>(0.0);
     var mass = 0.0;
     for (var a = 0u; a < 3u; a++) {

@@ -62,8 +62,8 @@ fn key_particle(i: u32) -> vec3<u32> {
     c1[i] = vec4<f32>(c[1], 0.0);
     c2[i] = vec4<f32>(c[2], 0.0);
     let s = stencil(x, p.origin, p.dx);
-    let base = vec3<u32>(clamp(s.base, vec3<i32>(0), vec3<i32>(p.n) - vec3<i32>(3)));
-    keys[i] = (base.x * p.n.y + base.y) * p.n.z + base.z;
+    let base = grid_base(s, p.n);
+    keys[i] = node_index(base, p.n);
     values[i] = i;
     return base;
 }

@@ -18,9 +18,7 @@ fn keys_of_positions(@builtin(global_invocation_id) gid: vec3<u32>) {
     if i >= p.count {
         return;
     }
-    let s = stencil(o_pos[i].xyz, p.origin, p.dx);
-    let base = vec3<u32>(clamp(s.base, vec3<i32>(0), vec3<i32>(p.n) - vec3<i32>(3)));
-    o_keys[i] = (base.x * p.n.y + base.y) * p.n.z + base.z;
+    o_keys[i] = node_index(grid_base(stencil(o_pos[i].xyz, p.origin, p.dx), p.n), p.n);
     o_values[i] = i;
 }
 
