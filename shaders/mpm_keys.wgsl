@@ -44,23 +44,27 @@ fn keys_of_cells(
 
 // Particle i's conditions, clamp and key; returns its base cell.
 fn key_particle(i: u32) -> vec3<u32> {
-    let time = bitcast<f32>(frame[FRAME_TIMES + frame[FRAME_SUBSTEP]]);
     let q = pos[i];
-    let u = vel[i];
-    var v = u.xyz;
-    var c = columns(c0[i], c1[i], c2[i]);
-    for (var k = 0u; k < p.particle_boundaries; k++) {
-        apply_particle(boundaries[k], q.xyz, q.w, &v, &c, time, p.dt);
+    // Only the particle conditions read or change (v, C); without any (most scenes) this pass
+    // reads 16 bytes a particle instead of 80 and writes the keys alone.
+    if p.particle_boundaries > 0u {
+        let time = bitcast<f32>(frame[FRAME_TIMES + frame[FRAME_SUBSTEP]]);
+        let u = vel[i];
+        var v = u.xyz;
+        var c = columns(c0[i], c1[i], c2[i]);
+        for (var k = 0u; k < p.particle_boundaries; k++) {
+            apply_particle(boundaries[k], q.xyz, q.w, &v, &c, time, p.dt);
+        }
+        vel[i] = vec4<f32>(v, u.w);
+        c0[i] = vec4<f32>(c[0], 0.0);
+        c1[i] = vec4<f32>(c[1], 0.0);
+        c2[i] = vec4<f32>(c[2], 0.0);
     }
     let x = clamp_safe(q.xyz, p.safe_lo, p.safe_hi);
     if any(bitcast<vec3<u32>>(x) != bitcast<vec3<u32>>(q.xyz)) {
         atomicAdd(&stats[STAT_CLAMPED], 1u);
+        pos[i] = vec4<f32>(x, q.w);
     }
-    pos[i] = vec4<f32>(x, q.w);
-    vel[i] = vec4<f32>(v, u.w);
-    c0[i] = vec4<f32>(c[0], 0.0);
-    c1[i] = vec4<f32>(c[1], 0.0);
-    c2[i] = vec4<f32>(c[2], 0.0);
     let s = stencil(x, p.origin, p.dx);
     let base = grid_base(s, p.n);
     keys[i] = node_index(base, p.n);
