@@ -121,6 +121,11 @@ fn linear_id(gid: vec3<u32>, row_threads: u32) -> u32 {
     return gid.y * row_threads + gid.x;
 }
 
+// Bit for bit, so that a NaN equals itself and -0 differs from 0.
+fn same_bits(a: vec3<f32>, b: vec3<f32>) -> bool {
+    return all(bitcast<vec3<u32>>(a) == bitcast<vec3<u32>>(b));
+}
+
 fn finite(x: f32) -> bool {
     return (bitcast<u32>(x) & 0x7f800000u) != 0x7f800000u;
 }

@@ -61,7 +61,7 @@ fn move_particle(i: u32) -> f32 {
     let xn = q.xyz + p.dt * vel;
     let x = clamp_safe(xn, p.safe_lo, p.safe_hi);
     let substep = frame[FRAME_SUBSTEP];
-    if any(bitcast<vec3<u32>>(x) != bitcast<vec3<u32>>(xn)) {
+    if !same_bits(x, xn) {
         atomicAdd(&stats[STAT_CLAMPED], 1u);
         vel = select(vel, max(vel, vec3<f32>(0.0)), xn < p.safe_lo);
         vel = select(vel, min(vel, vec3<f32>(0.0)), xn > p.safe_hi);

@@ -61,7 +61,7 @@ fn key_particle(i: u32) -> vec3<u32> {
         c2[i] = vec4<f32>(c[2], 0.0);
     }
     let x = clamp_safe(q.xyz, p.safe_lo, p.safe_hi);
-    if any(bitcast<vec3<u32>>(x) != bitcast<vec3<u32>>(q.xyz)) {
+    if !same_bits(x, q.xyz) {
         atomicAdd(&stats[STAT_CLAMPED], 1u);
         pos[i] = vec4<f32>(x, q.w);
     }

@@ -31,10 +31,17 @@ fn transfer_of_particles(@builtin(global_invocation_id) gid: vec3<u32>) {
     let mat = materials[a.z];
     let f = columns(f0[i], f1[i], f2[i]);
     let r = project_and_stress(mat, f, bitcast<f32>(a.x), bitcast<f32>(a.y), p.dt);
-    f0[i] = vec4<f32>(r.f[0], 0.0);
-    f1[i] = vec4<f32>(r.f[1], 0.0);
-    f2[i] = vec4<f32>(r.f[2], 0.0);
-    aux[i] = vec4<u32>(bitcast<u32>(r.yield_stress), bitcast<u32>(r.log_jp), a.z, a.w);
+    // Written back only when the return mapping changed them: elastic particles (and plastic
+    // ones inside their yield surface) keep F and their state, and skip 64 bytes of writes.
+    if !(same_bits(r.f[0], f[0]) && same_bits(r.f[1], f[1]) && same_bits(r.f[2], f[2])) {
+        f0[i] = vec4<f32>(r.f[0], 0.0);
+        f1[i] = vec4<f32>(r.f[1], 0.0);
+        f2[i] = vec4<f32>(r.f[2], 0.0);
+    }
+    let state = vec2<u32>(bitcast<u32>(r.yield_stress), bitcast<u32>(r.log_jp));
+    if any(state != a.xy) {
+        aux[i] = vec4<u32>(state, a.z, a.w);
+    }
     let m = x.w;
     let c = columns(c0[i], c1[i], c2[i]);
     let affine = m * rpic(c, p.rpic) - (p.dt * u.w * 4.0 * p.inv_dx * p.inv_dx) * r.tau;
