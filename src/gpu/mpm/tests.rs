@@ -360,19 +360,18 @@ fn shuffled(mut sim: Simulation) -> Simulation {
     for i in (1..order.len()).rev() {
         order.swap(i, rng.next_u32() as usize % (i + 1));
     }
-    let pick = |i: &usize| *i;
     // Every field by name (no `..`), so a new one cannot be left behind here.
     let Particles { x, v, c, f, plastic, volume0, mass, material, id } = p;
     let shuffled = Particles {
-        x: order.iter().map(pick).map(|i| x[i]).collect(),
-        v: order.iter().map(pick).map(|i| v[i]).collect(),
-        c: order.iter().map(pick).map(|i| c[i]).collect(),
-        f: order.iter().map(pick).map(|i| f[i]).collect(),
-        plastic: order.iter().map(pick).map(|i| plastic[i]).collect(),
-        volume0: order.iter().map(pick).map(|i| volume0[i]).collect(),
-        mass: order.iter().map(pick).map(|i| mass[i]).collect(),
-        material: order.iter().map(pick).map(|i| material[i]).collect(),
-        id: order.iter().map(pick).map(|i| id[i]).collect(),
+        x: order.iter().map(|&i| x[i]).collect(),
+        v: order.iter().map(|&i| v[i]).collect(),
+        c: order.iter().map(|&i| c[i]).collect(),
+        f: order.iter().map(|&i| f[i]).collect(),
+        plastic: order.iter().map(|&i| plastic[i]).collect(),
+        volume0: order.iter().map(|&i| volume0[i]).collect(),
+        mass: order.iter().map(|&i| mass[i]).collect(),
+        material: order.iter().map(|&i| material[i]).collect(),
+        id: order.iter().map(|&i| id[i]).collect(),
     };
     sim.state.particles = shuffled;
     sim
