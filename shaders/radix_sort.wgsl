@@ -20,12 +20,13 @@
 //
 // The rank within a tile comes from a workgroup scan of each thread's digit counts: 16 counters
 // per thread, packed two 16-bit lanes to a u32 (a tile has 2048 pairs, so a lane never carries
-// into its neighbour), 8 words a thread, 8 KiB of workgroup memory for the tile. Hillis–Steele
-// is log2(256) = 8 steps over the threads; a pair's rank is the count of its digit in earlier
-// threads (the scan's inclusive result less the thread's own counts) plus that of its earlier
-// pairs in the thread, and the last thread's result is the tile's digit totals that advance the
-// running starts. Eight pairs a thread scan eight times the pairs for the same 8 steps and 16
-// barriers as one would.
+// into its neighbour), 8 words a thread, 8.5 KiB of workgroup memory for the tile. The scan
+// rakes: 16 segments of 16 threads a word scanned serially, then the segments' sums, three
+// barriers in all (a Hillis–Steele tree takes 16, and a barrier is what a software adapter pays
+// most for); a pair's rank is the count of its digit in earlier threads (the scan's inclusive
+// result less the thread's own counts) plus that of its earlier pairs in the thread, and the
+// words' totals advance the running starts. Eight pairs a thread scan eight times the pairs
+// for the same barriers as one would.
 //
 // Loops and barriers depend on the count, which is read from a storage buffer and so is not
 // uniform to the shader compiler; `workgroupUniformLoad` makes it uniform across the workgroup,
@@ -137,8 +138,20 @@ fn scan_counts(@builtin(local_invocation_index) lid: u32) {
 var<workgroup> c_n: u32;
 // Where this chunk's next pair of each digit goes.
 var<workgroup> c_running: array<u32, DIGITS>;
-// Packed digit counts of the threads, word-major: word w of thread t at w * THREADS + t.
-var<workgroup> c_flags: array<u32, 2048>; // WORDS * THREADS
+// Packed digit counts of the threads, word-major and padded by one word a segment of SEG
+// threads (word w of thread t at flag_index(w, t)), so the threads that rake one segment each
+// read different banks of workgroup memory.
+const SEG: u32 = 16u;
+const SEGS: u32 = 16u; // THREADS / SEG
+const PADDED: u32 = 272u; // THREADS + SEGS
+var<workgroup> c_flags: array<u32, 2176>; // WORDS * PADDED
+// Per word: each segment's exclusive prefix, then the tile's totals.
+var<workgroup> c_segments: array<u32, 128>; // WORDS * SEGS
+var<workgroup> c_totals: array<u32, WORDS>;
+
+fn flag_index(w: u32, t: u32) -> u32 {
+    return w * PADDED + t + t / SEG;
+}
 
 @compute @workgroup_size(256)
 fn scatter(@builtin(workgroup_id) wid: vec3u, @builtin(local_invocation_index) lid: u32) {
@@ -173,29 +186,40 @@ fn scatter(@builtin(workgroup_id) wid: vec3u, @builtin(local_invocation_index) l
                 }
             }
         }
-        let own = mine;
         for (var w = 0u; w < WORDS; w++) {
-            c_flags[w * THREADS + lid] = mine[w];
+            c_flags[flag_index(w, lid)] = mine[w];
         }
         workgroupBarrier();
-        for (var offset = 1u; offset < THREADS; offset <<= 1u) {
-            var left: array<u32, WORDS>;
-            if lid >= offset {
-                for (var w = 0u; w < WORDS; w++) {
-                    left[w] = c_flags[w * THREADS + lid - offset];
-                }
+        // A raking scan, three barriers instead of a tree's sixteen: 128 threads each scan one
+        // segment of 16 threads' words in place, 8 threads scan the segments' sums.
+        if lid < WORDS * SEGS {
+            let w = lid / SEGS;
+            let first_thread = (lid % SEGS) * SEG;
+            var acc = 0u;
+            for (var k = 0u; k < SEG; k++) {
+                let at = flag_index(w, first_thread + k);
+                acc += c_flags[at];
+                c_flags[at] = acc;
             }
-            workgroupBarrier();
-            for (var w = 0u; w < WORDS; w++) {
-                mine[w] += left[w];
-                c_flags[w * THREADS + lid] = mine[w];
-            }
-            workgroupBarrier();
+            c_segments[lid] = acc;
         }
-        // Counts of each digit in earlier threads, then in this thread's earlier pairs.
+        workgroupBarrier();
+        if lid < WORDS {
+            var acc = 0u;
+            for (var k = 0u; k < SEGS; k++) {
+                let sum = c_segments[lid * SEGS + k];
+                c_segments[lid * SEGS + k] = acc;
+                acc += sum;
+            }
+            c_totals[lid] = acc;
+        }
+        workgroupBarrier();
+        // Counts of each digit in earlier threads (the inclusive prefix less the thread's own),
+        // then in this thread's earlier pairs.
         var before: array<u32, WORDS>;
         for (var w = 0u; w < WORDS; w++) {
-            before[w] = mine[w] - own[w];
+            let inclusive = c_flags[flag_index(w, lid)] + c_segments[w * SEGS + lid / SEG];
+            before[w] = inclusive - mine[w];
         }
         for (var j = 0u; j < PER_THREAD; j++) {
             if first + j < range.y {
@@ -215,7 +239,7 @@ fn scatter(@builtin(workgroup_id) wid: vec3u, @builtin(local_invocation_index) l
         }
         workgroupBarrier();
         if lid < DIGITS {
-            let totals = c_flags[(lid >> 1u) * THREADS + THREADS - 1u];
+            let totals = c_totals[lid >> 1u];
             c_running[lid] += (totals >> ((lid & 1u) * 16u)) & 0xffffu;
         }
         workgroupBarrier();
