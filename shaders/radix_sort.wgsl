@@ -3,7 +3,7 @@
 //
 // Why this shape: the host cannot size dispatches by a count it never reads, so every kernel is
 // dispatched over a fixed number of workgroups G (from the capacity, at most 1024) and each
-// workgroup reads the count and takes its own contiguous chunk of whole 2048-pair tiles of the
+// workgroup reads the count and takes its own contiguous chunk of whole 4096-pair tiles of the
 // first min(count, capacity) pairs. Workgroups past the end find an empty chunk and still take
 // part (writing zero counts), so nothing depends on the count but the work done.
 //
@@ -19,14 +19,15 @@
 //                 passes compose into a sort.
 //
 // The rank within a tile comes from a workgroup scan of each thread's digit counts: 16 counters
-// per thread, packed two 16-bit lanes to a u32 (a tile has 2048 pairs, so a lane never carries
+// per thread, packed two 16-bit lanes to a u32 (a tile has 4096 pairs, so a lane never carries
 // into its neighbour), 8 words a thread, 8.5 KiB of workgroup memory for the tile. The scan
 // rakes: 16 segments of 16 threads a word scanned serially, then the segments' sums, three
 // barriers in all (a Hillis–Steele tree takes 16, and a barrier is what a software adapter pays
 // most for); a pair's rank is the count of its digit in earlier threads (the scan's inclusive
 // result less the thread's own counts) plus that of its earlier pairs in the thread, and the
-// words' totals advance the running starts. Eight pairs a thread scan eight times the pairs
-// for the same barriers as one would.
+// words' totals advance the running starts. Sixteen pairs a thread scan sixteen times the pairs
+// for the same barriers as one would (on lavapipe a quarter faster than eight: the barriers are
+// what it pays for).
 //
 // Loops and barriers depend on the count, which is read from a storage buffer and so is not
 // uniform to the shader compiler; `workgroupUniformLoad` makes it uniform across the workgroup,
@@ -34,8 +35,8 @@
 
 // Threads a workgroup, pairs each takes in a scatter tile, and pairs a tile.
 const THREADS: u32 = 256u;
-const PER_THREAD: u32 = 8u;
-const TILE: u32 = 2048u; // THREADS * PER_THREAD
+const PER_THREAD: u32 = 16u;
+const TILE: u32 = 4096u; // THREADS * PER_THREAD
 const DIGITS: u32 = 16u;
 // u32 words of packed digit flags per thread: two 16-bit lanes each.
 const WORDS: u32 = 8u;

@@ -16,8 +16,8 @@ use super::context::{Gpu, GpuError};
 
 const SOURCE: &str = include_str!("../../shaders/radix_sort.wgsl");
 
-/// Pairs a workgroup ranks at a time (256 threads, 8 pairs each).
-const TILE: u32 = 2048;
+/// Pairs a workgroup ranks at a time (256 threads, 16 pairs each).
+const TILE: u32 = 4096;
 /// Bits a pass sorts by.
 const RADIX_BITS: u32 = 4;
 const DIGITS: u32 = 1 << RADIX_BITS;
@@ -282,11 +282,12 @@ mod tests {
         let gpu = test_gpu();
         let sort = RadixSort::new(&gpu);
         let mut rng = SplitMix(4);
-        // 49 workgroups of one tile each, then 1024 of two tiles or one (and a ragged end).
+        // 25 workgroups of one tile each, then 1024 of two tiles or one (and a ragged end).
         let keys = random_keys(&mut rng, 100_000, None);
         check(&gpu, &sort, &keys, 100_000, 100_000, 32);
-        let keys = random_keys(&mut rng, 2_200_001, Some(1 << 12));
-        check(&gpu, &sort, &keys, 2_200_001, 2_200_001, 13);
+        let n = TILE * MAX_GROUPS + 100_001;
+        let keys = random_keys(&mut rng, n as usize, Some(1 << 12));
+        check(&gpu, &sort, &keys, n, n, 13);
     }
 
     #[test]
@@ -356,6 +357,6 @@ mod tests {
         assert_eq!(digits(13), vec![(0, 0xF), (4, 0xF), (8, 0xF), (12, 0x1)]);
         assert_eq!(digits(32).len(), 8);
         assert_eq!(digits(99).len(), 8);
-        assert_eq!((groups_for(0), groups_for(2049), groups_for(u32::MAX)), (1, 2, MAX_GROUPS));
+        assert_eq!((groups_for(0), groups_for(TILE + 1), groups_for(u32::MAX)), (1, 2, MAX_GROUPS));
     }
 }
