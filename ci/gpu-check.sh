@@ -2,21 +2,33 @@
 # The GPU checks, for a machine with a GPU and no Rust toolchain (no network either):
 #
 #   ci/gpu-check.sh --prepare   # here: builds the release binary and the library's test binary
-#                               # into target/gpu-check/ (about 60 MiB together), to carry
+#                               # into target/gpu-check/ (about 30 MiB together) with the peer
+#                               # benchmarks' scripts, the Vulkan loader's .deb files in .gl/, and
+#                               # the peers' wheels cut into parts a call can carry, in
+#                               # target/gpu-peers/part-K-of-N
+#   ci/gpu-check.sh --stash     # there, once a part: keeps the carried parts in /tmp/physsplat-peers
 #   ci/gpu-check.sh             # there: GPU tests on the real GPU, the solver and render
-#                               # benchmarks against the CPU, an end-to-end 1M-Gaussian job
+#                               # benchmarks against the CPU, the Taichi and Warp peers on CUDA
+#                               # beside the solver's benchmark, an end-to-end 1M-Gaussian job
 #                               # (simulated and rendered on the GPU); prints one table
 #
-# The Taichi and Warp peers (../shared/peers) are not run here: their wheels exceed what a
-# device machine can be sent beside the binaries.
+# The peers' wheels (Taichi 1.7.4, Warp 1.20.1: about 200 MiB) are larger than one call may carry
+# beside the binaries, so they travel first, a part a call, onto the same warm machine: one call
+# a part carrying target/gpu-peers/part-K-of-N and running `ci/gpu-check.sh --stash`, then the
+# call carrying target/gpu-check and .gl that runs the checks. Without every part there, the
+# checks run without the peers and the table says so.
 #
-# There: a Vulkan loader must be installed (libvulkan1); the device machines of this project
-# bring it as .deb files unpacked before the script runs. PHYSSPLAT_ADAPTER names the adapter the
-# tests use (default: the first hardware GPU, found through `physsplat devices`).
-# SIZES=small runs everything at lavapipe sizes, to try the script on a machine without a GPU.
+# There: a Vulkan loader must be installed (libvulkan1); unpack .gl/*.deb into / first
+# (`for f in .gl/*.deb; do dpkg -x $f /; done; ldconfig`). PHYSSPLAT_ADAPTER names the adapter
+# the tests use (default: the first hardware GPU, found through `physsplat devices`).
+# SIZES=small runs everything at lavapipe sizes, the peers on the CPU, to try the script on a
+# machine without a GPU (with the peers importable by python3, e.g. from a virtual environment).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 dir=target/gpu-check
+peers_src="${PEERS_DIR:-../shared/peers}"
+peer_wheels=(taichi==1.7.4 warp-lang==1.20.1 dill==0.4.1)
+stash=/tmp/physsplat-peers
 
 if [ "${1:-}" = "--prepare" ]; then
     cargo build --release --locked
@@ -30,7 +42,35 @@ for l in sys.stdin:
     cp target/release/physsplat "$dir/physsplat"
     cp "$bin" "$dir/lib-tests"
     strip "$dir/physsplat" "$dir/lib-tests" 2>/dev/null || true
+    mkdir -p "$dir/peers"
+    cp "$peers_src/taichi_mpm3d.py" "$peers_src/warp_mpm3d.py" "$dir/peers/"
     du -sh "$dir"
+    # The Vulkan loader and GL's libraries as amd64 .deb files, for a machine that lacks them.
+    rm -rf .gl; mkdir -p .gl /tmp/amd64/partial
+    apt_opts=(-oAPT::Architecture=amd64 -oAPT::Architectures=amd64 -oDir::State::Lists=/tmp/amd64)
+    apt-get "${apt_opts[@]}" update -qq
+    (cd .gl && apt-get "${apt_opts[@]}" download -qq libvulkan1 libegl1 libglvnd0 libopengl0 libgl1 libglx0 libgles2)
+    du -sh .gl
+    # The peers' wheels for the machine's Python (3.12), with the one dependency it lacks (dill),
+    # in one tar cut into parts that fit beside the working tree in a call.
+    wheels=$(mktemp -d)
+    python3 -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 --implementation cp \
+        --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 --platform manylinux_2_17_x86_64 \
+        --platform manylinux2014_x86_64 --platform manylinux1_x86_64 -d "$wheels" "${peer_wheels[@]}"
+    rm -rf target/gpu-peers; mkdir -p target/gpu-peers
+    tar -C "$wheels" -cf - . | split -b 56M -a 1 -d - target/gpu-peers/part-
+    rm -rf "$wheels"
+    parts=(target/gpu-peers/part-*)
+    for i in "${!parts[@]}"; do
+        mv "${parts[$i]}" "target/gpu-peers/part-$((i + 1))-of-${#parts[@]}"
+    done
+    ls -l target/gpu-peers
+    exit 0
+fi
+
+if [ "${1:-}" = "--stash" ]; then
+    mkdir -p "$stash"
+    cp -v target/gpu-peers/part-* "$stash/"
     exit 0
 fi
 
@@ -40,11 +80,15 @@ tests_bin="${LIB_TESTS:-$dir/lib-tests}"
 [ -x "$ps" ] || { echo "no $ps: run ci/gpu-check.sh --prepare first" >&2; exit 1; }
 if [ "${SIZES:-}" = "small" ]; then
     counts=(20000); width=320; height=180; job_count=20000; frames=4
-    sim_sizes=(16:32); sim_cpu=16:32
+    sim_sizes=(16:32); sim_cpu=16:32; peer_sizes=(16:32); peer_arch=cpu
 else
     counts=(1000000 3000000); width=1920; height=1080; job_count=1000000; frames=300
-    # The peers' standard problem, then 1M, 4M and 16M particles at 8 a cell.
-    sim_sizes=(32:64 100:200 159:320 252:512); sim_cpu=100:200
+    # The peers' standard problem, then 1M, 4M and 16M particles at 8 a cell. The largest grid
+    # is 504³, not 512³: its 16-byte nodes would need 2 GiB in one binding, one byte more than
+    # wgpu binds on Vulkan (2³¹ - 1).
+    sim_sizes=(32:64 100:200 159:320 252:504); sim_cpu=100:200
+    # The peers at the standard problem and at 1M particles.
+    peer_sizes=(32:64 100:200); peer_arch=cuda
 fi
 export PHYSSPLAT_ADAPTER="${PHYSSPLAT_ADAPTER:-}"
 work=$(mktemp -d)
@@ -65,17 +109,61 @@ else
 fi
 row "  time" "$(elapsed "$start")"
 
+declare -A sim_rate
 for size in "${sim_sizes[@]}"; do
     echo "== bench sim: $size (cube side : grid nodes)"
     with_cpu=(); [ "$size" = "$sim_cpu" ] && with_cpu=(--with-cpu)
     PHYSSPLAT_ADAPTER="$adapter" "$ps" bench sim --sizes "$size" --backend gpu "${with_cpu[@]}" |
         tee "$work/sim-$size.txt" || { row "sim $size" "FAILED"; continue; }
     gpu_rate=$(awk '$1 == "gpu" {print $7; exit}' "$work/sim-$size.txt")
+    sim_rate[$size]=$gpu_rate
     n=$(awk '$1 == "gpu" {print $2; exit}' "$work/sim-$size.txt")
     cpu_rate=$(awk '$1 == "cpu" {print " , CPU " $7; exit}' "$work/sim-$size.txt")
     row "sim $n particles ($size)" "GPU $gpu_rate particle-substeps/s$cpu_rate"
     # Where the device's time goes: each kernel's share of a substep.
     row "  kernels" "$(sed -nE '/gpu kernels/{s/.*substeps\): //; s/ [0-9.]+ ms \(([0-9]+%)\)/ \1/g; s/; / of /; s/ in all/ a substep/; p}' "$work/sim-$size.txt")"
+done
+
+# The peers of ../shared/peers on the same problem, their wheels gathered by --stash.
+echo "== peers on $peer_arch beside bench sim --backend gpu"
+peer_path=""
+parts=("$stash"/part-*-of-*)
+if [ -e "${parts[0]}" ]; then
+    want=${parts[0]##*-of-}
+    if [ "${#parts[@]}" = "$want" ]; then
+        rm -rf "$stash/wheels" "$stash/site"; mkdir -p "$stash/wheels"
+        for k in $(seq 1 "$want"); do cat "$stash/part-$k-of-$want"; done | tar -x -C "$stash/wheels"
+        python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
+            --target "$stash/site" "$stash"/wheels/*.whl && peer_path="$stash/site"
+    else
+        echo "only ${#parts[@]} of the $want parts of the peers' wheels are in $stash"
+    fi
+fi
+peer_run() { # peer, particles, grid, warm-up, substeps
+    local script=$dir/peers/$1_mpm3d.py flag=(--arch "$peer_arch")
+    [ "$1" = warp ] && flag=(--device "$([ "$peer_arch" = cuda ] && echo cuda:0 || echo cpu)")
+    PYTHONPATH="$peer_path${PYTHONPATH:+:$PYTHONPATH}" PYTHONUNBUFFERED=1 timeout 300 python3 "$script" \
+        --n-particles "$2" --n-grid "$3" --warmup "$4" --substeps "$5" --repeats 3 "${flag[@]}" \
+        >"$work/peer-$1-$2.txt" 2>&1 || { tail -5 "$work/peer-$1-$2.txt"; return 1; }
+    grep -E "state check|RESULT" "$work/peer-$1-$2.txt" >&2
+    sed -nE 's/^RESULT .*median_particle_substeps_per_s=([^ ]+).*/\1/p' "$work/peer-$1-$2.txt"
+}
+for size in "${peer_sizes[@]}"; do
+    side=${size%%:*}; grid=${size##*:}; n=$((side * side * side))
+    # The bench's own warm-up and window lengths by size.
+    if [ "$side" -le 32 ]; then warm=20 steps=100; elif [ "$side" -le 50 ]; then warm=10 steps=30; else warm=5 steps=10; fi
+    ours=${sim_rate[$size]:-}
+    cells=()
+    for peer in taichi warp; do
+        if ! PYTHONPATH="$peer_path${PYTHONPATH:+:$PYTHONPATH}" python3 -c "import $peer" 2>/dev/null; then
+            cells+=("$peer not installed (see --stash)"); continue
+        fi
+        rate=$(peer_run "$peer" "$n" "$grid" "$warm" "$steps") && [ -n "$rate" ] || { cells+=("$peer FAILED"); continue; }
+        ratio=""
+        [ -n "$ours" ] && ratio=$(awk -v a="$ours" -v b="$rate" 'BEGIN { printf " (physsplat %.1fx)", a / b }')
+        cells+=("$peer $rate$ratio")
+    done
+    row "peers $n particles ($size), $peer_arch" "$(IFS=';'; echo "${cells[*]}" | sed 's/;/, /g')"
 done
 
 for n in "${counts[@]}"; do
