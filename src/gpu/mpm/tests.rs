@@ -377,7 +377,7 @@ fn shuffled(mut sim: Simulation) -> Simulation {
     sim
 }
 
-/// The sort key of each particle as the device computes it: its stencil base cell.
+/// The sort key of each particle as the host computes it: its stencil base cell.
 fn cell_keys(sim: &Simulation, p: &Particles) -> Vec<u32> {
     let spec = &sim.params.grid;
     let n = spec.n.map(|n| n as i32);
@@ -390,6 +390,41 @@ fn cell_keys(sim: &Simulation, p: &Particles) -> Vec<u32> {
         .collect()
 }
 
+/// Whether the particles are in the order of their cells, a particle within rounding of a cell
+/// boundary counted in either cell: Vulkan lets a GPU divide a few ulp from the correctly
+/// rounded quotient the host computes (2.5 ulp: 5e-6 of a cell on this 20-node grid), so a
+/// particle that close to a boundary may have the neighbouring key there. Walks the particles
+/// keeping the least key each may have that is not below the last one's, which finds such a
+/// choice of keys whenever there is one.
+fn in_cell_order(sim: &Simulation, p: &Particles) -> bool {
+    const ROUNDING: f32 = 1e-5; // cells
+    let spec = &sim.params.grid;
+    let n = spec.n.map(|n| n as i32);
+    let mut last = 0u32;
+    for x in &p.x {
+        let xg = (*x - spec.origin) / spec.dx - Vec3::splat(0.5);
+        // Each axis's one or two base cells, lowest first.
+        let axis = |a: usize| {
+            let lo = ((xg[a] - ROUNDING).floor() as i32).clamp(0, n[a] - 3) as u32;
+            let hi = ((xg[a] + ROUNDING).floor() as i32).clamp(0, n[a] - 3) as u32;
+            [lo, hi]
+        };
+        let ([x0, x1], [y0, y1], [z0, z1]) = (axis(0), axis(1), axis(2));
+        let key = |b: [u32; 3]| (b[0] * n[1] as u32 + b[1]) * n[2] as u32 + b[2];
+        let least = [x0, x1]
+            .into_iter()
+            .flat_map(|bx| [y0, y1].into_iter().flat_map(move |by| [[bx, by, z0], [bx, by, z1]]))
+            .map(key)
+            .filter(|&k| k >= last)
+            .min();
+        match least {
+            Some(k) => last = k,
+            None => return false,
+        }
+    }
+    true
+}
+
 #[test]
 fn a_shuffled_scene_agrees_with_the_cpu_and_leaves_each_frame_in_cell_order() {
     for kinematics in [Kinematics::TotalF, Kinematics::Incremental] {
@@ -400,8 +435,10 @@ fn a_shuffled_scene_agrees_with_the_cpu_and_leaves_each_frame_in_cell_order() {
         let (g, _, state) = run_both(sim.clone(), 3);
         assert_close(&format!("shuffled, {kinematics:?}"), &g);
         assert_deformed("shuffled", &sim, &state);
-        let keys = cell_keys(&sim, &state.particles);
-        assert!(keys.is_sorted(), "{kinematics:?}: the state after a frame is not in cell order");
+        assert!(
+            in_cell_order(&sim, &state.particles),
+            "{kinematics:?}: the state after a frame is not in cell order"
+        );
         // The sort is stable: a state in cell order keeps its order, bit for bit.
         let mut again = GpuSimulation::new(test_gpu(), sim.clone()).unwrap();
         again.load_state(state.clone(), None).unwrap();

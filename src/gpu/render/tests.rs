@@ -14,8 +14,55 @@ fn max_diff(got: &Image, want: &Image) -> f32 {
     got.rgba.iter().zip(&want.rgba).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max)
 }
 
+/// Whether `gpu` rounds as the CPU does. lavapipe, CI's adapter, does: its counts equal the
+/// CPU's and its pixels lie within a few f32 roundings of them. Vulkan lets other adapters
+/// divide and take square roots and exponentials a few ulp from the correctly rounded result,
+/// and fuse a multiply with an add; a value within such an error of a threshold then goes the
+/// other way (a splat's α at 1/255 or at the transmittance cut-off, its 3σ radius at a whole
+/// pixel), which moves a tile list by a splat and the pixels that splat reaches by up to its
+/// α·T·c there (1/255 for α, exp(-4.5) ≈ 0.011 of its opacity for a radius).
+fn rounds_as_the_cpu(gpu: &Gpu) -> bool {
+    gpu.report.name.contains("llvmpipe")
+}
+
+/// Checks a GPU image against the CPU's: no channel of any pixel off by more than `bound`
+/// where the adapter rounds as the CPU does; elsewhere PSNR ≥ 50 dB and all but 1% of the
+/// channels within `bound`, since the few pixels a threshold sent the other way may differ by
+/// a splat's α·T·c (see [`rounds_as_the_cpu`]).
+fn assert_near_cpu(gpu: &Gpu, got: &Image, want: &Image, bound: f32) {
+    assert_eq!((got.width, got.height), (want.width, want.height));
+    let (p, d) = (crate::train::metrics::psnr(&got.rgba, &want.rgba), max_diff(got, want));
+    let off = got.rgba.iter().zip(&want.rgba).filter(|(a, b)| (*a - *b).abs() > bound).count();
+    println!("PSNR {p:.1} dB, largest difference {d:e}, {off} channels over {bound:e}");
+    if rounds_as_the_cpu(gpu) {
+        assert!(p >= 50.0 && d <= bound, "PSNR {p:.1} dB, largest difference {d:e}");
+    } else {
+        let allowed = got.rgba.len() / 100;
+        assert!(p >= 50.0 && off <= allowed, "PSNR {p:.1} dB, {off} channels over {bound:e}");
+    }
+}
+
+/// Checks a GPU render's counts against the CPU's: equal where the adapter rounds as the CPU
+/// does; elsewhere the same inputs and non-finite ones, and visible splats and tile pairs
+/// within 0.1% (and a few) of the CPU's, for the splats a threshold sent the other way.
+fn assert_counts_near_cpu(gpu: &Gpu, got: &RenderStats, want: &RenderStats) {
+    if rounds_as_the_cpu(gpu) {
+        assert_eq!(got, want, "counts differ");
+        return;
+    }
+    let near = |a: usize, b: usize, slack: usize| a.abs_diff(b) <= b / 1000 + slack;
+    assert!(
+        got.gaussians == want.gaussians
+            && got.non_finite == want.non_finite
+            && near(got.visible, want.visible, 2)
+            && near(got.tile_gaussian_pairs, want.tile_gaussian_pairs, 16),
+        "counts differ: {got:?} against the CPU's {want:?}"
+    );
+}
+
 /// Renders `scene` on both backends and checks the images and counts agree: PSNR ≥ 50 dB and
-/// no channel of any pixel off by more than `bound`, a few times f32 rounding of a blended sum.
+/// no channel of any pixel off by more than `bound`, a few times f32 rounding of a blended sum
+/// (on an adapter that rounds as the CPU does, else as [`assert_near_cpu`] says).
 fn compare(
     renderer: &mut GpuRenderer,
     scene: &Scene,
@@ -25,11 +72,8 @@ fn compare(
 ) {
     let (want, want_stats) = rasterize_with_stats(&scene.input(), camera, options);
     let (got, got_stats) = renderer.render(&scene.input(), camera, options).expect("GPU render");
-    assert_eq!((got.width, got.height), (want.width, want.height));
-    assert_eq!(got_stats, want_stats, "counts differ");
-    let (p, d) = (crate::train::metrics::psnr(&got.rgba, &want.rgba), max_diff(&got, &want));
-    println!("PSNR {p:.1} dB, largest difference {d:e}");
-    assert!(p >= 50.0 && d <= bound, "PSNR {p:.1} dB, largest difference {d:e}");
+    assert_counts_near_cpu(&renderer.gpu, &got_stats, &want_stats);
+    assert_near_cpu(&renderer.gpu, &got, &want, bound);
 }
 
 fn renderer() -> GpuRenderer {
@@ -199,14 +243,14 @@ fn unchanged_inputs_stay_on_the_device_and_changed_ones_are_copied() {
     let (got, _) = r.render(&input, &cam, &options).unwrap();
     assert_eq!(r.last_upload_bytes().unwrap(), 2000 * 12 + 4, "only the positions and the count");
     let (want, _) = rasterize_with_stats(&input, &cam, &options);
-    assert!(max_diff(&got, &want) <= 1e-3, "{:e}", max_diff(&got, &want));
+    assert_near_cpu(&r.gpu, &got, &want, 1e-3);
     // Another scene has other keys: all of it is copied.
     let other = generate(Builtin::Ball, 2000, 3, 18);
     let other_splats = SceneSplats::new(&other);
     let (got, _) = r.render(&other_splats.input(), &cam, &options).unwrap();
     assert_eq!(r.last_upload_bytes().unwrap(), everything);
     let (want, _) = rasterize_with_stats(&other_splats.input(), &cam, &options);
-    assert!(max_diff(&got, &want) <= 1e-3, "{:e}", max_diff(&got, &want));
+    assert_near_cpu(&r.gpu, &got, &want, 1e-3);
 }
 
 #[test]
