@@ -4,23 +4,27 @@
 #   ci/gpu-check.sh --prepare   # here: builds the release binary and the library's test binary
 #                               # into target/gpu-check/ (about 30 MiB together) with the peer
 #                               # benchmarks' scripts, the Vulkan loader's .deb files in .gl/, and
-#                               # the peers' wheels cut into parts a call can carry, in
+#                               # the peers' wheels cut into parts of 56 MiB, in
 #                               # target/gpu-peers/part-K-of-N
-#   ci/gpu-check.sh --stash     # there, once a part: keeps the carried parts in /tmp/physsplat-peers
+#   ci/gpu-check.sh --stash     # there, once a part: keeps the parts sent in /tmp/physsplat-peers
 #   ci/gpu-check.sh             # there: GPU tests on the real GPU, the solver and render
 #                               # benchmarks against the CPU, the Taichi and Warp peers on CUDA
 #                               # beside the solver's benchmark, an end-to-end 1M-Gaussian job
 #                               # (simulated and rendered on the GPU); prints one table
 #
-# The peers' wheels (Taichi 1.7.4, Warp 1.20.1: about 200 MiB) are larger than one call may carry
-# beside the binaries, so they travel first, a part a call, onto the same warm machine: one call
-# a part carrying target/gpu-peers/part-K-of-N and running `ci/gpu-check.sh --stash`, then the
-# call carrying target/gpu-check and .gl that runs the checks. Without every part there, the
-# checks run without the peers and the table says so.
+# The peers' wheels (Taichi 1.7.4, Warp 1.20.1: about 200 MiB) are larger than one transfer of
+# 64 MiB to the machine can hold beside the binaries, so they go first, a part a transfer, to
+# the same machine: with each part, `ci/gpu-check.sh --stash`; then, with target/gpu-check and
+# .gl, the checks:
 #
-# There: a Vulkan loader must be installed (libvulkan1); unpack .gl/*.deb into / first
-# (`for f in .gl/*.deb; do dpkg -x $f /; done; ldconfig`). PHYSSPLAT_ADAPTER names the adapter
-# the tests use (default: the first hardware GPU, found through `physsplat devices`).
+#   for f in .gl/*.deb; do dpkg -x $f /; done; ldconfig
+#   SUMMARY=$OUT/summary.txt ci/gpu-check.sh 2>&1 | tee $OUT/log
+#
+# Without every part there, the checks run without the peers and the table says so. Each check
+# has a time limit, so that one slow check cannot stop the others.
+#
+# There: a Vulkan loader must be installed (libvulkan1), as the .gl files bring it where it is
+# not. PHYSSPLAT_ADAPTER names the adapter the tests use (default: the first hardware GPU, found through `physsplat devices`).
 # SIZES=small runs everything at lavapipe sizes, the peers on the CPU, to try the script on a
 # machine without a GPU (with the peers importable by python3, e.g. from a virtual environment).
 set -euo pipefail
@@ -52,7 +56,7 @@ for l in sys.stdin:
     (cd .gl && apt-get "${apt_opts[@]}" download -qq libvulkan1 libegl1 libglvnd0 libopengl0 libgl1 libglx0 libgles2)
     du -sh .gl
     # The peers' wheels for the machine's Python (3.12), with the one dependency it lacks (dill),
-    # in one tar cut into parts that fit beside the working tree in a call.
+    # in one tar cut into parts that fit in a transfer beside the working tree.
     wheels=$(mktemp -d)
     python3 -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 --implementation cp \
         --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 --platform manylinux_2_17_x86_64 \
@@ -93,7 +97,10 @@ fi
 export PHYSSPLAT_ADAPTER="${PHYSSPLAT_ADAPTER:-}"
 work=$(mktemp -d)
 table=()
-row() { table+=("$(printf '%-44s %s' "$1" "$2")"); }
+# Each row is also appended to $SUMMARY as it is made, so a run stopped at its limit keeps the
+# rows it reached (give a path under the device's $OUT).
+summary="${SUMMARY:-$work/summary.txt}"
+row() { table+=("$(printf '%-44s %s' "$1" "$2")"); printf '%s\n' "${table[-1]}" >>"$summary"; }
 elapsed() { local ms=$((($(date +%s%N) - $1) / 1000000)); printf '%d.%03d s' $((ms / 1000)) $((ms % 1000)); }
 
 echo "== devices"
@@ -102,7 +109,7 @@ echo "== devices"
 echo "== GPU tests"
 adapter="${PHYSSPLAT_ADAPTER:-$("$ps" devices | sed -n 's/.*: adapter [0-9]*, \(.*\) (.*/\1/p' | head -1)}"
 start=$(date +%s%N)
-if PHYSSPLAT_ADAPTER="$adapter" "$tests_bin" gpu:: 2>&1 | tee "$work/tests.log" | grep -E "^test result"; then
+if PHYSSPLAT_ADAPTER="$adapter" timeout 240 "$tests_bin" gpu:: 2>&1 | tee "$work/tests.log" | grep -E "^test result"; then
     row "GPU tests ($adapter)" "$(grep -E '^test result' "$work/tests.log" | tail -1 | cut -c14-60)"
 else
     row "GPU tests ($adapter)" "FAILED (see above)"
@@ -113,8 +120,8 @@ declare -A sim_rate
 for size in "${sim_sizes[@]}"; do
     echo "== bench sim: $size (cube side : grid nodes)"
     with_cpu=(); [ "$size" = "$sim_cpu" ] && with_cpu=(--with-cpu)
-    PHYSSPLAT_ADAPTER="$adapter" "$ps" bench sim --sizes "$size" --backend gpu "${with_cpu[@]}" |
-        tee "$work/sim-$size.txt" || { row "sim $size" "FAILED"; continue; }
+    PHYSSPLAT_ADAPTER="$adapter" timeout 150 "$ps" bench sim --sizes "$size" --backend gpu "${with_cpu[@]}" |
+        tee "$work/sim-$size.txt" || { row "sim $size" "FAILED (or past its 150 s)"; continue; }
     gpu_rate=$(awk '$1 == "gpu" {print $7; exit}' "$work/sim-$size.txt")
     sim_rate[$size]=$gpu_rate
     n=$(awk '$1 == "gpu" {print $2; exit}' "$work/sim-$size.txt")
@@ -142,7 +149,7 @@ fi
 peer_run() { # peer, particles, grid, warm-up, substeps
     local script=$dir/peers/$1_mpm3d.py flag=(--arch "$peer_arch")
     [ "$1" = warp ] && flag=(--device "$([ "$peer_arch" = cuda ] && echo cuda:0 || echo cpu)")
-    PYTHONPATH="$peer_path${PYTHONPATH:+:$PYTHONPATH}" PYTHONUNBUFFERED=1 timeout 300 python3 "$script" \
+    PYTHONPATH="$peer_path${PYTHONPATH:+:$PYTHONPATH}" PYTHONUNBUFFERED=1 timeout 150 python3 "$script" \
         --n-particles "$2" --n-grid "$3" --warmup "$4" --substeps "$5" --repeats 3 "${flag[@]}" \
         >"$work/peer-$1-$2.txt" 2>&1 || { tail -5 "$work/peer-$1-$2.txt"; return 1; }
     grep -E "state check|RESULT" "$work/peer-$1-$2.txt" >&2
@@ -168,8 +175,9 @@ done
 
 for n in "${counts[@]}"; do
     echo "== bench render: $n Gaussians at ${width}x${height}"
-    PHYSSPLAT_ADAPTER="$adapter" "$ps" bench render --count "$n" --width "$width" --height "$height" \
-        --repeats 10 --backend gpu --with-cpu | tee "$work/render-$n.txt"
+    PHYSSPLAT_ADAPTER="$adapter" timeout 150 "$ps" bench render --count "$n" --width "$width" --height "$height" \
+        --repeats 10 --backend gpu --with-cpu | tee "$work/render-$n.txt" ||
+        { row "render $n @ ${width}x${height}" "FAILED (or past its 150 s)"; continue; }
     gpu_fps=$(awk '/^fps/ {print $2; exit}' "$work/render-$n.txt")
     cpu_fps=$(awk '/^fps/ {v=$2} END {print v}' "$work/render-$n.txt")
     psnr=$(awk '/^PSNR/ {print $2}' "$work/render-$n.txt")
@@ -177,8 +185,9 @@ for n in "${counts[@]}"; do
     row "render $n @ ${width}x${height}" "GPU $gpu_fps fps ($gpu_fps8 in 8 bits), CPU $cpu_fps fps, PSNR $psnr dB"
     row "  kernels" "$(sed -nE '/^kernels/{s/.*frame: //; s/ [0-9.]+ ms \(([0-9]+%)\)/ \1/g; s/; / of /; s/ in all/ a frame/; p}' "$work/render-$n.txt")"
     # As a simulated job renders: the geometry is copied to the device every frame.
-    PHYSSPLAT_ADAPTER="$adapter" "$ps" bench render --count "$n" --width "$width" --height "$height" \
-        --repeats 10 --backend gpu --moving | tee "$work/render-moving-$n.txt"
+    PHYSSPLAT_ADAPTER="$adapter" timeout 150 "$ps" bench render --count "$n" --width "$width" --height "$height" \
+        --repeats 10 --backend gpu --moving | tee "$work/render-moving-$n.txt" ||
+        { row "render $n moving" "FAILED (or past its 150 s)"; continue; }
     moving_fps=$(awk '/^fps/ {print $2; exit}' "$work/render-moving-$n.txt")
     upload=$(awk '/^upload/ {print $2; exit}' "$work/render-moving-$n.txt")
     row "render $n moving" "GPU $moving_fps fps, $upload MB a frame copied to the device"
@@ -189,7 +198,8 @@ echo "== bench segment: $job_count Gaussians a frame"
 # One writer and reader thread, then as many as the stages take here (a quarter of the CPUs).
 for threads in 1 default; do
     flag=(); [ "$threads" = 1 ] && flag=(--file-threads 1)
-    "$ps" bench segment --count "$job_count" --frames 12 --dir "$work" "${flag[@]}" | tee "$work/segment.txt"
+    timeout 120 "$ps" bench segment --count "$job_count" --frames 12 --dir "$work" "${flag[@]}" |
+        tee "$work/segment.txt" || { row "segment, $threads writer threads" "FAILED (or past its 120 s)"; continue; }
     n=$(awk '/^bench segment/ {for (i = 1; i <= NF; i++) if ($i == "threads:") {print $(i + 1); exit}}' "$work/segment.txt")
     for precision in f32 f16; do
         row "segment, $precision, $n writer threads" "$(awk -v p="$precision" '$1 == p {print "write " $7 " s a frame (one thread alone " $2 "), " $6 " B a Gaussian, read " $8 " s a frame"}' "$work/segment.txt")"
@@ -219,7 +229,7 @@ fps = 30
 $output
 TOML
 start=$(date +%s%N)
-PHYSSPLAT_ADAPTER="$adapter" "$ps" run "$work/job.toml" --out "$work/out" --backend gpu >/dev/null 2>"$work/job.log" ||
+PHYSSPLAT_ADAPTER="$adapter" timeout 300 "$ps" run "$work/job.toml" --out "$work/out" --backend gpu >/dev/null 2>"$work/job.log" ||
     { tail -20 "$work/job.log"; row "end to end" "FAILED"; }
 mapfile -t stages < <(python3 - "$work/out/gpu-check/manifest.json" <<'PY'
 
@@ -233,7 +243,7 @@ for stage, r in m.get("stages", {}).items():
     print(f"{'  ' + stage:44} {r.get('seconds', 0):.1f} s{where}")
 PY
 )
-table+=("${stages[@]}")
+for line in "${stages[@]}"; do table+=("$line"); printf '%s\n' "$line" >>"$summary"; done
 row "end to end, whole" "$(elapsed "$start")"
 # Where each stage's time went, as the stages log it.
 split() { grep -o "$1.*" "$work/job.log" | sed 's/\x1b\[[0-9;]*m//g' | tail -1; }
