@@ -131,6 +131,18 @@ for size in "${sim_sizes[@]}"; do
     row "  kernels" "$(sed -nE '/gpu kernels/{s/.*substeps\): //; s/ [0-9.]+ ms \(([0-9]+%)\)/ \1/g; s/; / of /; s/ in all/ a substep/; p}' "$work/sim-$size.txt")"
 done
 
+# The sort's tiles at 8 pairs a thread against the default 16 (the same order, other speeds):
+# at 1M particles here, at the most Gaussians below.
+size=${sim_sizes[1]:-${sim_sizes[0]}}
+echo "== bench sim: $size with PHYSSPLAT_SORT_PAIRS=8"
+if PHYSSPLAT_SORT_PAIRS=8 PHYSSPLAT_ADAPTER="$adapter" timeout 150 "$ps" bench sim --sizes "$size" --backend gpu |
+    tee "$work/sim-8-$size.txt"; then
+    sort_ms() { grep -o ' sort [0-9.]* ms' "$1" | head -1 | sed 's/^ //'; }
+    row "  sort, 8 pairs a thread ($size)" "GPU $(awk '$1 == "gpu" {print $7; exit}' "$work/sim-8-$size.txt") particle-substeps/s, $(sort_ms "$work/sim-8-$size.txt") a substep against $(sort_ms "$work/sim-$size.txt")"
+else
+    row "  sort, 8 pairs a thread ($size)" "FAILED (or past its 150 s)"
+fi
+
 # The peers of ../shared/peers on the same problem, their wheels gathered by --stash.
 echo "== peers on $peer_arch beside bench sim --backend gpu"
 peer_path=""
@@ -191,6 +203,12 @@ for n in "${counts[@]}"; do
     moving_fps=$(awk '/^fps/ {print $2; exit}' "$work/render-moving-$n.txt")
     upload=$(awk '/^upload/ {print $2; exit}' "$work/render-moving-$n.txt")
     row "render $n moving" "GPU $moving_fps fps, $upload MB a frame copied to the device"
+    [ "$n" = "${counts[-1]}" ] || continue
+    PHYSSPLAT_SORT_PAIRS=8 PHYSSPLAT_ADAPTER="$adapter" timeout 150 "$ps" bench render --count "$n" \
+        --width "$width" --height "$height" --repeats 10 --backend gpu | tee "$work/render-8-$n.txt" ||
+        { row "  sort, 8 pairs a thread" "FAILED (or past its 150 s)"; continue; }
+    sorts() { grep -oE '(depth|tile) sort [0-9.]+ ms' "$1" | paste -sd, | sed 's/,/, /'; }
+    row "  sort, 8 pairs a thread" "GPU $(awk '/^fps/ {print $2; exit}' "$work/render-8-$n.txt") fps, $(sorts "$work/render-8-$n.txt") against $(sorts "$work/render-$n.txt")"
 done
 
 # The host's side of a GPU job: writing a frame's Gaussians to MCAP on this machine's disk.

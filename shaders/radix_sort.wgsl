@@ -3,7 +3,7 @@
 //
 // Why this shape: the host cannot size dispatches by a count it never reads, so every kernel is
 // dispatched over a fixed number of workgroups G (from the capacity, at most 1024) and each
-// workgroup reads the count and takes its own contiguous chunk of whole 4096-pair tiles of the
+// workgroup reads the count and takes its own contiguous chunk of whole TILE-pair tiles of the
 // first min(count, capacity) pairs. Workgroups past the end find an empty chunk and still take
 // part (writing zero counts), so nothing depends on the count but the work done.
 //
@@ -14,20 +14,21 @@
 //                 with digit d in earlier chunks: exactly where chunk g's d-pairs start.
 //   scatter:      every workgroup walks its chunk tile by tile, in order, and sends each pair to
 //                 start[digit] + (pairs of that digit earlier in the chunk). Walking tiles in
-//                 order, each thread taking 8 consecutive pairs of the tile in order, and ranking
-//                 by thread index keeps equal digits in input order, which is what makes the LSD
-//                 passes compose into a sort.
+//                 order, each thread taking PER_THREAD consecutive pairs of the tile in order,
+//                 and ranking by thread index keeps equal digits in input order, which is what
+//                 makes the LSD passes compose into a sort.
 //
 // The rank within a tile comes from a workgroup scan of each thread's digit counts: 16 counters
-// per thread, packed two 16-bit lanes to a u32 (a tile has 4096 pairs, so a lane never carries
-// into its neighbour), 8 words a thread, 8.5 KiB of workgroup memory for the tile. The scan
+// per thread, packed two 16-bit lanes to a u32 (a tile has at most 4096 pairs, so a lane never
+// carries into its neighbour), 8 words a thread, 8.5 KiB of workgroup memory for the tile. The scan
 // rakes: 16 segments of 16 threads a word scanned serially, then the segments' sums, three
 // barriers in all (a Hillis–Steele tree takes 16, and a barrier is what a software adapter pays
 // most for); a pair's rank is the count of its digit in earlier threads (the scan's inclusive
 // result less the thread's own counts) plus that of its earlier pairs in the thread, and the
 // words' totals advance the running starts. Sixteen pairs a thread scan sixteen times the pairs
 // for the same barriers as one would (on lavapipe a quarter faster than eight: the barriers are
-// what it pays for).
+// what it pays for); the host may set 8 or 4 instead (`PHYSSPLAT_SORT_PAIRS`, src/gpu/sort.rs
+// rewrites the PER_THREAD and TILE lines), for GPUs that want more workgroups a pass.
 //
 // Loops and barriers depend on the count, which is read from a storage buffer and so is not
 // uniform to the shader compiler; `workgroupUniformLoad` makes it uniform across the workgroup,

@@ -85,6 +85,7 @@ pub fn bench_render(args: &BenchRenderArgs) -> Result<(), Failure> {
             }
             None => println!("kernels    no timestamps on this device: no time per kernel"),
         }
+        println!("sort       {}", sort_setting());
     }
     if args.with_cpu && renderer.info().backend != "cpu" {
         let cpu = time_frames(&mut CpuRenderer, &input, &orbit, &options, args.repeats)?;
@@ -289,6 +290,9 @@ pub fn bench_sim(args: &BenchSimArgs) -> Result<(), Failure> {
             if let Some(k) = &t.kernels {
                 println!("         {} kernels, {k}", backend.short());
             }
+            if backend.short() == "gpu" {
+                println!("         gpu sort, {}", sort_setting());
+            }
             let (pm, pg, steps, want) = PEER_STATE;
             if (m, n_grid, t.state.substep) == (pm, pg, steps) {
                 let got = [mean_z, min_z, mean_vz];
@@ -349,6 +353,15 @@ fn time_cpu(
 }
 
 /// "device time a substep (over 10 substeps): keys 0.100 ms (3%), sort ..., 3.100 ms in all".
+/// The GPU radix sort's tile shape, for the benchmarks' reports.
+fn sort_setting() -> String {
+    let env = crate::gpu::sort::SORT_PAIRS_ENV;
+    format!(
+        "{} pairs a thread in a tile ({env} sets 4, 8 or 16)",
+        crate::gpu::sort::sort_pairs_per_thread()
+    )
+}
+
 fn kernel_shares(k: &crate::gpu::mpm::KernelTimes) -> String {
     format!(
         "device time a substep (over {} substeps): {}",

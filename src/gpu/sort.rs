@@ -16,8 +16,19 @@ use super::context::{Gpu, GpuError};
 
 const SOURCE: &str = include_str!("../../shaders/radix_sort.wgsl");
 
-/// Pairs a workgroup ranks at a time (256 threads, 16 pairs each).
-const TILE: u32 = 4096;
+/// Threads a workgroup, as the shader's `THREADS`.
+const THREADS: u32 = 256;
+/// The shader's lines that set the pairs a thread ranks in a tile and the tile's pairs, which
+/// [`RadixSort::with_pairs_per_thread`] rewrites.
+const PER_THREAD_LINE: &str = "const PER_THREAD: u32 = 16u;";
+const TILE_LINE: &str = "const TILE: u32 = 4096u; // THREADS * PER_THREAD";
+/// The environment variable that sets the pairs a thread ranks in a tile: 4, 8 or 16 (the
+/// default). Every setting gives the same order (the sort is stable); which is fastest depends
+/// on the adapter: more pairs a thread means fewer tiles, so fewer barriers a pair, and fewer
+/// workgroups for a GPU to spread a pass over.
+pub const SORT_PAIRS_ENV: &str = "PHYSSPLAT_SORT_PAIRS";
+/// The settings [`SORT_PAIRS_ENV`] takes; the largest is the default.
+const PAIRS_PER_THREAD: [u32; 3] = [4, 8, 16];
 /// Bits a pass sorts by.
 const RADIX_BITS: u32 = 4;
 const DIGITS: u32 = 1 << RADIX_BITS;
@@ -38,6 +49,8 @@ struct Pass {
 /// The sort's kernels, compiled once.
 #[derive(Debug)]
 pub struct RadixSort {
+    /// Pairs a workgroup ranks at a time: 256 threads, [`SORT_PAIRS_ENV`] pairs each.
+    tile: u32,
     histogram: wgpu::ComputePipeline,
     scan_counts: wgpu::ComputePipeline,
     scatter: wgpu::ComputePipeline,
@@ -63,9 +76,29 @@ impl SortScratch {
     }
 }
 
-/// Workgroups for `capacity` pairs: one per tile up to [`MAX_GROUPS`], at least one.
-fn groups_for(capacity: u32) -> u32 {
-    capacity.div_ceil(TILE).clamp(1, MAX_GROUPS)
+/// Workgroups for `capacity` pairs in tiles of `tile`: one per tile up to [`MAX_GROUPS`], at
+/// least one.
+fn groups_for(capacity: u32, tile: u32) -> u32 {
+    capacity.div_ceil(tile).clamp(1, MAX_GROUPS)
+}
+
+/// The pairs a thread ranks in a tile, as [`SORT_PAIRS_ENV`] sets them.
+pub fn sort_pairs_per_thread() -> u32 {
+    pairs_per_thread(std::env::var(SORT_PAIRS_ENV).ok().as_deref())
+}
+
+/// The pairs a thread ranks for a [`SORT_PAIRS_ENV`] of `setting`: one of
+/// [`PAIRS_PER_THREAD`], else (with a warning for anything else) the largest.
+fn pairs_per_thread(setting: Option<&str>) -> u32 {
+    let default = PAIRS_PER_THREAD[PAIRS_PER_THREAD.len() - 1];
+    let Some(text) = setting else { return default };
+    match text.trim().parse::<u32>() {
+        Ok(n) if PAIRS_PER_THREAD.contains(&n) => n,
+        _ => {
+            tracing::warn!("{SORT_PAIRS_ENV}={text:?} is not 4, 8 or 16; using {default}");
+            default
+        }
+    }
 }
 
 /// The passes for the lowest `bits` bits (at most 32): (shift, mask) of each digit.
@@ -81,19 +114,36 @@ fn digits(bits: u32) -> Vec<(u32, u32)> {
 }
 
 impl RadixSort {
+    /// The sort with the tiles [`SORT_PAIRS_ENV`] asks for.
     pub fn new(gpu: &Gpu) -> Self {
+        Self::with_pairs_per_thread(gpu, sort_pairs_per_thread())
+    }
+
+    /// The sort with tiles of 256 threads × `per_thread` pairs (4, 8 or 16).
+    pub fn with_pairs_per_thread(gpu: &Gpu, per_thread: u32) -> Self {
+        assert!(PAIRS_PER_THREAD.contains(&per_thread), "{per_thread} pairs a thread");
+        let tile = THREADS * per_thread;
+        let source = SOURCE
+            .replace(PER_THREAD_LINE, &format!("const PER_THREAD: u32 = {per_thread}u;"))
+            .replace(TILE_LINE, &format!("const TILE: u32 = {tile}u;"));
         Self {
-            histogram: gpu.pipeline("radix histogram", SOURCE, "histogram"),
-            scan_counts: gpu.pipeline("radix scan_counts", SOURCE, "scan_counts"),
-            scatter: gpu.pipeline("radix scatter", SOURCE, "scatter"),
-            copy_back: gpu.pipeline("radix copy_back", SOURCE, "copy_back"),
+            tile,
+            histogram: gpu.pipeline("radix histogram", &source, "histogram"),
+            scan_counts: gpu.pipeline("radix scan_counts", &source, "scan_counts"),
+            scatter: gpu.pipeline("radix scatter", &source, "scatter"),
+            copy_back: gpu.pipeline("radix copy_back", &source, "copy_back"),
         }
+    }
+
+    /// Pairs a thread ranks in a tile.
+    pub fn pairs_per_thread(&self) -> u32 {
+        self.tile / THREADS
     }
 
     /// Scratch for sorts of up to `capacity` pairs (fails when a buffer would exceed the
     /// adapter's binding limit).
     pub fn scratch(&self, gpu: &Gpu, capacity: u32) -> Result<SortScratch, GpuError> {
-        let groups = groups_for(capacity);
+        let groups = groups_for(capacity, self.tile);
         let bytes = u64::from(capacity) * 4;
         Ok(SortScratch {
             capacity,
@@ -259,35 +309,57 @@ mod tests {
     #[test]
     fn sorts_like_a_stable_cpu_sort() {
         let gpu = test_gpu();
-        let sort = RadixSort::new(&gpu);
+        for per_thread in PAIRS_PER_THREAD {
+            sorts_like_a_stable_cpu_sort_with(
+                &gpu,
+                &RadixSort::with_pairs_per_thread(&gpu, per_thread),
+            );
+        }
+    }
+
+    fn sorts_like_a_stable_cpu_sort_with(gpu: &Gpu, sort: &RadixSort) {
         let mut rng = SplitMix(3);
-        for n in [0, 1, 100, 256, 257, 1000, 4096 + 7] {
+        for n in [0, 1, 100, 256, 257, 1000, 4096 + 7, 3 * sort.tile + 5] {
             for bits in [32, 13] {
                 // Distinct-ish keys, then many duplicates: values (indices) show stability.
                 for modulus in [None, Some(7)] {
-                    let keys = random_keys(&mut rng, n, modulus);
-                    check(&gpu, &sort, &keys, n as u32, n as u32, bits);
+                    let keys = random_keys(&mut rng, n as usize, modulus);
+                    check(gpu, sort, &keys, n, n, bits);
                 }
             }
         }
         // Odd and even pass counts (copied back or not), last passes narrower than 4 bits.
         for bits in [1, 4, 5, 9, 12, 31] {
             let keys = random_keys(&mut rng, 3000, None);
-            check(&gpu, &sort, &keys, 3000, 3000, bits);
+            check(gpu, sort, &keys, 3000, 3000, bits);
+        }
+    }
+
+    #[test]
+    fn the_tile_shape_is_set_by_rewriting_two_lines_of_the_shader() {
+        assert!(SOURCE.contains(PER_THREAD_LINE) && SOURCE.contains(TILE_LINE));
+        assert_eq!(SOURCE.matches("const PER_THREAD").count(), 1);
+        assert_eq!(SOURCE.matches("const TILE").count(), 1);
+        let cases =
+            [(None, 16), (Some("8"), 8), (Some(" 4 "), 4), (Some("32"), 16), (Some("x"), 16)];
+        for (setting, want) in cases {
+            assert_eq!(pairs_per_thread(setting), want, "{setting:?}");
         }
     }
 
     #[test]
     fn sorts_many_pairs() {
         let gpu = test_gpu();
-        let sort = RadixSort::new(&gpu);
         let mut rng = SplitMix(4);
         // 25 workgroups of one tile each, then 1024 of two tiles or one (and a ragged end).
         let keys = random_keys(&mut rng, 100_000, None);
-        check(&gpu, &sort, &keys, 100_000, 100_000, 32);
-        let n = TILE * MAX_GROUPS + 100_001;
-        let keys = random_keys(&mut rng, n as usize, Some(1 << 12));
-        check(&gpu, &sort, &keys, n, n, 13);
+        check(&gpu, &RadixSort::new(&gpu), &keys, 100_000, 100_000, 32);
+        for per_thread in PAIRS_PER_THREAD {
+            let sort = RadixSort::with_pairs_per_thread(&gpu, per_thread);
+            let n = sort.tile * MAX_GROUPS + 100_001;
+            let keys = random_keys(&mut rng, n as usize, Some(1 << 12));
+            check(&gpu, &sort, &keys, n, n, 13);
+        }
     }
 
     #[test]
@@ -357,6 +429,8 @@ mod tests {
         assert_eq!(digits(13), vec![(0, 0xF), (4, 0xF), (8, 0xF), (12, 0x1)]);
         assert_eq!(digits(32).len(), 8);
         assert_eq!(digits(99).len(), 8);
-        assert_eq!((groups_for(0), groups_for(TILE + 1), groups_for(u32::MAX)), (1, 2, MAX_GROUPS));
+        let tile = 4096;
+        let groups = (groups_for(0, tile), groups_for(tile + 1, tile), groups_for(u32::MAX, tile));
+        assert_eq!(groups, (1, 2, MAX_GROUPS));
     }
 }
