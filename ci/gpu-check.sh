@@ -3,35 +3,39 @@
 #
 #   ci/gpu-check.sh --prepare   # here: builds the release binary and the library's test binary
 #                               # into target/gpu-check/ (about 30 MiB together) with the peer
-#                               # benchmarks' scripts, the Vulkan loader's .deb files in .gl/, and
-#                               # the peers' wheels cut into parts of 56 MiB, in
-#                               # target/gpu-peers/part-K-of-N
+#                               # benchmarks' scripts, the Vulkan loader's .deb files in .gl/,
+#                               # and the wheels that travel (the peers, ffmpeg) cut into parts
+#                               # of 56 MiB, target/gpu-peers/part-K-of-N
 #   ci/gpu-check.sh --stash     # there, once a part: keeps the parts sent in /tmp/physsplat-peers
 #   ci/gpu-check.sh             # there: GPU tests on the real GPU, the solver and render
 #                               # benchmarks against the CPU, the Taichi and Warp peers on CUDA
 #                               # beside the solver's benchmark, an end-to-end 1M-Gaussian job
-#                               # (simulated and rendered on the GPU); prints one table
+#                               # (simulated and rendered on the GPU, encoded); prints one table
 #
-# The peers' wheels (Taichi 1.7.4, Warp 1.20.1: about 200 MiB) are larger than one transfer of
-# 64 MiB to the machine can hold beside the binaries, so they go first, a part a transfer, to
-# the same machine: with each part, `ci/gpu-check.sh --stash`; then, with target/gpu-check and
-# .gl, the checks:
+# The wheels (Taichi 1.7.4, Warp 1.20.1, imageio-ffmpeg's static ffmpeg 4.2.2: about 225 MiB)
+# are larger than one transfer of 64 MiB to the machine can hold beside the binaries, so they go
+# first, a part a transfer, to the same machine: with each part, `ci/gpu-check.sh --stash`;
+# then, with target/gpu-check and .gl, the checks:
 #
 #   for f in .gl/*.deb; do dpkg -x $f /; done; ldconfig
 #   SUMMARY=$OUT/summary.txt ci/gpu-check.sh 2>&1 | tee $OUT/log
 #
-# Without every part there, the checks run without the peers and the table says so. Each check
-# has a time limit, so that one slow check cannot stop the others.
+# Without every part there, the checks run without the peers (and without an encode, where the
+# machine has no ffmpeg) and the table says so. Each check has a time limit, so that one slow
+# check cannot stop the others.
 #
 # There: a Vulkan loader must be installed (libvulkan1), as the .gl files bring it where it is
-# not. PHYSSPLAT_ADAPTER names the adapter the tests use (default: the first hardware GPU, found through `physsplat devices`).
-# SIZES=small runs everything at lavapipe sizes, the peers on the CPU, to try the script on a
-# machine without a GPU (with the peers importable by python3, e.g. from a virtual environment).
+# not. PHYSSPLAT_ADAPTER names the adapter the tests use (default: the first hardware GPU, found
+# through `physsplat devices`). SIZES=small runs everything at lavapipe sizes, the peers on the
+# CPU, to try the script on a machine without a GPU (with the peers importable by python3, e.g.
+# from a virtual environment).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 dir=target/gpu-check
 peers_src="${PEERS_DIR:-../shared/peers}"
-peer_wheels=(taichi==1.7.4 warp-lang==1.20.1 dill==0.4.1)
+# What travels as wheels: the peers, the one dependency the machine's Python lacks (dill), and
+# a static ffmpeg with libx264 (imageio-ffmpeg's), for the end-to-end job's encode.
+wheels_there=(taichi==1.7.4 warp-lang==1.20.1 dill==0.4.1 imageio-ffmpeg==0.4.9)
 stash=/tmp/physsplat-peers
 
 if [ "${1:-}" = "--prepare" ]; then
@@ -60,7 +64,8 @@ for l in sys.stdin:
     wheels=$(mktemp -d)
     python3 -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 --implementation cp \
         --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 --platform manylinux_2_17_x86_64 \
-        --platform manylinux2014_x86_64 --platform manylinux1_x86_64 -d "$wheels" "${peer_wheels[@]}"
+        --platform manylinux2014_x86_64 --platform manylinux2010_x86_64 --platform manylinux1_x86_64 \
+        -d "$wheels" "${wheels_there[@]}"
     rm -rf target/gpu-peers; mkdir -p target/gpu-peers
     tar -C "$wheels" -cf - . | split -b 56M -a 1 -d - target/gpu-peers/part-
     rm -rf "$wheels"
@@ -152,8 +157,12 @@ if [ -e "${parts[0]}" ]; then
     if [ "${#parts[@]}" = "$want" ]; then
         rm -rf "$stash/wheels" "$stash/site"; mkdir -p "$stash/wheels"
         for k in $(seq 1 "$want"); do cat "$stash/part-$k-of-$want"; done | tar -x -C "$stash/wheels"
-        python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
-            --target "$stash/site" "$stash"/wheels/*.whl && peer_path="$stash/site"
+        # One wheel at a time, so that one the machine refuses leaves the others installed.
+        for wheel in "$stash"/wheels/*.whl; do
+            python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
+                --target "$stash/site" "$wheel" || echo "cannot install $(basename "$wheel") here"
+        done
+        peer_path="$stash/site"
     else
         echo "only ${#parts[@]} of the $want parts of the peers' wheels are in $stash"
     fi
@@ -225,7 +234,20 @@ for threads in 1 default; do
 done
 
 # The encode needs ffmpeg; without it the frames are kept and the encode is left out.
-if command -v ffmpeg >/dev/null; then output="video = true"; else output=$'video = false\nkeep_frames = true'; fi
+# The encode needs ffmpeg: the machine's, else the one that came with the wheels, else none (the
+# frames are kept and the encode is left out).
+carried_ffmpeg=$(ls "$stash"/site/imageio_ffmpeg/binaries/ffmpeg-* 2>/dev/null | head -1 || true)
+if ! command -v ffmpeg >/dev/null && [ -n "$carried_ffmpeg" ]; then
+    mkdir -p "$stash/bin"; chmod +x "$carried_ffmpeg"; ln -sf "$carried_ffmpeg" "$stash/bin/ffmpeg"
+    export PATH="$stash/bin:$PATH"
+fi
+if command -v ffmpeg >/dev/null; then
+    output="video = true"
+    row "  ffmpeg" "$(command -v ffmpeg): $(ffmpeg -version | head -1 | cut -d" " -f1-3)"
+else
+    output=$'video = false\nkeep_frames = true'
+    row "  ffmpeg" "none: the frames are kept, the encode is left out"
+fi
 echo "== end to end: $job_count Gaussians, $frames frames (simulated and rendered on the GPU)"
 cat >"$work/job.toml" <<TOML
 [job]
