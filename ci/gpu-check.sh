@@ -109,6 +109,14 @@ row() { table+=("$(printf '%-44s %s' "$1" "$2")"); printf '%s\n' "${table[-1]}" 
 elapsed() { local ms=$((($(date +%s%N) - $1) / 1000000)); printf '%d.%03d s' $((ms / 1000)) $((ms % 1000)); }
 
 echo "== devices"
+# In containers NVIDIA's runtime may put its Vulkan driver's manifest where the loader does not
+# look; name it when no hardware adapter shows up without it.
+nvidia_icd=/usr/local/nvidia/share/vulkan/icd.d/nvidia_icd.json
+seen=$("$ps" devices 2>&1 || true)
+if [ -z "${VK_DRIVER_FILES:-}" ] && [ -e "$nvidia_icd" ] && ! grep -qE "(Discrete|Integrated|Virtual)Gpu, driver" <<<"$seen"; then
+    echo "no hardware adapter: VK_DRIVER_FILES=$nvidia_icd"
+    export VK_DRIVER_FILES=$nvidia_icd
+fi
 "$ps" devices
 
 echo "== GPU tests"
