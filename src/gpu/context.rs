@@ -6,6 +6,7 @@ use std::sync::{Arc, Mutex};
 use wgpu::util::DeviceExt;
 
 use super::adapter::{AdapterReport, AdapterRequest, NoAdapter, choose};
+use super::stamps::Stamps;
 use crate::backend::{BackendError, BackendInfo};
 
 /// Why the GPU could not do what was asked. Every case exits 76, which the scheduler retries
@@ -401,9 +402,26 @@ impl Gpu {
     /// work (a next frame) before collecting these bytes.
     pub fn submit_with_readback(
         &self,
-        mut encoder: wgpu::CommandEncoder,
+        encoder: wgpu::CommandEncoder,
         parts: &[(&wgpu::Buffer, u64)],
     ) -> Readback {
+        self.submit_with_readback_stamped(encoder, parts, None)
+    }
+
+    /// [`Gpu::submit_with_readback`], and with `stamps` = (set, index) timestamp `index` of
+    /// the set written once the parts are copied, and the whole set read back as one more
+    /// part: the time the copies took on the device, against a timestamp written before them.
+    pub fn submit_with_readback_stamped(
+        &self,
+        mut encoder: wgpu::CommandEncoder,
+        parts: &[(&wgpu::Buffer, u64)],
+        stamps: Option<(&Stamps, u32)>,
+    ) -> Readback {
+        let mut parts = parts.to_vec();
+        if let Some((set, _)) = stamps {
+            parts.push(set.part());
+        }
+        let copied = parts.len() - usize::from(stamps.is_some());
         // Copies start and end on 4-byte boundaries (wgpu's COPY_BUFFER_ALIGNMENT).
         let sizes: Vec<u64> = parts.iter().map(|&(_, b)| b.max(4).next_multiple_of(4)).collect();
         let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
@@ -413,7 +431,11 @@ impl Gpu {
             mapped_at_creation: false,
         });
         let mut offset = 0;
-        for (&(buffer, _), &size) in parts.iter().zip(&sizes) {
+        for (k, (&(buffer, _), &size)) in parts.iter().zip(&sizes).enumerate() {
+            if let (true, Some((set, index))) = (k == copied, stamps) {
+                set.write(&mut encoder, index);
+                set.resolve(&mut encoder);
+            }
             encoder.copy_buffer_to_buffer(buffer, 0, &staging, offset, size);
             offset += size;
         }

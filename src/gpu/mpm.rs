@@ -44,8 +44,8 @@ use crate::math::Covariance;
 use crate::physics::boundary::{GridBoundary, ParticleBoundary, Surface};
 use crate::physics::material::{Material, Model, PlasticState, drucker_prager_alpha};
 use crate::physics::{
-    DeformedGaussians, FrameError, FrameOutput, FrameStats, IncrementalState, Kinematics,
-    Particles, SimState, Simulation, SimulationBackend, Unstable,
+    DeformedGaussians, DeviceSeconds, FrameError, FrameOutput, FrameStats, IncrementalState,
+    Kinematics, Particles, SimState, Simulation, SimulationBackend, Unstable,
 };
 
 const COMMON: &str = include_str!("../../shaders/mpm_common.wgsl");
@@ -529,6 +529,11 @@ pub struct GpuSimulation {
     key_bits: u32,
     time: f64,
     substep: u64,
+    /// Three timestamps a frame (its start, its Gaussians computed, their copies done), in a
+    /// set for each of the two frames in flight; `None` without timestamps.
+    frame_stamps: Option<[Stamps; 2]>,
+    /// What those timestamps add up to.
+    device_seconds: std::sync::Mutex<DeviceSeconds>,
 }
 
 impl std::fmt::Debug for GpuSimulation {
@@ -564,7 +569,20 @@ impl GpuSimulation {
         // The state lives on the device from here on; a host copy would only double the memory.
         sim.state.particles = Particles::default();
         gpu.check()?;
-        Ok(Self { gpu, kernels, buffers, sim, incremental, key_bits, time, substep })
+        let frame_stamps = gpu.stamps(3).zip(gpu.stamps(3)).map(|(a, b)| [a, b]);
+        let device_seconds = Default::default();
+        Ok(Self {
+            gpu,
+            kernels,
+            buffers,
+            sim,
+            incremental,
+            key_bits,
+            time,
+            substep,
+            frame_stamps,
+            device_seconds,
+        })
     }
 
     fn read_particles(&self) -> Result<(Particles, Option<IncrementalState>), GpuError> {
@@ -619,6 +637,14 @@ impl GpuSimulation {
         queue.write_buffer(&b.frame, 0, bytemuck::cast_slice(&words));
         queue.write_buffer(&b.stats, 0, bytemuck::cast_slice(&[0u32, 0, 0, NONE, NONE]));
         let mut encoder = self.gpu.encoder();
+        // The frame's own timestamps, unless the stages are being timed.
+        let frame_set = match (&self.frame_stamps, stamps) {
+            (Some(sets), None) => Some((frame % 2) as usize).map(|k| (k, &sets[k])),
+            _ => None,
+        };
+        if let Some((_, set)) = frame_set {
+            set.write(&mut encoder, 0);
+        }
         let later = self.later_stages();
         let per = later.len() as u32 + 3;
         for substep in 0..substeps {
@@ -674,8 +700,17 @@ impl GpuSimulation {
             s.resolve(&mut encoder);
             parts.push(s.part());
         }
-        let readback = self.gpu.submit_with_readback(encoder, &parts);
-        let pending = PendingFrame { frame, first: self.substep, time, gaussians, readback };
+        if let Some((_, set)) = frame_set {
+            set.write(&mut encoder, 1);
+        }
+        let readback = self.gpu.submit_with_readback_stamped(
+            encoder,
+            &parts,
+            frame_set.map(|(_, set)| (set, 2)),
+        );
+        let stamped = frame_set.map(|(k, _)| k);
+        let first = self.substep;
+        let pending = PendingFrame { frame, first, time, gaussians, readback, stamped };
         self.time = time;
         self.substep += u64::from(substeps);
         Ok(pending)
@@ -699,18 +734,26 @@ impl GpuSimulation {
         out: Option<&mut DeformedGaussians>,
         ticks: Option<&mut Vec<u8>>,
     ) -> Result<FrameStats, FrameError> {
-        let PendingFrame { frame, first, gaussians, readback, .. } = pending;
-        let s = readback
+        let PendingFrame { frame, first, gaussians, readback, stamped, .. } = pending;
+        let (s, frame_ticks) = readback
             .wait_with(&self.gpu, |parts| {
                 if let Some(out) = out {
                     copy_deformed(&parts[1..], gaussians, out);
                 }
+                let mut parts = parts.to_vec();
+                let frame_ticks = stamped.and_then(|_| parts.pop()).map(Stamps::ticks);
                 if let (Some(ticks), Some(last)) = (ticks, parts.last()) {
                     ticks.extend_from_slice(last);
                 }
-                bytemuck::pod_collect_to_vec::<u8, u32>(parts[0])
+                (bytemuck::pod_collect_to_vec::<u8, u32>(parts[0]), frame_ticks)
             })
             .map_err(BackendError::from)?;
+        if let (Some(k), Some(ticks), Some(sets)) = (stamped, frame_ticks, &self.frame_stamps) {
+            let mut d = self.device_seconds.lock().unwrap_or_else(|p| p.into_inner());
+            d.compute += sets[k].seconds(&ticks, 0, 1);
+            d.copy_out += sets[k].seconds(&ticks, 1, 2);
+            d.frames += 1;
+        }
         let substeps = self.sim.clock.substeps_per_frame;
         let max_speed = f32::from_bits(s[2]);
         let (non_finite, runaway) = (s[3], s[4]);
@@ -870,6 +913,8 @@ struct PendingFrame {
     /// Deformed Gaussians read back with the stats (0: the stats only).
     gaussians: usize,
     readback: Readback,
+    /// The set of `frame_stamps` whose timestamps came back last, if any.
+    stamped: Option<usize>,
 }
 
 /// Copies the deformed Gaussians' positions, covariances and rotations (`parts`, as
@@ -1169,6 +1214,11 @@ impl SimulationBackend for GpuSimulation {
 
     fn particle_count(&self) -> usize {
         self.buffers.count as usize
+    }
+
+    fn device_seconds(&self) -> Option<DeviceSeconds> {
+        self.frame_stamps.as_ref()?;
+        Some(*self.device_seconds.lock().unwrap_or_else(|p| p.into_inner()))
     }
 }
 

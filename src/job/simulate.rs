@@ -220,11 +220,18 @@ pub fn simulate_stage(
     progress.end();
     let secs = started.elapsed().as_secs_f64();
     let rate = substeps as f64 * sim.particle_count() as f64 / secs.max(1e-9);
+    // A GPU's own account of that time, from timestamps between its commands.
+    let device = sim.device_seconds().filter(|d| d.frames > 0).map_or(String::new(), |d| {
+        format!(
+            " (on the device: computing {:.2} s, copying the frames out {:.2} s)",
+            d.compute, d.copy_out
+        )
+    });
     tracing::info!(
         "simulated {substeps} substeps in {secs:.2} s ({rate:.3e} particle-substeps/s): the \
-         backend computed and returned frames for {:.2} s, this thread converted them for {:.2} s \
-         and waited {:.2} s for the writers, which wrote segments for {:.2} s on {} and \
-         checkpoints for {:.2} s",
+         backend computed and returned frames for {:.2} s{device}, this thread converted them \
+         for {:.2} s and waited {:.2} s for the writers, which wrote segments for {:.2} s on {} \
+         and checkpoints for {:.2} s",
         (secs - converting - waiting).max(0.0),
         converting,
         waiting,

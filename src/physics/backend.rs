@@ -108,6 +108,18 @@ pub struct FrameOutput<'a> {
 }
 
 /// A simulation that runs a frame at a time on some device.
+/// Where a device backend's time went, as the device measured it (timestamps between its
+/// commands), summed over the frames it ran.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct DeviceSeconds {
+    /// The frames' substeps, reordering and deformed Gaussians.
+    pub compute: f64,
+    /// Copying each frame's stats and Gaussians out to memory the host reads.
+    pub copy_out: f64,
+    /// Frames measured.
+    pub frames: u32,
+}
+
 pub trait SimulationBackend {
     /// The backend and device that run this simulation.
     fn info(&self) -> BackendInfo;
@@ -168,4 +180,10 @@ pub trait SimulationBackend {
 
     /// Number of particles (Gaussians and filled ones).
     fn particle_count(&self) -> usize;
+
+    /// Where the device's time went in the frames [`Self::run_frames`] ran, where the device
+    /// measures it (a GPU with timestamps); `None` for the CPU.
+    fn device_seconds(&self) -> Option<DeviceSeconds> {
+        None
+    }
 }

@@ -20,7 +20,8 @@ pub mod solver;
 use glam::{Mat3, Vec3};
 
 pub use backend::{
-    BackendError, BackendInfo, DeformedGaussians, FrameError, FrameOutput, SimulationBackend,
+    BackendError, BackendInfo, DeformedGaussians, DeviceSeconds, FrameError, FrameOutput,
+    SimulationBackend,
 };
 pub use cpu::CpuSimulation;
 pub use grid::{Grid, GridSpec};

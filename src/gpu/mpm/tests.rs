@@ -798,3 +798,41 @@ fn a_profiled_frame_times_every_stage_and_computes_the_same_bits() {
         assert!(total <= wall, "{total} s of device time in {wall} s");
     }
 }
+
+/// The timestamps a frame writes (its start, its Gaussians computed, their copies done) add up
+/// to the device's time, and change nothing computed.
+#[test]
+fn frames_run_report_their_device_time_and_the_same_bits_as_frames_without_timestamps() {
+    let sim = ball(Model::FixedCorotated, walls(), vec![]);
+    let count = sim.rest_covariances.len();
+    let mut plain = GpuSimulation::new(test_gpu(), sim.clone()).unwrap();
+    plain.frame_stamps = None;
+    let mut timed = GpuSimulation::new(test_gpu(), sim).unwrap();
+    assert_eq!(plain.device_seconds(), None);
+    assert_eq!(timed.device_seconds().expect("lavapipe writes timestamps").frames, 0);
+    let start = std::time::Instant::now();
+    let mut frames = Vec::new();
+    timed
+        .run_frames(1..4, count, &mut |f| {
+            frames.push(f.gaussians.positions.clone());
+            true
+        })
+        .unwrap();
+    let wall = start.elapsed().as_secs_f64();
+    let mut want = Vec::new();
+    plain
+        .run_frames(1..4, count, &mut |f| {
+            want.push(f.gaussians.positions.clone());
+            true
+        })
+        .unwrap();
+    assert!(frames == want, "the timestamps changed the frames");
+    let (a, b) = (plain.checkpoint_state().unwrap().0, timed.checkpoint_state().unwrap().0);
+    assert!(bits(&a) == bits(&b), "the timestamps changed the state");
+    let d = timed.device_seconds().unwrap();
+    println!("{d:?} in {wall} s");
+    assert_eq!(d.frames, 3);
+    // Thirty substeps take longer than copying a few thousand Gaussians out.
+    assert!(d.compute > d.copy_out && d.copy_out >= 0.0, "{d:?}");
+    assert!(d.compute + d.copy_out <= wall, "{d:?} in {wall} s");
+}
