@@ -35,6 +35,7 @@
 //! state comes back for checkpoints and the deformed Gaussians ([`SimulationBackend`]).
 
 use glam::{Mat3, Vec3};
+use rayon::prelude::*;
 
 use super::context::{Gpu, GpuError, Readback, all_ok, grid_2d};
 use super::sort::{RadixSort, SortScratch};
@@ -929,12 +930,14 @@ fn copy_deformed(parts: &[&[u8]], count: usize, out: &mut DeformedGaussians) {
         v
     });
     bytemuck::cast_slice_mut::<Vec3, [f32; 3]>(&mut out.positions).copy_from_slice(x);
-    for ((out, a), b) in out.covariances.iter_mut().zip(a).zip(b) {
+    // On the host's threads: for a million Gaussians this is tens of megabytes a frame, on the
+    // thread that also hands the frame to the writers while the device computes the next.
+    out.covariances.par_iter_mut().zip(a).zip(b).for_each(|((out, a), b)| {
         *out = Covariance::new(a[0], a[1], a[2], b[0], b[1], b[2]);
-    }
-    for (i, out) in out.rotations.iter_mut().enumerate() {
+    });
+    out.rotations.par_iter_mut().enumerate().for_each(|(i, out)| {
         *out = Mat3::from_cols(r0[i].into(), r1[i].into(), r2[i].into());
-    }
+    });
 }
 
 /// Device seconds of each stage of a substep, summed over `substeps` substeps.
