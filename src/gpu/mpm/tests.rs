@@ -810,23 +810,20 @@ fn frames_run_report_their_device_time_and_the_same_bits_as_frames_without_times
     let mut timed = GpuSimulation::new(test_gpu(), sim).unwrap();
     assert_eq!(plain.device_seconds(), None);
     assert_eq!(timed.device_seconds().expect("lavapipe writes timestamps").frames, 0);
-    let start = std::time::Instant::now();
-    let mut frames = Vec::new();
-    timed
-        .run_frames(1..4, count, &mut |f| {
+    // Each frame's deformed positions.
+    let run = |sim: &mut GpuSimulation| {
+        let mut frames = Vec::new();
+        sim.run_frames(1..4, count, &mut |f| {
             frames.push(f.gaussians.positions.clone());
             true
         })
         .unwrap();
+        frames
+    };
+    let start = std::time::Instant::now();
+    let frames = run(&mut timed);
     let wall = start.elapsed().as_secs_f64();
-    let mut want = Vec::new();
-    plain
-        .run_frames(1..4, count, &mut |f| {
-            want.push(f.gaussians.positions.clone());
-            true
-        })
-        .unwrap();
-    assert!(frames == want, "the timestamps changed the frames");
+    assert!(frames == run(&mut plain), "the timestamps changed the frames");
     let (a, b) = (plain.checkpoint_state().unwrap().0, timed.checkpoint_state().unwrap().0);
     assert!(bits(&a) == bits(&b), "the timestamps changed the state");
     let d = timed.device_seconds().unwrap();
