@@ -1,6 +1,6 @@
 //! What the simulation and rendering seams share: the record of which backend and device ran,
-//! and the error of a device that failed. The traits themselves are
-//! [`crate::physics::SimulationBackend`] and [`crate::render::Renderer`].
+//! a device's own account of its time, and the error of a device that failed. The traits
+//! themselves are [`crate::physics::SimulationBackend`] and [`crate::render::Renderer`].
 
 use crate::exit::{Exit, ExitClass};
 
@@ -24,6 +24,19 @@ impl BackendInfo {
             note: None,
         }
     }
+}
+
+/// Where a device backend's time went, as the device measured it (timestamps between its
+/// commands), summed over the frames it ran or rendered.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct DeviceSeconds {
+    /// The frames' work: substeps, reordering and deformed Gaussians, or a render's kernels.
+    pub compute: f64,
+    /// Copying each frame's results (stats and Gaussians, or the image) out to memory the
+    /// host reads.
+    pub copy_out: f64,
+    /// Frames measured.
+    pub frames: u32,
 }
 
 /// A backend's device failed (lost, out of memory, over a limit): retry elsewhere (exit 76).

@@ -21,7 +21,7 @@ use super::context::{Gpu, GpuError, all_ok, grid_2d};
 use super::scan::PrefixSum;
 use super::sort::{RadixSort, SortScratch};
 use super::stamps::Stamps;
-use crate::backend::{BackendError, BackendInfo};
+use crate::backend::{BackendError, BackendInfo, DeviceSeconds};
 use crate::render::image::u8_thresholds;
 use crate::render::rasterize::TILE_SIZE;
 use crate::render::rasterize::project::ViewProjection;
@@ -151,6 +151,11 @@ pub struct GpuRenderer {
     stamps: Option<Stamps>,
     /// The last stamped frame's ticks.
     ticks: Vec<u64>,
+    /// Three timestamps a frame that is not profiled (its start, its image done, the image
+    /// copied out); `None` without timestamps.
+    frame_stamps: Option<Stamps>,
+    /// What those timestamps add up to.
+    device_seconds: DeviceSeconds,
 }
 
 /// The stages of a frame on the device, in order, each timed between two timestamps.
@@ -214,6 +219,8 @@ impl GpuRenderer {
             pool: Pool::default(),
             stamps: None,
             ticks: Vec::new(),
+            frame_stamps: gpu.stamps(3),
+            device_seconds: DeviceSeconds::default(),
             depth_scratch: None,
             entry_scratch: None,
             max_groups,
@@ -401,6 +408,11 @@ impl GpuRenderer {
 
         let mut encoder = gpu.encoder();
         mark(&mut encoder, 0);
+        // The frame's own timestamps, unless its stages are being timed.
+        let frame_stamps = self.frame_stamps.as_ref().filter(|_| stamps.is_none());
+        if let Some(set) = frame_stamps {
+            set.write(&mut encoder, 0);
+        }
         encoder.clear_buffer(&counters, 0, None);
         encoder.clear_buffer(&ranges, 0, None);
         for first in (0..n).step_by(chunk as usize) {
@@ -492,7 +504,18 @@ impl GpuRenderer {
             s.resolve(&mut encoder);
             parts.push(s.part());
         }
-        let mut read = gpu.submit_and_read(encoder, &parts)?;
+        if let Some(set) = frame_stamps {
+            set.write(&mut encoder, 1);
+        }
+        let stamped = frame_stamps.map(|set| (set, 2));
+        let mut read = gpu.submit_with_readback_stamped(encoder, &parts, stamped).wait(gpu)?;
+        if let Some(set) = frame_stamps {
+            let ticks = read.pop().map(|b| Stamps::ticks(&b)).unwrap_or_default();
+            if ticks.len() == 3 {
+                self.device_seconds.compute += set.seconds(&ticks, 0, 1);
+                self.device_seconds.copy_out += set.seconds(&ticks, 1, 2);
+            }
+        }
         if stamps.is_some() {
             self.ticks = read.pop().map(|b| Stamps::ticks(&b)).unwrap_or_default();
         }
@@ -515,6 +538,9 @@ impl GpuRenderer {
             non_finite: count[1] as usize,
             tile_gaussian_pairs: needed as usize,
         };
+        if frame_stamps.is_some() {
+            self.device_seconds.frames += 1;
+        }
         Ok(Attempt::Done(image, stats))
     }
 }
@@ -695,6 +721,10 @@ impl Renderer for GpuRenderer {
 
     fn last_upload_bytes(&self) -> Option<u64> {
         Some(self.pool.uploaded)
+    }
+
+    fn device_seconds(&self) -> Option<DeviceSeconds> {
+        self.frame_stamps.as_ref().map(|_| self.device_seconds)
     }
 
     fn profile8(

@@ -91,9 +91,16 @@ pub fn render_stage(
     })?;
     progress.end();
     let secs = started.elapsed().as_secs_f64();
+    // A GPU's own account of its rendering time, from timestamps between its commands.
+    let device = renderer.device_seconds().filter(|d| d.frames > 0).map_or(String::new(), |d| {
+        format!(
+            " (on the device: computing {:.2} s, copying the images out {:.2} s)",
+            d.compute, d.copy_out
+        )
+    });
     tracing::info!(
         "rendered {} frames in {secs:.2} s ({:.3} s per frame; reading frames took {:.2} s on \
-         {} of their own, rendering {:.2} s, PNG encoding and writing {:.2} s on {})",
+         {} of their own, rendering {:.2} s{device}, PNG encoding and writing {:.2} s on {})",
         todo.len(),
         secs / todo.len() as f64,
         times.reading,

@@ -14,7 +14,7 @@ use super::Particles;
 use super::kinematics;
 use super::simulation::{FrameStats, IncrementalState, Unstable};
 use super::solver::SimState;
-pub use crate::backend::{BackendError, BackendInfo};
+pub use crate::backend::{BackendError, BackendInfo, DeviceSeconds};
 use crate::exit::{Exit, ExitClass};
 use crate::math::Covariance;
 
@@ -108,18 +108,6 @@ pub struct FrameOutput<'a> {
 }
 
 /// A simulation that runs a frame at a time on some device.
-/// Where a device backend's time went, as the device measured it (timestamps between its
-/// commands), summed over the frames it ran.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct DeviceSeconds {
-    /// The frames' substeps, reordering and deformed Gaussians.
-    pub compute: f64,
-    /// Copying each frame's stats and Gaussians out to memory the host reads.
-    pub copy_out: f64,
-    /// Frames measured.
-    pub frames: u32,
-}
-
 pub trait SimulationBackend {
     /// The backend and device that run this simulation.
     fn info(&self) -> BackendInfo;

@@ -5,7 +5,7 @@
 
 use super::rasterize::{RenderOptions, RenderStats, SplatInput, rasterize_with_stats};
 use super::{Camera, Image, Image8};
-pub use crate::backend::{BackendError, BackendInfo};
+pub use crate::backend::{BackendError, BackendInfo, DeviceSeconds};
 
 /// Renders Gaussians as 3DGS does (RGBA: colour C + T·background, alpha 1 − T).
 pub trait Renderer {
@@ -35,6 +35,12 @@ pub trait Renderer {
 
     /// Bytes of input the last render copied to a device (`None` for renderers without one).
     fn last_upload_bytes(&self) -> Option<u64> {
+        None
+    }
+
+    /// Where the device's time went in the frames rendered so far (profiled ones aside), where
+    /// the device measures it (a GPU with timestamps); `None` for the CPU.
+    fn device_seconds(&self) -> Option<DeviceSeconds> {
         None
     }
 

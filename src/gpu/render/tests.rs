@@ -340,3 +340,29 @@ fn a_profiled_frame_is_the_frame_with_the_time_of_each_stage() {
     let (_, _, none) = r.profile8(&Scene::with_degree(0).input(), &cam, &options).unwrap();
     assert!(none.is_none());
 }
+
+/// The timestamps a frame writes (its start, its image done, the image copied out) add up to
+/// the device's time, change no pixel, and leave profiled frames out.
+#[test]
+fn frames_report_their_device_time_and_the_same_images_as_frames_without_timestamps() {
+    let scene = random_scene(3000, 9);
+    let cam = Camera::look_at(Vec3::new(0.0, 0.0, -4.0), Vec3::ZERO, Vec3::Y, 50.0, 67, 45);
+    let options = RenderOptions::default();
+    let mut plain = renderer();
+    plain.frame_stamps = None;
+    let mut timed = renderer();
+    assert_eq!(plain.device_seconds(), None);
+    let start = std::time::Instant::now();
+    let first = timed.render8(&scene.input(), &cam, &options).unwrap().0;
+    let second = timed.render(&scene.input(), &cam, &options).unwrap().0;
+    let wall = start.elapsed().as_secs_f64();
+    assert!(first == plain.render8(&scene.input(), &cam, &options).unwrap().0);
+    assert!(second == plain.render(&scene.input(), &cam, &options).unwrap().0);
+    let d = timed.device_seconds().expect("lavapipe writes timestamps");
+    println!("{d:?} in {wall} s");
+    assert_eq!(d.frames, 2);
+    assert!(d.compute > d.copy_out && d.copy_out >= 0.0, "{d:?}");
+    assert!(d.compute + d.copy_out <= wall, "{d:?} in {wall} s");
+    timed.profile8(&scene.input(), &cam, &options).unwrap();
+    assert_eq!(timed.device_seconds(), Some(d), "a profiled frame was counted");
+}
