@@ -59,8 +59,8 @@ for l in sys.stdin:
     apt-get "${apt_opts[@]}" update -qq
     (cd .gl && apt-get "${apt_opts[@]}" download -qq libvulkan1 libegl1 libglvnd0 libopengl0 libgl1 libglx0 libgles2)
     du -sh .gl
-    # The peers' wheels for the machine's Python (3.12), with the one dependency it lacks (dill),
-    # in one tar cut into parts that fit in a transfer beside the working tree.
+    # The wheels for the machine's Python (3.12), in one tar cut into parts that fit in a
+    # transfer beside the working tree.
     wheels=$(mktemp -d)
     python3 -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 --implementation cp \
         --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 --platform manylinux_2_17_x86_64 \
