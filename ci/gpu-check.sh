@@ -6,7 +6,7 @@
 #                               # benchmarks' scripts, the Vulkan loader's .deb files in .gl/,
 #                               # and the wheels that travel (the peers, ffmpeg) cut into parts
 #                               # of 56 MiB, target/gpu-peers/part-K-of-N
-#   ci/gpu-check.sh --stash     # there, once a part: keeps the parts sent in /tmp/physsplat-peers
+#   ci/gpu-check.sh --stash     # there, once a part: keeps the parts sent in target/gpu-stash
 #   ci/gpu-check.sh             # there: GPU tests on the real GPU, the solver and render
 #                               # benchmarks against the CPU, the Taichi and Warp peers on CUDA
 #                               # beside the solver's benchmark, an end-to-end 1M-Gaussian job
@@ -36,7 +36,8 @@ peers_src="${PEERS_DIR:-../shared/peers}"
 # What travels as wheels: the peers, the one dependency the machine's Python lacks (dill), and
 # a static ffmpeg with libx264 (imageio-ffmpeg's), for the end-to-end job's encode.
 wheels_there=(taichi==1.7.4 warp-lang==1.20.1 dill==0.4.1 imageio-ffmpeg==0.4.9)
-stash=/tmp/physsplat-peers
+# Where the parts gather there: ignored files of the checkout stay between transfers.
+stash=$PWD/target/gpu-stash
 
 if [ "${1:-}" = "--prepare" ]; then
     cargo build --release --locked
