@@ -638,9 +638,13 @@ impl GpuSimulation {
         queue.write_buffer(&b.frame, 0, bytemuck::cast_slice(&words));
         queue.write_buffer(&b.stats, 0, bytemuck::cast_slice(&[0u32, 0, 0, NONE, NONE]));
         let mut encoder = self.gpu.encoder();
-        // The frame's own timestamps, unless the stages are being timed.
+        // The frame's own timestamps, unless the stages are being timed: the two frames in
+        // flight have consecutive numbers, so each has a set of its own.
         let frame_set = match (&self.frame_stamps, stamps) {
-            (Some(sets), None) => Some((frame % 2) as usize).map(|k| (k, &sets[k])),
+            (Some(sets), None) => {
+                let k = (frame % 2) as usize;
+                Some((k, &sets[k]))
+            }
             _ => None,
         };
         if let Some((_, set)) = frame_set {
