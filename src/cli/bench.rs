@@ -352,7 +352,6 @@ fn time_cpu(
     SimTiming { rates, state, bytes, sorts, kernels: None }
 }
 
-/// "device time a substep (over 10 substeps): keys 0.100 ms (3%), sort ..., 3.100 ms in all".
 /// The GPU radix sort's tile shape, for the benchmarks' reports.
 fn sort_setting() -> String {
     let env = crate::gpu::sort::SORT_PAIRS_ENV;
@@ -362,6 +361,7 @@ fn sort_setting() -> String {
     )
 }
 
+/// "device time a substep (over 10 substeps): keys 0.100 ms (3%), sort ..., 3.100 ms in all".
 fn kernel_shares(k: &crate::gpu::mpm::KernelTimes) -> String {
     format!(
         "device time a substep (over {} substeps): {}",

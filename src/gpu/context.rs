@@ -432,7 +432,10 @@ impl Gpu {
         });
         let mut offset = 0;
         for (k, (&(buffer, _), &size)) in parts.iter().zip(&sizes).enumerate() {
-            if let (true, Some((set, index))) = (k == copied, stamps) {
+            // The timestamps' own part comes last, once the others are copied.
+            if k == copied
+                && let Some((set, index)) = stamps
+            {
                 set.write(&mut encoder, index);
                 set.resolve(&mut encoder);
             }
