@@ -135,11 +135,6 @@ impl RadixSort {
         }
     }
 
-    /// Pairs a thread ranks in a tile.
-    pub fn pairs_per_thread(&self) -> u32 {
-        self.tile / THREADS
-    }
-
     /// Scratch for sorts of up to `capacity` pairs (fails when a buffer would exceed the
     /// adapter's binding limit).
     pub fn scratch(&self, gpu: &Gpu, capacity: u32) -> Result<SortScratch, GpuError> {
