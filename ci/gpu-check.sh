@@ -123,12 +123,15 @@ fi
 echo "== GPU tests"
 adapter="${PHYSSPLAT_ADAPTER:-$("$ps" devices | sed -n 's/.*: adapter [0-9]*, \(.*\) (.*/\1/p' | head -1)}"
 start=$(date +%s%N)
-if PHYSSPLAT_ADAPTER="$adapter" timeout 240 "$tests_bin" gpu:: 2>&1 | tee "$work/tests.log" | grep -E "^test result"; then
+if [ "${GPU_TESTS:-1}" = 0 ]; then
+    # tests/gpu_check.rs, which runs the rest of this script under `cargo test`.
+    row "GPU tests ($adapter)" "not run (GPU_TESTS=0)"
+elif PHYSSPLAT_ADAPTER="$adapter" timeout 240 "$tests_bin" gpu:: 2>&1 | tee "$work/tests.log" | grep -E "^test result"; then
     row "GPU tests ($adapter)" "$(grep -E '^test result' "$work/tests.log" | tail -1 | cut -c14-60)"
+    row "  time" "$(elapsed "$start")"
 else
     row "GPU tests ($adapter)" "FAILED (see above)"
 fi
-row "  time" "$(elapsed "$start")"
 
 declare -A sim_rate
 for size in "${sim_sizes[@]}"; do

@@ -1,0 +1,102 @@
+//! `ci/gpu-check.sh`, the one script a machine with a GPU runs, at lavapipe sizes: it must keep
+//! reading what the benchmarks and stages print, since a row it cannot fill is only found out
+//! on a rare machine with a GPU. The GPU tests themselves are left out (`GPU_TESTS=0`): CI has
+//! run them already.
+
+use std::process::Command;
+
+/// The rows the script makes (a name ending in `*`: any row it begins), each with what its
+/// value must hold, `#` standing for a number.
+const ROWS: [(&str, &[&str]); 14] = [
+    ("sim 4096 particles (16:32)", &["GPU # particle-substeps/s , CPU #"]),
+    ("  kernels", &["keys #%", "sort #%", "grid #%", "g2p #%", "of # ms a substep"]),
+    (
+        "  sort, 8 pairs a thread (16:32)",
+        &["GPU # particle-substeps/s, sort # ms a substep against sort # ms"],
+    ),
+    ("render 20000 @ 320x180", &["GPU # fps (# in 8 bits), CPU # fps, PSNR # dB"]),
+    ("render 20000 moving", &["GPU # fps, # MB a frame copied to the device"]),
+    (
+        "  sort, 8 pairs a thread",
+        &["GPU # fps, depth sort # ms, tile sort # ms against depth sort # ms"],
+    ),
+    (
+        "segment, f32, *",
+        &["write # s a frame (one thread alone #), # B a Gaussian, read # s a frame"],
+    ),
+    (
+        "segment, f16, *",
+        &["write # s a frame (one thread alone #), # B a Gaussian, read # s a frame"],
+    ),
+    ("  simulate", &["# s on gpu"]),
+    ("  render", &["# s on gpu"]),
+    ("  encode", &["# s"]),
+    ("end to end, whole", &["# s"]),
+    (
+        "  simulate split",
+        &["frames for # s (on the device: computing # s, copying the frames out # s)"],
+    ),
+    (
+        "  render split",
+        &["rendering # s (on the device: computing # s, copying the images out # s)"],
+    ),
+];
+
+/// Whether `text` holds `pattern` somewhere, each `#` of it matching a number.
+fn holds(text: &str, pattern: &str) -> bool {
+    (0..=text.len()).any(|start| text.is_char_boundary(start) && holds_at(&text[start..], pattern))
+}
+
+fn holds_at(text: &str, pattern: &str) -> bool {
+    match pattern.split_once('#') {
+        None => text.starts_with(pattern),
+        Some((literal, rest)) => {
+            let Some(after) = text.strip_prefix(literal) else { return false };
+            let number = after.find(|c: char| !"0123456789.e+-".contains(c)).unwrap_or(after.len());
+            after[..number].chars().any(|c| c.is_ascii_digit()) && holds_at(&after[number..], rest)
+        }
+    }
+}
+
+#[test]
+fn the_gpu_check_script_fills_every_row_at_lavapipe_sizes() {
+    let root = env!("CARGO_MANIFEST_DIR");
+    let tmp = tempfile::tempdir().unwrap();
+    let summary = tmp.path().join("summary.txt");
+    let out = Command::new("bash")
+        .arg(format!("{root}/ci/gpu-check.sh"))
+        .env("SIZES", "small")
+        .env("GPU_TESTS", "0")
+        .env("PHYSSPLAT_BIN", env!("CARGO_BIN_EXE_physsplat"))
+        .env("PHYSSPLAT_ADAPTER", "llvmpipe")
+        .env("SUMMARY", &summary)
+        .env("TMPDIR", tmp.path())
+        .output()
+        .expect("bash runs");
+    let log =
+        String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
+    let tail: String = log.chars().rev().take(4000).collect::<Vec<_>>().into_iter().rev().collect();
+    assert!(out.status.success(), "{tail}");
+    let rows = std::fs::read_to_string(&summary).expect("the summary");
+    assert!(!rows.contains("FAILED"), "{rows}");
+    // A row is its name padded to 44 characters, a space and its value.
+    let table: Vec<(&str, &str)> = rows
+        .lines()
+        .filter_map(|l| l.split_at_checked(44).map(|(name, value)| (name.trim_end(), value)))
+        .collect();
+    for (name, patterns) in ROWS {
+        let value = table
+            .iter()
+            .find_map(|&(n, v)| {
+                let named = match name.strip_suffix('*') {
+                    Some(start) => n.starts_with(start),
+                    None => n == name,
+                };
+                named.then_some(v)
+            })
+            .unwrap_or_else(|| panic!("no row `{name}` in\n{rows}"));
+        for pattern in patterns {
+            assert!(holds(value, pattern), "`{name}` does not hold `{pattern}`: {value}");
+        }
+    }
+}
