@@ -22,11 +22,16 @@ pub fn devices() -> Result<(), Failure> {
         lines.push(format!("{}  {}  [{device}]", r.index, r.describe()));
         lines.push(format!(
             "   largest storage binding {} MiB, largest buffer {} MiB, {} workgroups a dimension, \
-             {} storage buffers a kernel",
+             {} storage buffers a kernel, {}",
             r.max_binding >> 20,
             r.max_buffer >> 20,
             r.max_workgroups,
-            r.max_storage_buffers
+            r.max_storage_buffers,
+            if r.timestamps {
+                "timestamps between commands (device times per kernel and per frame)"
+            } else {
+                "no timestamps between commands (no device times)"
+            }
         ));
     }
     let named = match &request.name {

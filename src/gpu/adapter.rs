@@ -25,6 +25,9 @@ pub struct AdapterReport {
     pub max_buffer: u64,
     pub max_workgroups: u32,
     pub max_storage_buffers: u32,
+    /// Whether it writes timestamps between commands, which the per-kernel profiles of the
+    /// benches and the device times in the stages' logs need.
+    pub timestamps: bool,
 }
 
 impl AdapterReport {
@@ -145,6 +148,7 @@ mod tests {
             max_buffer: 1 << 31,
             max_workgroups: 65535,
             max_storage_buffers: 1024,
+            timestamps: true,
         }
     }
 

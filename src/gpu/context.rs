@@ -81,6 +81,10 @@ fn instance() -> wgpu::Instance {
     wgpu::Instance::new(desc)
 }
 
+/// What timestamps between the commands of an encoder take.
+const TIMESTAMPS: wgpu::Features =
+    wgpu::Features::TIMESTAMP_QUERY.union(wgpu::Features::TIMESTAMP_QUERY_INSIDE_ENCODERS);
+
 fn survey_adapters() -> (Vec<wgpu::Adapter>, Vec<AdapterReport>) {
     let adapters = pollster::block_on(instance().enumerate_adapters(wgpu::Backends::PRIMARY));
     let reports = adapters
@@ -100,6 +104,7 @@ fn survey_adapters() -> (Vec<wgpu::Adapter>, Vec<AdapterReport>) {
                 max_buffer: limits.max_buffer_size,
                 max_workgroups: limits.max_compute_workgroups_per_dimension,
                 max_storage_buffers: limits.max_storage_buffers_per_shader_stage,
+                timestamps: a.features().contains(TIMESTAMPS),
             }
         })
         .collect();
@@ -135,12 +140,10 @@ impl Gpu {
         let report = reports[chosen].clone();
         let limits = adapter.limits();
         // Timestamps between commands, where the adapter has them: profiling needs nothing else.
-        let stamps =
-            wgpu::Features::TIMESTAMP_QUERY | wgpu::Features::TIMESTAMP_QUERY_INSIDE_ENCODERS;
-        let timestamps = adapter.features().contains(stamps);
+        let timestamps = report.timestamps;
         let desc = wgpu::DeviceDescriptor {
             label: Some("physsplat"),
-            required_features: if timestamps { stamps } else { wgpu::Features::empty() },
+            required_features: if timestamps { TIMESTAMPS } else { wgpu::Features::empty() },
             required_limits: limits.clone(),
             ..Default::default()
         };
