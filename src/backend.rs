@@ -39,6 +39,20 @@ pub struct DeviceSeconds {
     pub frames: u32,
 }
 
+impl DeviceSeconds {
+    /// " (on the device: computing A s, copying the `results` out B s)" for a stage's log
+    /// line, or nothing where no frame was measured.
+    pub fn log_note(seconds: Option<Self>, results: &str) -> String {
+        match seconds {
+            Some(d) if d.frames > 0 => format!(
+                " (on the device: computing {:.2} s, copying the {results} out {:.2} s)",
+                d.compute, d.copy_out
+            ),
+            _ => String::new(),
+        }
+    }
+}
+
 /// A backend's device failed (lost, out of memory, over a limit): retry elsewhere (exit 76).
 #[derive(Debug, thiserror::Error)]
 #[error("the {backend} backend failed: {source}")]

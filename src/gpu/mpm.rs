@@ -39,7 +39,7 @@ use rayon::prelude::*;
 
 use super::context::{Gpu, GpuError, Readback, all_ok, grid_2d};
 use super::sort::{RadixSort, SortScratch};
-use super::stamps::{MAX_STAMPS, Stamps};
+use super::stamps::{FrameStamps, MAX_STAMPS, Stamps};
 use crate::backend::{BackendError, BackendInfo};
 use crate::math::Covariance;
 use crate::physics::boundary::{GridBoundary, ParticleBoundary, Surface};
@@ -532,7 +532,7 @@ pub struct GpuSimulation {
     substep: u64,
     /// Three timestamps a frame (its start, its Gaussians computed, their copies done), in a
     /// set for each of the two frames in flight; `None` without timestamps.
-    frame_stamps: Option<[Stamps; 2]>,
+    frame_stamps: Option<[FrameStamps; 2]>,
     /// What those timestamps add up to.
     device_seconds: std::sync::Mutex<DeviceSeconds>,
 }
@@ -570,7 +570,7 @@ impl GpuSimulation {
         // The state lives on the device from here on; a host copy would only double the memory.
         sim.state.particles = Particles::default();
         gpu.check()?;
-        let frame_stamps = gpu.stamps(3).zip(gpu.stamps(3)).map(|(a, b)| [a, b]);
+        let frame_stamps = gpu.frame_stamps().zip(gpu.frame_stamps()).map(|(a, b)| [a, b]);
         let device_seconds = Default::default();
         Ok(Self {
             gpu,
@@ -648,7 +648,7 @@ impl GpuSimulation {
             _ => None,
         };
         if let Some((_, set)) = frame_set {
-            set.write(&mut encoder, 0);
+            set.start(&mut encoder);
         }
         let later = self.later_stages();
         let per = later.len() as u32 + 3;
@@ -706,12 +706,12 @@ impl GpuSimulation {
             parts.push(s.part());
         }
         if let Some((_, set)) = frame_set {
-            set.write(&mut encoder, 1);
+            set.work_done(&mut encoder);
         }
         let readback = self.gpu.submit_with_readback_stamped(
             encoder,
             &parts,
-            frame_set.map(|(_, set)| (set, 2)),
+            frame_set.map(|(_, set)| set.after_copies()),
         );
         let stamped = frame_set.map(|(k, _)| k);
         let first = self.substep;
@@ -746,7 +746,7 @@ impl GpuSimulation {
                     copy_deformed(&parts[1..], gaussians, out);
                 }
                 let mut parts = parts.to_vec();
-                let frame_ticks = stamped.and_then(|_| parts.pop()).map(Stamps::ticks);
+                let frame_ticks = stamped.and_then(|_| parts.pop()).map(<[u8]>::to_vec);
                 if let (Some(ticks), Some(last)) = (ticks, parts.last()) {
                     ticks.extend_from_slice(last);
                 }
@@ -755,8 +755,7 @@ impl GpuSimulation {
             .map_err(BackendError::from)?;
         if let (Some(k), Some(ticks), Some(sets)) = (stamped, frame_ticks, &self.frame_stamps) {
             let mut d = self.device_seconds.lock().unwrap_or_else(|p| p.into_inner());
-            d.compute += sets[k].seconds(&ticks, 0, 1);
-            d.copy_out += sets[k].seconds(&ticks, 1, 2);
+            sets[k].add_times(&ticks, &mut d);
             d.frames += 1;
         }
         let substeps = self.sim.clock.substeps_per_frame;

@@ -20,7 +20,7 @@ use bytemuck::{Pod, Zeroable};
 use super::context::{Gpu, GpuError, all_ok, grid_2d};
 use super::scan::PrefixSum;
 use super::sort::{RadixSort, SortScratch};
-use super::stamps::Stamps;
+use super::stamps::{FrameStamps, Stamps};
 use crate::backend::{BackendError, BackendInfo, DeviceSeconds};
 use crate::render::image::u8_thresholds;
 use crate::render::rasterize::TILE_SIZE;
@@ -153,7 +153,7 @@ pub struct GpuRenderer {
     ticks: Vec<u64>,
     /// Three timestamps a frame that is not profiled (its start, its image done, the image
     /// copied out); `None` without timestamps.
-    frame_stamps: Option<Stamps>,
+    frame_stamps: Option<FrameStamps>,
     /// What those timestamps add up to.
     device_seconds: DeviceSeconds,
 }
@@ -219,7 +219,7 @@ impl GpuRenderer {
             pool: Pool::default(),
             stamps: None,
             ticks: Vec::new(),
-            frame_stamps: gpu.stamps(3),
+            frame_stamps: gpu.frame_stamps(),
             device_seconds: DeviceSeconds::default(),
             depth_scratch: None,
             entry_scratch: None,
@@ -411,7 +411,7 @@ impl GpuRenderer {
         // The frame's own timestamps, unless its stages are being timed.
         let frame_stamps = self.frame_stamps.as_ref().filter(|_| stamps.is_none());
         if let Some(set) = frame_stamps {
-            set.write(&mut encoder, 0);
+            set.start(&mut encoder);
         }
         encoder.clear_buffer(&counters, 0, None);
         encoder.clear_buffer(&ranges, 0, None);
@@ -505,16 +505,14 @@ impl GpuRenderer {
             parts.push(s.part());
         }
         if let Some(set) = frame_stamps {
-            set.write(&mut encoder, 1);
+            set.work_done(&mut encoder);
         }
-        let stamped = frame_stamps.map(|set| (set, 2));
+        let stamped = frame_stamps.map(FrameStamps::after_copies);
         let mut read = gpu.submit_with_readback_stamped(encoder, &parts, stamped).wait(gpu)?;
-        if let Some(set) = frame_stamps {
-            let ticks = read.pop().map(|b| Stamps::ticks(&b)).unwrap_or_default();
-            if ticks.len() == 3 {
-                self.device_seconds.compute += set.seconds(&ticks, 0, 1);
-                self.device_seconds.copy_out += set.seconds(&ticks, 1, 2);
-            }
+        if let Some(set) = frame_stamps
+            && let Some(ticks) = read.pop()
+        {
+            set.add_times(&ticks, &mut self.device_seconds);
         }
         if stamps.is_some() {
             self.ticks = read.pop().map(|b| Stamps::ticks(&b)).unwrap_or_default();

@@ -2,6 +2,7 @@
 //! goes, kernel by kernel, without the host's clock or a readback between them.
 
 use super::context::Gpu;
+use crate::backend::DeviceSeconds;
 
 /// The most timestamps one query set holds (wgpu's `QUERY_SET_MAX_QUERIES`).
 pub const MAX_STAMPS: u32 = 4096;
@@ -67,5 +68,45 @@ impl Stamps {
     pub fn seconds(&self, ticks: &[u64], from: u32, to: u32) -> f64 {
         let (a, b) = (ticks[from as usize], ticks[to as usize]);
         b.saturating_sub(a) as f64 * self.period * 1e-9
+    }
+}
+
+/// Three timestamps a frame: its start, its work done, and its results copied out (written by
+/// [`Gpu::submit_with_readback_stamped`], which also reads the set back as the frame's last
+/// part). What the stages log as the device's own account of their time.
+pub struct FrameStamps(Stamps);
+
+impl Gpu {
+    /// A frame's three timestamps, or `None` where the device cannot write them.
+    pub fn frame_stamps(&self) -> Option<FrameStamps> {
+        self.stamps(3).map(FrameStamps)
+    }
+}
+
+impl FrameStamps {
+    /// Before the frame's first command.
+    pub fn start(&self, encoder: &mut wgpu::CommandEncoder) {
+        self.0.write(encoder, 0);
+    }
+
+    /// After its last command, before its results are copied out.
+    pub fn work_done(&self, encoder: &mut wgpu::CommandEncoder) {
+        self.0.write(encoder, 1);
+    }
+
+    /// What [`Gpu::submit_with_readback_stamped`] takes: the set and the timestamp it writes
+    /// once the copies are done.
+    pub fn after_copies(&self) -> (&Stamps, u32) {
+        (&self.0, 2)
+    }
+
+    /// Adds the frame's computing and copying seconds, from its read-back timestamps, to
+    /// `total` (its frame count is the caller's to keep).
+    pub fn add_times(&self, bytes: &[u8], total: &mut DeviceSeconds) {
+        let ticks = Stamps::ticks(bytes);
+        if ticks.len() == 3 {
+            total.compute += self.0.seconds(&ticks, 0, 1);
+            total.copy_out += self.0.seconds(&ticks, 1, 2);
+        }
     }
 }

@@ -17,7 +17,7 @@ use super::inputs::JobInputs;
 use super::output::{OutputLayout, stamp_folder, stamped_with, write_file};
 use super::progress::Progress;
 use super::setup::SetupError;
-use crate::backend::BackendInfo;
+use crate::backend::{BackendInfo, DeviceSeconds};
 use crate::checkpoint::{self, GaussianMap, Owner};
 use crate::render::{
     CheckerGround, FrameSplats, RenderOptions, Renderer, SceneSplats, ScreenFilter, SplatInput,
@@ -92,12 +92,7 @@ pub fn render_stage(
     progress.end();
     let secs = started.elapsed().as_secs_f64();
     // A GPU's own account of its rendering time, from timestamps between its commands.
-    let device = renderer.device_seconds().filter(|d| d.frames > 0).map_or(String::new(), |d| {
-        format!(
-            " (on the device: computing {:.2} s, copying the images out {:.2} s)",
-            d.compute, d.copy_out
-        )
-    });
+    let device = DeviceSeconds::log_note(renderer.device_seconds(), "images");
     tracing::info!(
         "rendered {} frames in {secs:.2} s ({:.3} s per frame; reading frames took {:.2} s on \
          {} of their own, rendering {:.2} s{device}, PNG encoding and writing {:.2} s on {})",

@@ -23,7 +23,7 @@ use super::output::{OutputLayout, stamp_folder, stamped_with};
 use super::progress::Progress;
 use super::setup::{self, SimulationSetup};
 use super::writers::{WriterPlan, WriterSetup, WriterTimes, Writers};
-use crate::backend::BackendInfo;
+use crate::backend::{BackendInfo, DeviceSeconds};
 use crate::checkpoint::{
     self, FrameState, GaussianMap, Owner, Precision, RunInfo, SolverCheckpoint,
 };
@@ -221,12 +221,7 @@ pub fn simulate_stage(
     let secs = started.elapsed().as_secs_f64();
     let rate = substeps as f64 * sim.particle_count() as f64 / secs.max(1e-9);
     // A GPU's own account of that time, from timestamps between its commands.
-    let device = sim.device_seconds().filter(|d| d.frames > 0).map_or(String::new(), |d| {
-        format!(
-            " (on the device: computing {:.2} s, copying the frames out {:.2} s)",
-            d.compute, d.copy_out
-        )
-    });
+    let device = DeviceSeconds::log_note(sim.device_seconds(), "frames");
     tracing::info!(
         "simulated {substeps} substeps in {secs:.2} s ({rate:.3e} particle-substeps/s): the \
          backend computed and returned frames for {:.2} s{device}, this thread converted them \

@@ -377,15 +377,30 @@ fn shuffled(mut sim: Simulation) -> Simulation {
     sim
 }
 
+/// A particle's position in cells, less the half cell its stencil's base is offset by.
+fn stencil_coords(sim: &Simulation, x: Vec3) -> Vec3 {
+    let spec = &sim.params.grid;
+    (x - spec.origin) / spec.dx - Vec3::splat(0.5)
+}
+
+/// The base cell along one axis of a grid of `n` nodes at stencil coordinate `g`.
+fn base_on_axis(g: f32, n: usize) -> u32 {
+    (g.floor() as i32).clamp(0, n as i32 - 3) as u32
+}
+
+/// A base cell's sort key, as the device computes it (`node_index`).
+fn cell_key(sim: &Simulation, b: [u32; 3]) -> u32 {
+    let n = sim.params.grid.n.map(|n| n as u32);
+    (b[0] * n[1] + b[1]) * n[2] + b[2]
+}
+
 /// The sort key of each particle as the host computes it: its stencil base cell.
 fn cell_keys(sim: &Simulation, p: &Particles) -> Vec<u32> {
-    let spec = &sim.params.grid;
-    let n = spec.n.map(|n| n as i32);
+    let n = sim.params.grid.n;
     p.x.iter()
-        .map(|x| {
-            let base = ((*x - spec.origin) / spec.dx - Vec3::splat(0.5)).floor();
-            let b = [0, 1, 2].map(|a| (base[a] as i32).clamp(0, n[a] - 3) as u32);
-            (b[0] * n[1] as u32 + b[1]) * n[2] as u32 + b[2]
+        .map(|&x| {
+            let g = stencil_coords(sim, x);
+            cell_key(sim, [0, 1, 2].map(|a| base_on_axis(g[a], n[a])))
         })
         .collect()
 }
@@ -398,23 +413,17 @@ fn cell_keys(sim: &Simulation, p: &Particles) -> Vec<u32> {
 /// choice of keys whenever there is one.
 fn in_cell_order(sim: &Simulation, p: &Particles) -> bool {
     const ROUNDING: f32 = 1e-5; // cells
-    let spec = &sim.params.grid;
-    let n = spec.n.map(|n| n as i32);
+    let n = sim.params.grid.n;
     let mut last = 0u32;
-    for x in &p.x {
-        let xg = (*x - spec.origin) / spec.dx - Vec3::splat(0.5);
+    for &x in &p.x {
+        let g = stencil_coords(sim, x);
         // Each axis's one or two base cells, lowest first.
-        let axis = |a: usize| {
-            let lo = ((xg[a] - ROUNDING).floor() as i32).clamp(0, n[a] - 3) as u32;
-            let hi = ((xg[a] + ROUNDING).floor() as i32).clamp(0, n[a] - 3) as u32;
-            [lo, hi]
-        };
+        let axis = |a: usize| [-ROUNDING, ROUNDING].map(|r| base_on_axis(g[a] + r, n[a]));
         let ([x0, x1], [y0, y1], [z0, z1]) = (axis(0), axis(1), axis(2));
-        let key = |b: [u32; 3]| (b[0] * n[1] as u32 + b[1]) * n[2] as u32 + b[2];
         let least = [x0, x1]
             .into_iter()
             .flat_map(|bx| [y0, y1].into_iter().flat_map(move |by| [[bx, by, z0], [bx, by, z1]]))
-            .map(key)
+            .map(|b| cell_key(sim, b))
             .filter(|&k| k >= last)
             .min();
         match least {
