@@ -154,21 +154,25 @@ fn clamp_safe(x: vec3<f32>, lo: vec3<f32>, hi: vec3<f32>) -> vec3<f32> {
     return r;
 }
 
-// GridSpec::stencil: the B-spline base ⌊x/dx − 0.5⌋ and the offset x/dx − base.
+// GridSpec::stencil: the B-spline base ⌊x/dx − 0.5⌋, kept inside a grid of n nodes a side (so
+// its 3×3×3 nodes exist), and the offset x/dx − base from that base. A particle clamped to the
+// safe region's low edge has x/dx = 0.5 but for the rounding, which a GPU's division (a few ulp)
+// may take below it, to base −1: from the kept base 0 its offset still gives the right weights.
 struct Stencil {
-    base: vec3<i32>,
+    base: vec3<u32>,
     fx: vec3<f32>,
 }
 
-fn stencil(x: vec3<f32>, origin: vec3<f32>, dx: f32) -> Stencil {
+fn stencil(x: vec3<f32>, origin: vec3<f32>, dx: f32, n: vec3<u32>) -> Stencil {
     let xg = (x - origin) / dx;
-    let base = vec3<i32>(floor(xg - vec3<f32>(0.5)));
-    return Stencil(base, xg - vec3<f32>(base));
+    let base = clamp(vec3<i32>(floor(xg - vec3<f32>(0.5))), vec3<i32>(0), vec3<i32>(n) - vec3<i32>(3));
+    return Stencil(vec3<u32>(base), xg - vec3<f32>(base));
 }
 
-// A stencil's base cell kept inside a grid of n nodes a side, so its 3×3×3 nodes exist.
-fn grid_base(s: Stencil, n: vec3<u32>) -> vec3<u32> {
-    return vec3<u32>(clamp(s.base, vec3<i32>(0), vec3<i32>(n) - vec3<i32>(3)));
+// The base cell of a key (node_index's inverse).
+fn cell_of_key(key: u32, n: vec3<u32>) -> vec3<u32> {
+    let xy = key / n.z;
+    return vec3<u32>(xy / n.y, xy % n.y, key % n.z);
 }
 
 // A node's index in the grid's arrays; of a base cell, its key for the sort by cell.
@@ -382,8 +386,10 @@ struct Plastic {
     log_jp: f32,
 }
 
+// Principal log strains; ln_near_one rather than log, since strains are small.
 fn log_strain(s: vec3<f32>) -> vec3<f32> {
-    return log(max(s, vec3<f32>(SIGMA_FLOOR)));
+    let c = max(s, vec3<f32>(SIGMA_FLOOR));
+    return vec3<f32>(ln_near_one(c.x), ln_near_one(c.y), ln_near_one(c.z));
 }
 
 fn floored(s: vec3<f32>) -> bool {
@@ -526,7 +532,7 @@ fn snow(s: vec3<f32>, theta_c: f32, theta_s: f32, log_jp: f32) -> Plastic {
     }
     let eps_trial = log_strain(s);
     let moved = (eps_trial.x + eps_trial.y + eps_trial.z)
-        - (log(clamped.x) + log(clamped.y) + log(clamped.z));
+        - (ln_near_one(clamped.x) + ln_near_one(clamped.y) + ln_near_one(clamped.z));
     return Plastic(true, clamped, 0.0, clamp(log_jp + moved, -LOG_JP_LIMIT, LOG_JP_LIMIT));
 }
 
@@ -536,8 +542,42 @@ fn snow_hardening(xi: f32, log_jp: f32) -> f32 {
     return exp(min(xi * (1.0 - jp), 80.0));
 }
 
+// ln J for J near 1, to a few ulp of ln J itself: 2 atanh(u / (2 + u)) with u = J − 1 (exact
+// there). Vulkan lets a driver's log be off by 2⁻²¹ absolute near 1, which is 5e-4 of ln J at a
+// fluid's J ≈ 0.999.
+fn ln_near_one(j: f32) -> f32 {
+    let u = j - 1.0;
+    if abs(u) > 0.25 {
+        return log(j);
+    }
+    // |s| ≤ 1/7: the next term, 2 s¹¹/11, is below 4e-10 of the sum.
+    let s = u / (2.0 + u);
+    let s2 = s * s;
+    return 2.0 * s * (1.0 + s2 * (1.0 / 3.0 + s2 * (1.0 / 5.0 + s2 * (1.0 / 7.0 + s2 / 9.0))));
+}
+
+// eˣ − 1 without the cancellation of exp(x) − 1 near 0.
+fn exp_minus_one(x: f32) -> f32 {
+    if abs(x) > 0.25 {
+        return exp(x) - 1.0;
+    }
+    // Horner form of the Taylor series; the first term left out, x⁹/9!, is below 5e-11 of it.
+    return x * (1.0 + x / 2.0 * (1.0 + x / 3.0 * (1.0 + x / 4.0 * (1.0 + x / 5.0
+        * (1.0 + x / 6.0 * (1.0 + x / 7.0 * (1.0 + x / 8.0)))))));
+}
+
+// J^(1/3) for J > 0, one Newton step after pow: a driver's pow(J, 1/3) is exp2(log2(J) / 3),
+// whose error near 1 is a large part of the deviation from 1 that the fluid's pressure comes from.
+fn cube_root(j: f32) -> f32 {
+    let y = pow(j, 1.0 / 3.0);
+    return y - (y * y * y - j) / (3.0 * y * y);
+}
+
+// −p J with p = K (J^(−γ) − 1), the CPU's fluid_pressure_term. The CPU works in f64; here
+// J^(−γ) − 1 is e^(−γ ln J) − 1 from the two functions above, because pow(J, −γ) − 1 in f32
+// keeps only the digits of J^(−γ) that differ from 1.
 fn fluid_stress(bulk_modulus: f32, gamma: f32, j: f32) -> mat3x3<f32> {
-    let p = bulk_modulus * (pow(j, -gamma) - 1.0);
+    let p = bulk_modulus * exp_minus_one(-gamma * ln_near_one(j));
     return diagonal3(vec3<f32>(clamp(-p * j, -STRESS_LIMIT, STRESS_LIMIT)));
 }
 
@@ -564,12 +604,12 @@ fn project_and_stress(mat: Material, f_trial: mat3x3<f32>, yield0: f32, log_jp0:
         case MODEL_NEO_HOOKEAN: {
             let j = max(determinant(f_trial), SIGMA_FLOOR * SIGMA_FLOOR * SIGMA_FLOOR);
             let b = f_trial * transpose(f_trial);
-            let tau = mu * (b - identity3()) + diagonal3(vec3<f32>(lambda * log(j)));
+            let tau = mu * (b - identity3()) + diagonal3(vec3<f32>(lambda * ln_near_one(j)));
             return Projected(f_trial, tau, yield0, log_jp0);
         }
         case MODEL_FLUID: {
             let j = clamp(determinant(f_trial), FLUID_J_MIN, FLUID_J_MAX);
-            let f_e = diagonal3(vec3<f32>(pow(j, 1.0 / 3.0)));
+            let f_e = diagonal3(vec3<f32>(cube_root(j)));
             let je = clamp(determinant(f_e), FLUID_J_MIN, FLUID_J_MAX);
             return Projected(f_e, fluid_stress(mat.p.x, mat.p.y, je), yield0, log_jp0);
         }

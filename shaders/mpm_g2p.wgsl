@@ -39,8 +39,8 @@ fn gather_particles(
 // Particle i's G2P; returns its new speed (0 when its state is not finite).
 fn move_particle(i: u32) -> f32 {
     let q = pos[i];
-    let s = stencil(q.xyz, p.origin, p.dx);
-    let base = grid_base(s, p.n);
+    let s = stencil(q.xyz, p.origin, p.dx, p.n);
+    let base = s.base;
     var w = bspline(s.fx);
     var vel = vec3<f32>(0.0);
     var b = mat3x3<f32>();

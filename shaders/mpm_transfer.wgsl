@@ -17,6 +17,8 @@
 @group(0) @binding(13) var<storage, read_write> t1: array<vec4<f32>>;
 @group(0) @binding(14) var<storage, read_write> t2: array<vec4<f32>>;
 @group(0) @binding(15) var<storage, read_write> t3: array<vec4<f32>>;
+// The sorted keys: particle q's base cell as the gather will take it.
+@group(0) @binding(16) var<storage, read> keys: array<u32>;
 
 @compute @workgroup_size(64)
 fn transfer_of_particles(@builtin(global_invocation_id) gid: vec3<u32>) {
@@ -45,9 +47,12 @@ fn transfer_of_particles(@builtin(global_invocation_id) gid: vec3<u32>) {
     let m = x.w;
     let c = columns(c0[i], c1[i], c2[i]);
     let affine = m * rpic(c, p.rpic) - (p.dt * u.w * 4.0 * p.inv_dx * p.inv_dx) * r.tau;
-    let s = stencil(x.xyz, p.origin, p.dx);
+    // The offset from the cell of the particle's key, not from a base computed again here: a
+    // driver may round x/dx differently in two kernels, and weights measured from one base but
+    // applied at another would move the particle's mass by a node.
+    let fx = (x.xyz - p.origin) / p.dx - vec3<f32>(cell_of_key(keys[q], p.n));
     let packed = pack_affine(affine, m * u.xyz);
-    t0[q] = vec4<f32>(s.fx, m);
+    t0[q] = vec4<f32>(fx, m);
     t1[q] = packed[0];
     t2[q] = packed[1];
     t3[q] = packed[2];

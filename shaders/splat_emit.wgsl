@@ -31,12 +31,15 @@ fn emit(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let r = rects[g];
     var slot = offsets[j];
+    // Past the capacity the frame is rendered again with more room: the rest of this splat's
+    // slots are past it too, and its loop (thousands of tiles for a large splat) is left.
     for (var ty = r.y; ty < r.w; ty++) {
         for (var tx = r.x; tx < r.z; tx++) {
-            if slot < p.capacity {
-                entry_tiles[slot] = ty * p.tiles_x + tx;
-                entry_splats[slot] = g;
+            if slot >= p.capacity {
+                return;
             }
+            entry_tiles[slot] = ty * p.tiles_x + tx;
+            entry_splats[slot] = g;
             slot++;
         }
     }

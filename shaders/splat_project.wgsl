@@ -268,8 +268,16 @@ fn project(@builtin(global_invocation_id) gid: vec3<u32>) {
     splat_b[i] = vec4<f32>(conic_a, conic_b, conic_c, power_min);
     splat_c[i] = vec4<f32>(rgb, 0.0);
     rects[i] = vec4<u32>(x0, y0, x1, y1);
-    tile_counts[i] = (x1 - x0) * (y1 - y0);
+    let tiles = (x1 - x0) * (y1 - y0);
+    tile_counts[i] = tiles;
     // Depths here are > near_plane > 0, so the float bits order as the floats do.
     depth_keys[i] = bitcast<u32>(t.z);
     atomicAdd(&counters[0], 1u);
+    // The scan sums the tile counts in u32, which wraps past 2³² entries (half a million
+    // splats over a whole 1080p image). The large splats' counts, in 256s and rounded down, make
+    // a bound that does not: total ≤ 256 · counters[2] + 255 · visible. Only splats of 256 tiles
+    // or more add to it, so it costs few atomics.
+    if tiles >= 256u {
+        atomicAdd(&counters[2], tiles >> 8u);
+    }
 }

@@ -134,11 +134,21 @@ impl std::fmt::Debug for Gpu {
 impl Gpu {
     /// Opens the adapter `request` chooses, with every limit the adapter offers.
     pub fn open(request: &AdapterRequest) -> Result<Self, GpuError> {
+        Self::open_with(request, |_| {})
+    }
+
+    /// [`Gpu::open`] with the limits `lower` sets on the device (tests ask for less than the
+    /// adapter offers, which wgpu then enforces).
+    pub(crate) fn open_with(
+        request: &AdapterRequest,
+        lower: impl FnOnce(&mut wgpu::Limits),
+    ) -> Result<Self, GpuError> {
         let (adapters, reports) = survey_adapters();
         let chosen = choose(&reports, request)?;
         let adapter = &adapters[chosen];
         let report = reports[chosen].clone();
-        let limits = adapter.limits();
+        let mut limits = adapter.limits();
+        lower(&mut limits);
         // Timestamps between commands, where the adapter has them: profiling needs nothing else.
         let timestamps = report.timestamps;
         let desc = wgpu::DeviceDescriptor {
@@ -202,19 +212,20 @@ impl Gpu {
         self.binding_limit
     }
 
-    /// Lowers the binding limit, so tests split inputs across bindings with small scenes.
-    #[cfg(test)]
-    pub(crate) fn with_binding_limit(mut self, bytes: u64) -> Self {
-        self.binding_limit = self.binding_limit.min(bytes);
-        self
-    }
-
     /// Lowers the workgroups a dispatch dimension may hold, so tests reach two-dimensional
     /// dispatches with small inputs.
     #[cfg(test)]
     pub(crate) fn with_max_workgroups(mut self, count: u32) -> Self {
         let limit = &mut self.limits.max_compute_workgroups_per_dimension;
         *limit = (*limit).min(count);
+        self
+    }
+
+    /// Lowers the bytes one buffer may hold, so tests read back through several staging
+    /// buffers with small arrays.
+    #[cfg(test)]
+    pub(crate) fn with_max_buffer_size(mut self, bytes: u64) -> Self {
+        self.limits.max_buffer_size = self.limits.max_buffer_size.min(bytes);
         self
     }
 
@@ -427,31 +438,48 @@ impl Gpu {
         let copied = parts.len() - usize::from(stamps.is_some());
         // Copies start and end on 4-byte boundaries (wgpu's COPY_BUFFER_ALIGNMENT).
         let sizes: Vec<u64> = parts.iter().map(|&(_, b)| b.max(4).next_multiple_of(4)).collect();
-        let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("readback"),
-            size: sizes.iter().sum::<u64>().max(4),
-            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
-        let mut offset = 0;
-        for (k, (&(buffer, _), &size)) in parts.iter().zip(&sizes).enumerate() {
-            // The timestamps' own part comes last, once the others are copied.
-            if k == copied
-                && let Some((set, index)) = stamps
-            {
-                set.write(&mut encoder, index);
-                set.resolve(&mut encoder);
+        // The parts in staging buffers of at most the adapter's largest buffer each: a
+        // checkpoint of many millions of particles is larger than one allocation may be.
+        let groups = staging_groups(&sizes, self.limits.max_buffer_size);
+        let staging: Vec<wgpu::Buffer> = groups
+            .iter()
+            .map(|group| {
+                self.device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("readback"),
+                    size: sizes[group.clone()].iter().sum::<u64>().max(4),
+                    usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                    mapped_at_creation: false,
+                })
+            })
+            .collect();
+        for (group, target) in groups.iter().zip(&staging) {
+            let mut offset = 0;
+            for k in group.clone() {
+                // The timestamps' own part comes last, once the others are copied.
+                if k == copied
+                    && let Some((set, index)) = stamps
+                {
+                    set.write(&mut encoder, index);
+                    set.resolve(&mut encoder);
+                }
+                encoder.copy_buffer_to_buffer(parts[k].0, 0, target, offset, sizes[k]);
+                offset += sizes[k];
             }
-            encoder.copy_buffer_to_buffer(buffer, 0, &staging, offset, size);
-            offset += size;
         }
         let submission = self.queue.submit([encoder.finish()]);
-        let (tx, mapped) = std::sync::mpsc::channel();
-        staging.slice(..).map_async(wgpu::MapMode::Read, move |r| {
-            let _ = tx.send(r);
-        });
-        let parts = parts.iter().map(|&(_, bytes)| bytes).zip(sizes).collect();
-        Readback { staging, submission, mapped, parts }
+        let staged = staging
+            .into_iter()
+            .zip(groups)
+            .map(|(buffer, group)| {
+                let (tx, mapped) = std::sync::mpsc::channel();
+                buffer.slice(..).map_async(wgpu::MapMode::Read, move |r| {
+                    let _ = tx.send(r);
+                });
+                let parts = group.map(|k| (parts[k].1, sizes[k])).collect();
+                Staged { buffer, mapped, parts }
+            })
+            .collect();
+        Readback { staged, submission }
     }
 
     /// [`Gpu::read`] as u32 values.
@@ -468,12 +496,33 @@ impl Gpu {
 
 /// Bytes on their way back from the device ([`Gpu::submit_with_readback`]).
 pub struct Readback {
-    staging: wgpu::Buffer,
+    staged: Vec<Staged>,
     /// `None` where the backend cannot wait for one submission: then the latest is waited for.
     submission: Option<wgpu::SubmissionIndex>,
+}
+
+/// One staging buffer of a [`Readback`] and the parts it holds.
+struct Staged {
+    buffer: wgpu::Buffer,
     mapped: std::sync::mpsc::Receiver<Result<(), wgpu::BufferAsyncError>>,
-    /// Each part's bytes and its room in `staging` (rounded up to 4 bytes).
+    /// Each part's bytes and its room in `buffer` (rounded up to 4 bytes).
     parts: Vec<(u64, u64)>,
+}
+
+/// Consecutive runs of parts of `sizes` bytes whose sums stay within `max` (a part larger
+/// than `max` alone in its run): the parts each staging buffer holds.
+fn staging_groups(sizes: &[u64], max: u64) -> Vec<std::ops::Range<usize>> {
+    let mut groups = Vec::new();
+    let (mut start, mut sum) = (0, 0u64);
+    for (k, &size) in sizes.iter().enumerate() {
+        if k > start && sum + size > max {
+            groups.push(start..k);
+            (start, sum) = (k, 0);
+        }
+        sum += size;
+    }
+    groups.push(start..sizes.len());
+    groups
 }
 
 impl Readback {
@@ -489,22 +538,30 @@ impl Readback {
             .poll(wgpu::PollType::Wait { submission_index: self.submission, timeout: None })
             .map_err(|e| GpuError::Lost(e.to_string()))?;
         gpu.check()?;
-        match self.mapped.recv() {
-            Ok(Ok(())) => {}
-            Ok(Err(e)) => return Err(GpuError::Validation(format!("reading a buffer back: {e}"))),
-            Err(_) => return Err(GpuError::Lost("the readback never completed".into())),
+        let mut views = Vec::with_capacity(self.staged.len());
+        for staged in &self.staged {
+            match staged.mapped.recv() {
+                Ok(Ok(())) => {}
+                Ok(Err(e)) => {
+                    return Err(GpuError::Validation(format!("reading a buffer back: {e}")));
+                }
+                Err(_) => return Err(GpuError::Lost("the readback never completed".into())),
+            }
+            let view = staged
+                .buffer
+                .slice(..)
+                .get_mapped_range()
+                .map_err(|e| GpuError::Validation(format!("mapping a buffer: {e}")))?;
+            views.push(view);
         }
-        let view = self
-            .staging
-            .slice(..)
-            .get_mapped_range()
-            .map_err(|e| GpuError::Validation(format!("mapping a buffer: {e}")))?;
-        let mut offset = 0;
-        let mut parts = Vec::with_capacity(self.parts.len());
-        for &(bytes, size) in &self.parts {
-            let start = offset as usize;
-            parts.push(&view[start..start + bytes as usize]);
-            offset += size;
+        let mut parts = Vec::new();
+        for (staged, view) in self.staged.iter().zip(&views) {
+            let mut offset = 0;
+            for &(bytes, size) in &staged.parts {
+                let start = offset as usize;
+                parts.push(&view[start..start + bytes as usize]);
+                offset += size;
+            }
         }
         Ok(read(&parts))
     }
@@ -536,5 +593,32 @@ mod tests {
             assert!(x <= max && y <= max, "{items}: {x}×{y}");
             assert!(u64::from(x) * u64::from(y) * u64::from(size) >= u64::from(items));
         }
+    }
+
+    #[test]
+    fn staging_groups_keep_each_buffer_within_the_limit() {
+        assert_eq!(staging_groups(&[8, 8, 8], 100), vec![0..3]);
+        assert_eq!(staging_groups(&[8, 8, 8], 16), vec![0..2, 2..3]);
+        assert_eq!(staging_groups(&[20, 8, 8], 16), vec![0..1, 1..3]);
+        assert_eq!(staging_groups(&[8, 20, 8], 16), vec![0..1, 1..2, 2..3]);
+        assert_eq!(staging_groups(&[4], 4), vec![0..1]);
+    }
+
+    /// Parts that together pass the largest buffer come back whole, each in its place, through
+    /// one staging buffer for each part here.
+    #[test]
+    fn a_readback_larger_than_one_buffer_comes_back_whole() {
+        let gpu = crate::gpu::test_gpu().with_max_buffer_size(4096);
+        // 2999 bytes: a part that does not end on a 4-byte boundary.
+        let arrays: Vec<Vec<u8>> = (0..5u32)
+            .map(|k| (0..2999u32).map(|i| (i.wrapping_mul(7) ^ k.wrapping_mul(91)) as u8).collect())
+            .collect();
+        let buffers: Vec<wgpu::Buffer> =
+            arrays.iter().map(|a| gpu.upload("readback test", a).unwrap()).collect();
+        let parts: Vec<(&wgpu::Buffer, u64)> =
+            buffers.iter().zip(&arrays).map(|(b, a)| (b, a.len() as u64)).collect();
+        let readback = gpu.submit_with_readback(gpu.encoder(), &parts);
+        assert_eq!(readback.staged.len(), 5, "one staging buffer for each 3000-byte part");
+        assert_eq!(readback.wait(&gpu).unwrap(), arrays);
     }
 }

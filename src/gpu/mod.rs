@@ -25,10 +25,25 @@ pub use sort::{RadixSort, SortScratch};
 /// skipping them.
 #[cfg(test)]
 pub(crate) fn test_gpu() -> Gpu {
+    test_gpu_with(|_| {})
+}
+
+/// [`test_gpu`] with storage bindings of at most `bytes`, enforced by wgpu: tests split inputs
+/// across bindings with small scenes, and binding more is a validation error.
+#[cfg(test)]
+pub(crate) fn test_gpu_with_binding_limit(bytes: u64) -> Gpu {
+    test_gpu_with(|limits| {
+        let limit = &mut limits.max_storage_buffer_binding_size;
+        *limit = (*limit).min(bytes);
+    })
+}
+
+#[cfg(test)]
+fn test_gpu_with(lower: impl FnOnce(&mut wgpu::Limits)) -> Gpu {
     let name = std::env::var(ADAPTER_ENV).ok().filter(|s| !s.is_empty());
     let request =
         AdapterRequest { name: Some(name.unwrap_or_else(|| "llvmpipe".into())), index: None };
-    match Gpu::open(&request) {
+    match Gpu::open_with(&request, lower) {
         Ok(gpu) => gpu,
         Err(e) => panic!(
             "GPU tests need an adapter ({e}); install Mesa's lavapipe (ci/install-deps.sh) or set \

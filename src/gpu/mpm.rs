@@ -27,9 +27,16 @@
 //! stable): a state read back after a frame and loaded again continues bit for bit.
 //!
 //! **Agreement with the CPU.** Same formulas, f32 throughout (the CPU takes the fixed-corotated
-//! principal stress, snow's hardening and the Herschel–Bulkley root in f64), summation in
-//! another order, and WGSL's own `exp`/`log`/`pow` and division (a few ulp, possibly fused
-//! multiply–adds). The two agree to round-off per substep; `tests` bounds the drift.
+//! principal stress, the fluid's pressure, snow's hardening and the Herschel–Bulkley root in
+//! f64), summation in another order, and WGSL's own `exp`/`log`/`pow` and division (a few ulp,
+//! possibly fused multiply–adds). Where a result is a small difference of such values (log
+//! strains near 1, J^(−γ) − 1), the kernels compute it from series that need no `log` or `pow`
+//! near 1, so a hardware GPU's looser functions do not show in it. The two agree to round-off
+//! per substep; `tests` bounds the drift, on lavapipe and with a hardware GPU's rounding.
+//!
+//! **Stencils.** The transfer pass measures a particle's offsets from the cell of its sorted
+//! key, the cell the grid pass gathers it from, rather than computing the base again: a driver
+//! may round x/dx differently in two kernels.
 //!
 //! A frame is one submission; only the checks' five counters come back at its end. The
 //! state comes back for checkpoints and the deformed Gaussians ([`SimulationBackend`]).
@@ -435,9 +442,10 @@ struct Kernels {
 }
 
 impl Kernels {
-    fn new(gpu: &Gpu) -> Self {
+    /// The kernels, each `common` (the shared functions, `COMMON` but in tests) and its own source.
+    fn new(gpu: &Gpu, common: &str) -> Self {
         let k = |label: &str, source: &str, entry: &str| {
-            gpu.pipeline(label, &format!("{COMMON}\n{source}"), entry)
+            gpu.pipeline(label, &format!("{common}\n{source}"), entry)
         };
         Self {
             keys: k("mpm keys", KEYS, "keys_of_cells"),
@@ -549,7 +557,12 @@ impl std::fmt::Debug for GpuSimulation {
 impl GpuSimulation {
     /// Loads `sim` (at rest, or as set up) onto `gpu`. Fails when a buffer would exceed the
     /// adapter's limits or the grid has more nodes than a u32 counts.
-    pub fn new(gpu: Gpu, mut sim: Simulation) -> Result<Self, GpuError> {
+    pub fn new(gpu: Gpu, sim: Simulation) -> Result<Self, GpuError> {
+        Self::with_common(gpu, sim, COMMON)
+    }
+
+    /// [`GpuSimulation::new`] with `common` for the kernels' shared functions.
+    fn with_common(gpu: Gpu, mut sim: Simulation, common: &str) -> Result<Self, GpuError> {
         let nodes = sim.params.grid.node_count() as u64;
         gpu.require_storage_buffers("the GPU solver", STORAGE_BUFFERS)?;
         if nodes >= u64::from(u32::MAX) / 2 {
@@ -560,7 +573,7 @@ impl GpuSimulation {
                 "lower simulation.grid_resolution, or use the CPU backend",
             ));
         }
-        let kernels = Kernels::new(&gpu);
+        let kernels = Kernels::new(&gpu, common);
         let incremental = sim.kinematics == Kinematics::Incremental;
         let kin = sim.incremental_state();
         let buffers = Buffers::new(&gpu, &kernels, &sim, &sim.state.particles, kin.as_ref())
@@ -1103,7 +1116,10 @@ impl Buffers {
             node_box: gpu.bind(&k.node_box, &[&node_params, &reach, &grid_dispatch, &node_box]),
             transfer: gpu.bind(
                 &k.transfer,
-                &[pp, &materials, &values, pos, vel, c0, c1, c2, f0, f1, f2, aux, t0, t1, t2, t3],
+                &[
+                    pp, &materials, &values, pos, vel, c0, c1, c2, f0, f1, f2, aux, t0, t1, t2, t3,
+                    &keys,
+                ],
             ),
             grid: gpu.bind(
                 &k.grid,

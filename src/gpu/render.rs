@@ -359,7 +359,7 @@ impl GpuRenderer {
         let order = pool.storage(gpu, "depth order", n64 * 4)?;
         let counts_sorted = pool.storage(gpu, "tile counts in depth order", n64 * 4)?;
         let offsets = pool.storage(gpu, "entry offsets", n64 * 4)?;
-        let counters = pool.storage(gpu, "counters", 8)?;
+        let counters = pool.storage(gpu, "counters", 12)?;
         let total = pool.storage(gpu, "entry count", 4)?;
         let gaussian_count = pool.upload(gpu, "Gaussian count", bytemuck::bytes_of(&n), None)?;
 
@@ -420,8 +420,7 @@ impl GpuRenderer {
             let (cx, cy) = grid_2d(count, GROUP, self.max_groups);
             let params = ProjectParams { first, count, row_threads: cx * GROUP, ..project_params };
             let params = gpu.uniform("project params", bytemuck::bytes_of(&params));
-            let whole = chunk == n;
-            let window = |buffer, stride| input_window(buffer, stride, first, count, whole);
+            let window = |buffer, stride| input_window(buffer, stride, first, count);
             let bind = gpu.bind_windows(
                 &self.project,
                 &[
@@ -499,7 +498,7 @@ impl GpuRenderer {
         mark(&mut encoder, 9);
         // One round trip: the work, the entry total, the counters and the image (and the
         // timestamps of a profiled frame).
-        let mut parts = vec![(&total, 4), (&counters, 8), image_part];
+        let mut parts = vec![(&total, 4), (&counters, 12), image_part];
         if let Some(s) = stamps {
             s.resolve(&mut encoder);
             parts.push(s.part());
@@ -519,11 +518,19 @@ impl GpuRenderer {
         }
         let [total, count, rgba]: [Vec<u8>; 3] =
             read.try_into().map_err(|_| GpuError::Validation("a readback lost a part".into()))?;
-        let needed: u32 = bytemuck::pod_read_unaligned(&total);
+        let count: Vec<u32> = bytemuck::pod_collect_to_vec(&count);
+        let needed = entry_total(bytemuck::pod_read_unaligned(&total), count[0], count[2])
+            .map_err(|bound| {
+                GpuError::over_limit(
+                    format!("the frame's (tile, Gaussian) entries (up to {bound}, past a u32)"),
+                    bound * 4,
+                    self.gpu.binding_limit(),
+                    RENDER_LESS,
+                )
+            })?;
         if needed > capacity {
             return Ok(Attempt::NeedsRoom(needed));
         }
-        let count: Vec<u32> = bytemuck::pod_collect_to_vec(&count);
         let image = match packed {
             Some(_) => Readout::Byte(Image8 { width, height, rgba }),
             None => {
@@ -540,6 +547,21 @@ impl GpuRenderer {
             self.device_seconds.frames += 1;
         }
         Ok(Attempt::Done(image, stats))
+    }
+}
+
+/// The frame's number of (tile, Gaussian) entries from the scan's u32 total (`wrapped`), the
+/// visible splats and the projection's coarse count (the tile counts of 256 or more, in 256s):
+/// the total when the bound 256 · coarse + 255 · visible shows it cannot have wrapped, else
+/// that bound (over 2³², far more than a binding holds).
+fn entry_total(wrapped: u32, visible: u32, coarse: u32) -> Result<u32, u64> {
+    let bound = 256 * u64::from(coarse) + 255 * u64::from(visible);
+    if bound <= u64::from(u32::MAX) {
+        // The bound holds for the true total, so the scan's can be no larger: a check on both.
+        debug_assert!(u64::from(wrapped) <= bound, "{wrapped} entries over their bound {bound}");
+        Ok(wrapped)
+    } else {
+        Err(bound)
     }
 }
 
@@ -573,19 +595,19 @@ fn projection_chunk(n: u32, widest: u64, limit: u64, alignment: u64) -> Option<u
 }
 
 /// The window of an input buffer holding Gaussians `first .. first + count`, `stride` bytes
-/// each; the whole buffer when one dispatch projects every Gaussian, or when `stride` is 0 (an
-/// input the kernel does not read).
+/// each (the whole buffer when `stride` is 0: an input the kernel does not read). Never the
+/// whole buffer otherwise, even for a frame projected in one dispatch: a kept buffer may be
+/// larger than one binding, from an earlier frame of more Gaussians.
 fn input_window(
     buffer: &wgpu::Buffer,
     stride: u64,
     first: u32,
     count: u32,
-    whole: bool,
 ) -> wgpu::BufferBinding<'_> {
-    if whole || stride == 0 {
+    let size = wgpu::BufferSize::new(u64::from(count) * stride);
+    if size.is_none() {
         return buffer.as_entire_buffer_binding();
     }
-    let size = wgpu::BufferSize::new(u64::from(count) * stride);
     wgpu::BufferBinding { buffer, offset: u64::from(first) * stride, size }
 }
 

@@ -403,12 +403,10 @@ impl Workspace {
     }
 }
 
-/// Stencil base of a position inside the safe region (clamped to the grid for robustness).
+/// Stencil base of a position.
 #[inline]
 fn base_of(spec: &GridSpec, x: Vec3) -> IVec3 {
-    let (base, _) = spec.stencil(x);
-    let top = IVec3::new(spec.n[0] as i32, spec.n[1] as i32, spec.n[2] as i32) - 3;
-    base.clamp(IVec3::ZERO, top)
+    spec.stencil(x).0
 }
 
 /// Checks one bin's particles and records their range of stencil bases.
@@ -453,14 +451,12 @@ fn check_bin_body(
     let mut check = Check::default();
     let (mut bmin, mut bmax) = (IVec3::MAX, IVec3::MIN);
     let origin = bin.origin();
-    let top = IVec3::new(spec.n[0] as i32, spec.n[1] as i32, spec.n[2] as i32) - 3;
     for (&x, sten) in x.iter().zip(sten) {
         // NaN fails both comparisons.
         if !(x.cmpge(lo).all() && x.cmple(hi).all()) {
             check.unsafe_position = true;
         }
         let (base, fx) = spec.stencil(x);
-        let base = base.clamp(IVec3::ZERO, top);
         bmin = bmin.min(base);
         bmax = bmax.max(base);
         // Meaningful only when the bin fits (else the particles are re-sorted and this redone).

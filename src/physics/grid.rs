@@ -44,12 +44,20 @@ impl GridSpec {
         self.origin + self.dx * Vec3::new(node[0] as f32, node[1] as f32, node[2] as f32)
     }
 
-    /// The quadratic B-spline stencil base ⌊x/dx − 0.5⌋ and the fractional offset f = x/dx − base.
+    /// The quadratic B-spline stencil base ⌊x/dx − 0.5⌋, kept inside the grid (so its 3×3×3
+    /// nodes exist), and the offset f = x/dx − base from that base.
+    ///
+    /// The safe region's low edge sits where x/dx is 0.5, and the rounding of the origin's sum
+    /// (or a GPU's division, a few ulp off) can put a particle clamped there a hair below it, at
+    /// base −1. Measured from the kept base 0, its f (just under 0.5) still gives the weights
+    /// of the nodes it is between.
     #[inline]
     pub fn stencil(&self, x: Vec3) -> (IVec3, Vec3) {
         let xg = (x - self.origin) / self.dx;
         let h = xg - 0.5;
         let base = IVec3::new(floor_i32(h.x), floor_i32(h.y), floor_i32(h.z));
+        let top = IVec3::new(self.n[0] as i32, self.n[1] as i32, self.n[2] as i32) - 3;
+        let base = base.clamp(IVec3::ZERO, top);
         (base, xg - base.as_vec3())
     }
 
@@ -268,6 +276,39 @@ mod tests {
         assert_eq!(floor_i32(f32::NAN), 0);
         assert_eq!(floor_i32(f32::INFINITY), i32::MAX);
         assert_eq!(floor_i32(f32::NEG_INFINITY), i32::MIN);
+    }
+
+    /// The quadratic B-spline reproduces linear functions: the weighted mean of a stencil's node
+    /// coordinates is the particle's own, x/dx. So the weights belong to the base they are
+    /// applied at, at the safe region's edges too, where the base is kept inside the grid.
+    #[test]
+    fn stencil_weights_reproduce_the_position_on_the_safe_edges() {
+        let mut below_half = 0;
+        for n in [16usize, 20, 64, 100, 200, 504] {
+            for origin in [0.0f32, -0.3, -1.0, 0.7, -2.5, 13.1] {
+                let mut g = GridSpec::cube(n, 1.0);
+                g.origin = Vec3::splat(origin);
+                let (lo, hi) = g.safe_bounds(0.0);
+                let hi = hi - Vec3::splat(1e-4 * g.dx);
+                for x in [lo, hi] {
+                    let xg = (x - g.origin) / g.dx;
+                    below_half += usize::from(xg.x < 0.5);
+                    let (base, f) = g.stencil(x);
+                    let inside = base.min_element() >= 0 && base.max_element() + 3 <= n as i32;
+                    assert!(inside, "n {n}, origin {origin}: base {base}");
+                    let w = bspline_weights(f);
+                    let mean: Vec3 =
+                        (0..3).map(|a| w[a] * (base.as_vec3() + Vec3::splat(a as f32))).sum();
+                    let err = (mean - xg).abs().max_element();
+                    assert!(
+                        err < 1e-5 * xg.max_element().max(1.0),
+                        "n {n}, origin {origin}: {mean} for {xg}"
+                    );
+                }
+            }
+        }
+        // Some edges did round below x/dx = 0.5, where the unclamped base is −1.
+        assert!(below_half > 0, "no case exercised the clamp");
     }
 
     #[test]

@@ -5,20 +5,21 @@
 //! CPU some steps in f64), so each substep differs by round-off, ~1e-7 relative; an explicit
 //! elastic solver carries such differences along without amplifying them much over the short
 //! runs here (tens of substeps, a fraction of the material's wave-crossing time). The bounds
-//! below (positions to 2e-5 dx, F to 1e-4, C to 5e-4 of its largest entry, velocities to 1e-4
-//! of the largest speed, yield stresses to 1e-3 of 2μ) are 3–20× what lavapipe measures
-//! (`cargo test --lib gpu::mpm -- --nocapture` prints each gap: ≤ 7.2e-6 dx (fluid; 2.4e-6 for
-//! the rest), 5.4e-6, 2.9e-5 with PIC, 9.6e-6, 1.1e-4 of 2μ for plasticine), and far below
-//! anything physical: a mistake in a kernel (a wrong weight, a missed condition, a sign) shows
-//! at 1e-2 or more.
+//! below (positions to 1e-5 dx, F to 1e-4, C to 5e-4 of its largest entry, velocities to 1e-4
+//! of the largest speed, yield stresses to 1e-3 of 2μ) are 4–17× what lavapipe measures
+//! (`cargo test --lib gpu::mpm -- --nocapture` prints each gap: ≤ 2.4e-6 dx, 5.8e-6, 2.8e-5
+//! with PIC, 2.4e-6, 7.8e-5 of 2μ for plasticine), and 3–12× what it measures with the exp,
+//! log, pow and sqrt error Vulkan allows a hardware GPU (`with_hardware_rounding`: 3.6e-6 dx,
+//! 8.1e-6, 5.7e-5, 1.5e-5, 2.2e-4). They are far below anything physical: a mistake in a
+//! kernel (a wrong weight, a missed condition, a sign) shows at 1e-2 or more.
 
 use glam::{Mat3, Vec3};
 
 use super::{
-    BOX, CLOCK, DEFORM, G2P, GRID, GpuSimulation, KEYS, KINEMATICS, ORDER, RANGES, STORAGE_BUFFERS,
-    TRANSFER,
+    BOX, CLOCK, COMMON, DEFORM, G2P, GRID, GpuSimulation, KEYS, KINEMATICS, ORDER, RANGES,
+    STORAGE_BUFFERS, TRANSFER,
 };
-use crate::gpu::test_gpu;
+use crate::gpu::{test_gpu, test_gpu_with_binding_limit};
 use crate::physics::boundary::{GridBoundary, ParticleBoundary, Surface};
 use crate::physics::clock::{CflBound, Clock};
 use crate::physics::material::{Material, Model};
@@ -146,10 +147,15 @@ fn gap(cpu: &SimState, gpu: &SimState, dx: f32, stress: f32) -> Gap {
 }
 
 fn run_both(sim: Simulation, frames: u32) -> (Gap, SimState, SimState) {
+    run_both_with(sim, frames, COMMON)
+}
+
+/// [`run_both`] with `common` for the GPU kernels' shared functions.
+fn run_both_with(sim: Simulation, frames: u32, common: &str) -> (Gap, SimState, SimState) {
     let dx = sim.params.grid.dx;
     let stress = 2.0 * sim.params.materials[0].mu;
     let mut cpu = CpuSimulation::new(sim.clone());
-    let mut gpu = GpuSimulation::new(test_gpu(), sim).unwrap();
+    let mut gpu = GpuSimulation::with_common(test_gpu(), sim, common).unwrap();
     for frame in 1..=frames {
         let a = cpu.advance_frame(frame).unwrap();
         let b = gpu.advance_frame(frame).unwrap();
@@ -167,7 +173,7 @@ fn run_both(sim: Simulation, frames: u32) -> (Gap, SimState, SimState) {
 
 fn assert_close(what: &str, g: &Gap) {
     println!("{what}: {g:?}");
-    assert!(g.x < 2e-5, "{what}: positions differ by {} dx", g.x);
+    assert!(g.x < 1e-5, "{what}: positions differ by {} dx", g.x);
     assert!(g.f < 1e-4, "{what}: F differs by {}", g.f);
     assert!(g.c < 5e-4, "{what}: C differs by {} of its scale", g.c);
     assert!(g.v < 1e-4, "{what}: velocities differ by {} of the largest", g.v);
@@ -183,8 +189,8 @@ fn assert_deformed(what: &str, start: &Simulation, end: &SimState) {
     assert!(moved > 100, "{what}: {moved} particles");
 }
 
-#[test]
-fn every_material_agrees_with_the_cpu() {
+/// Every material, each a ball against walls.
+fn material_cases() -> Vec<(&'static str, Simulation)> {
     let models = [
         ("fixed corotated", Model::FixedCorotated),
         ("neo-Hookean", Model::NeoHookean),
@@ -200,39 +206,11 @@ fn every_material_agrees_with_the_cpu() {
         ("plasticine", Model::Plasticine { yield_stress: 200.0, softening: 2e5 }),
         ("fluid", Model::WATER),
     ];
-    for (name, model) in models {
-        let sim = ball(model, walls(), vec![]);
-        let (g, cpu, _) = run_both(sim.clone(), 3);
-        assert_deformed(name, &sim, &cpu);
-        assert_close(name, &g);
-    }
+    models.into_iter().map(|(name, model)| (name, ball(model, walls(), vec![]))).collect()
 }
 
-#[test]
-fn plastic_models_yield_in_the_comparison() {
-    // The parity above would hold trivially if nothing yielded: check that it did.
-    for model in [
-        Model::VonMises { yield_stress: 300.0, hardening: 0.5 },
-        Model::SNOW,
-        Model::Plasticine { yield_stress: 200.0, softening: 2e5 },
-    ] {
-        let sim = ball(model, walls(), vec![]);
-        let (_, cpu, gpu) = run_both(sim.clone(), 3);
-        for s in [&cpu, &gpu] {
-            let changed = s
-                .particles
-                .plastic
-                .iter()
-                .zip(&sim.state.particles.plastic)
-                .filter(|(a, b)| a != b)
-                .count();
-            assert!(changed > 10, "{model:?}: {changed} particles yielded");
-        }
-    }
-}
-
-#[test]
-fn every_boundary_kind_agrees_with_the_cpu() {
+/// Every kind of grid and particle boundary, each on a fixed-corotated ball within walls.
+fn boundary_cases() -> Vec<(&'static str, Simulation)> {
     let c = Vec3::new(0.5, 0.47, 0.33);
     let grid: Vec<(&str, Vec<GridBoundary>)> = vec![
         ("sticky walls", vec![GridBoundary::Walls { thickness: 3, surface: Surface::Sticky }]),
@@ -272,14 +250,6 @@ fn every_boundary_kind_agrees_with_the_cpu() {
             vec![GridBoundary::sequential_release(Vec3::Z, 0.2, 0.4, 4, 0.0, 0.005)],
         ),
     ];
-    for (name, b) in grid {
-        let mut all = walls();
-        all.extend(b);
-        let sim = ball(Model::FixedCorotated, all, vec![]);
-        let (g, cpu, _) = run_both(sim.clone(), 3);
-        assert_deformed(name, &sim, &cpu);
-        assert_close(name, &g);
-    }
     let box_ = (c + Vec3::new(0.05, 0.0, 0.0), Vec3::new(0.08, 0.2, 0.2));
     let particles: Vec<(&str, ParticleBoundary)> = vec![
         ("impulse", ParticleBoundary::impulse(box_.0, box_.1, Vec3::new(0.0, 1e-3, 0.0), 0.0, 8)),
@@ -291,8 +261,86 @@ fn every_boundary_kind_agrees_with_the_cpu() {
             ParticleBoundary::sequential_release(Vec3::Z, 0.2, 0.4, 4, 0.0, 0.005),
         ),
     ];
-    for (name, b) in particles {
-        let sim = ball(Model::FixedCorotated, walls(), vec![b]);
+    let on_grid = grid.into_iter().map(|(name, b)| {
+        let mut all = walls();
+        all.extend(b);
+        (name, ball(Model::FixedCorotated, all, vec![]))
+    });
+    let on_particles = particles
+        .into_iter()
+        .map(|(name, b)| (name, ball(Model::FixedCorotated, walls(), vec![b])));
+    on_grid.chain(on_particles).collect()
+}
+
+/// RPIC damping, and PIC (−1).
+fn rpic_cases() -> Vec<(&'static str, Simulation)> {
+    [("rpic 0.5", 0.5), ("rpic -1", -1.0)]
+        .into_iter()
+        .map(|(name, r)| {
+            let mut sim = ball(Model::FixedCorotated, walls(), vec![]);
+            sim.params.rpic_damping = r;
+            (name, sim)
+        })
+        .collect()
+}
+
+#[test]
+fn every_material_agrees_with_the_cpu() {
+    for (name, sim) in material_cases() {
+        let (g, cpu, _) = run_both(sim.clone(), 3);
+        assert_deformed(name, &sim, &cpu);
+        assert_close(name, &g);
+    }
+}
+
+/// A ball pushed through the floor, so that over a quarter of its particles are clamped to the
+/// safe region's low edge, on a grid whose origin (−0.7) puts x/dx there a rounding below 0.5: base
+/// −1 before the stencil keeps it at 0. Both backends measure those particles' weights from the
+/// kept base; weights from base −1 at base 0 would move their mass a node up.
+#[test]
+fn particles_clamped_to_the_floor_agree_with_the_cpu() {
+    let mut sim = ball(Model::FixedCorotated, walls(), vec![]);
+    let origin = Vec3::splat(-0.7);
+    sim.params.grid.origin = origin;
+    for x in &mut sim.state.particles.x {
+        *x += origin - Vec3::new(0.0, 0.0, 0.3);
+    }
+    let grid = &sim.params.grid;
+    let lo = grid.safe_bounds(0.0).0;
+    assert!((lo.z - origin.z) / grid.dx < 0.5, "the edge does not round below 0.5 here");
+    let below = sim.state.particles.x.iter().filter(|x| x.z < lo.z).count();
+    assert!(below * 4 > sim.state.particles.len(), "{below} particles below the edge");
+    // The first substep clamps them onto the edge; the walls push them back up later.
+    let (g, _, _) = run_both(sim.clone(), 3);
+    assert_close("clamped to the floor", &g);
+}
+
+#[test]
+fn plastic_models_yield_in_the_comparison() {
+    // The parity above would hold trivially if nothing yielded: check that it did.
+    for model in [
+        Model::VonMises { yield_stress: 300.0, hardening: 0.5 },
+        Model::SNOW,
+        Model::Plasticine { yield_stress: 200.0, softening: 2e5 },
+    ] {
+        let sim = ball(model, walls(), vec![]);
+        let (_, cpu, gpu) = run_both(sim.clone(), 3);
+        for s in [&cpu, &gpu] {
+            let changed = s
+                .particles
+                .plastic
+                .iter()
+                .zip(&sim.state.particles.plastic)
+                .filter(|(a, b)| a != b)
+                .count();
+            assert!(changed > 10, "{model:?}: {changed} particles yielded");
+        }
+    }
+}
+
+#[test]
+fn every_boundary_kind_agrees_with_the_cpu() {
+    for (name, sim) in boundary_cases() {
         let (g, cpu, _) = run_both(sim.clone(), 3);
         assert_deformed(name, &sim, &cpu);
         assert_close(name, &g);
@@ -301,11 +349,100 @@ fn every_boundary_kind_agrees_with_the_cpu() {
 
 #[test]
 fn rpic_damping_and_pic_agree_with_the_cpu() {
-    for r in [0.5, -1.0] {
-        let mut sim = ball(Model::FixedCorotated, walls(), vec![]);
-        sim.params.rpic_damping = r;
+    for (name, sim) in rpic_cases() {
         let (g, _, _) = run_both(sim, 3);
-        assert_close(&format!("rpic {r}"), &g);
+        assert_close(name, &g);
+    }
+}
+
+/// `source` with every call of exp, log, pow, sqrt and inverseSqrt given an error a Vulkan
+/// hardware GPU is allowed, and how many calls that changed. Vulkan's bounds: exp 3 + 2|x| ulp;
+/// log 3 ulp, or 2⁻²¹ absolute within [0.5, 2]; pow as exp2(y log2 x); sqrt as 1 / inversesqrt,
+/// which is 2 ulp. Each call is off by 3 ulp up (log by 3 ulp and 2⁻²¹), the same way every
+/// time: a bias, which drifts further than errors of either sign. Division (2.5 ulp) and fused
+/// multiply-adds are left as lavapipe does them.
+fn with_hardware_rounding(source: &str) -> (String, usize) {
+    const PRELUDE: &str = "const ROUNDED_UP: f32 = 1.0000003576;\n\
+                           const LOG_ABSOLUTE: f32 = 4.7683716e-7;\n";
+    /// The index of the parenthesis that closes the one `text` starts with.
+    fn closing(text: &str) -> usize {
+        let mut depth = 0;
+        for (i, c) in text.char_indices() {
+            depth += match c {
+                '(' => 1,
+                ')' => -1,
+                _ => 0,
+            };
+            if depth == 0 {
+                return i;
+            }
+        }
+        panic!("unbalanced parentheses in {text:?}");
+    }
+    fn rewrite(text: &str, calls: &mut usize) -> String {
+        let mut out = String::new();
+        let mut rest = text;
+        while let Some(c) = rest.chars().next() {
+            if rest.starts_with("//") {
+                let end = rest.find('\n').unwrap_or(rest.len());
+                out.push_str(&rest[..end]);
+                rest = &rest[end..];
+                continue;
+            }
+            let word =
+                rest.find(|c: char| !(c.is_alphanumeric() || c == '_')).unwrap_or(rest.len());
+            if word == 0 {
+                out.push(c);
+                rest = &rest[c.len_utf8()..];
+                continue;
+            }
+            let (name, after) = rest.split_at(word);
+            let known = matches!(name, "exp" | "log" | "pow" | "sqrt" | "inverseSqrt");
+            if !known || !after.starts_with('(') {
+                out.push_str(name);
+                rest = after;
+                continue;
+            }
+            let close = closing(after);
+            let args = rewrite(&after[1..close], calls);
+            *calls += 1;
+            out.push_str(&match name {
+                "log" => format!("(LOG_ABSOLUTE + ROUNDED_UP * log({args}))"),
+                "pow" => {
+                    let comma = args.rfind(',').expect("pow has two arguments");
+                    let (x, y) = (&args[..comma], &args[comma + 1..]);
+                    format!("(ROUNDED_UP * exp2(({y}) * (LOG_ABSOLUTE + ROUNDED_UP * log2({x}))))")
+                }
+                _ => format!("(ROUNDED_UP * {name}({args}))"),
+            });
+            rest = &after[close + 1..];
+        }
+        out
+    }
+    let mut calls = 0;
+    let rewritten = rewrite(source, &mut calls);
+    (format!("{PRELUDE}{rewritten}"), calls)
+}
+
+/// lavapipe's exp, log and pow are about as exact as the CPU's, so a formula that loses its
+/// digits to cancellation there still matches the CPU, and fails only on a GPU. Here every case
+/// above runs again with the rounding of `with_hardware_rounding`, and agrees with the CPU as
+/// closely. `pow(J, −γ) − 1` for the fluid's pressure was such a formula: at J near 1 the error
+/// Vulkan allows pow is 1e-3 of the pressure, and this run put its positions 1.8e-5 dx from
+/// the CPU's, against 7e-6 on lavapipe; it is e^(−γ ln J) − 1 from series now.
+#[test]
+fn every_case_agrees_with_the_cpu_with_a_hardware_gpus_rounding() {
+    let (common, calls) = with_hardware_rounding(COMMON);
+    assert!(calls >= 15, "only {calls} calls given a hardware GPU's rounding");
+    let cases = material_cases().into_iter().chain(boundary_cases()).chain(rpic_cases());
+    for (i, (name, sim)) in cases.enumerate() {
+        let (g, _, rounded) = run_both_with(sim.clone(), 3, &common);
+        if i == 0 {
+            // The rewritten kernels compute something else: this is not the run above again.
+            let (_, _, exact) = run_both(sim, 3);
+            assert_ne!(bits(&exact), bits(&rounded), "{name}: the rounding changed nothing");
+        }
+        assert_close(&format!("{name}, rounded as a GPU may"), &g);
     }
 }
 
@@ -702,14 +839,14 @@ fn a_solver_over_the_binding_limit_says_how_many_particles_or_nodes_fit() {
     let n = sim.state.particles.len() as u64;
     let nodes = sim.params.grid.node_count() as u64;
     // Half the particles fit the arrays (16 bytes each).
-    let gpu = test_gpu().with_binding_limit(n / 2 * 16);
+    let gpu = test_gpu_with_binding_limit(n / 2 * 16);
     let text = refused(gpu, sim.clone());
     assert!(text.contains(&format!("at most {} particles", n / 2)), "{text}");
     assert!(text.contains("use the CPU backend"), "{text}");
     // Every particle array fits, the grid (16 bytes a node) does not.
     let limit = n * 16;
     assert!(nodes * 16 > limit, "the test needs a grid wider than the particles");
-    let text = refused(test_gpu().with_binding_limit(limit), sim);
+    let text = refused(test_gpu_with_binding_limit(limit), sim);
     assert!(text.contains(&format!("at most {} grid nodes", limit / 16)), "{text}");
     assert!(text.contains("lower simulation.grid_resolution"), "{text}");
 }
@@ -726,7 +863,7 @@ fn a_binding_of_16_bytes_a_particle_runs_the_solver_as_an_unlimited_one() {
         let n = sim.state.particles.len() as u64;
         let limit = 16 * n.max(sim.params.grid.node_count() as u64);
         assert!(limit < 48 * n, "the test needs a limit under three arrays' worth");
-        let limited = two_frames(test_gpu().with_binding_limit(limit), &sim);
+        let limited = two_frames(test_gpu_with_binding_limit(limit), &sim);
         assert!(two_frames(test_gpu(), &sim) == limited, "{kinematics:?}: the limited run differs");
     }
 }

@@ -3,7 +3,7 @@
 use glam::{Mat3, Vec3};
 
 use super::*;
-use crate::gpu::test_gpu;
+use crate::gpu::{test_gpu, test_gpu_with_binding_limit};
 use crate::render::rasterize::rasterize_with_stats;
 use crate::render::rasterize::tests::{Scene, camera, random_camera, random_scene};
 use crate::render::{DILATION, SceneSplats, ScreenFilter};
@@ -122,6 +122,28 @@ fn behind_the_camera_huge_tiny_and_non_finite() {
 }
 
 #[test]
+fn splats_over_hundreds_of_tiles_each() {
+    // 24 faint Gaussians each over the whole of a 320×240 image (300 tiles), so nearly all the
+    // frame's entries come from splats the projection's coarse count takes in, and that count
+    // is checked against the scan's total (`entry_total`).
+    let mut s = Scene::with_degree(0);
+    for k in 0..24 {
+        let t = k as f32 / 24.0;
+        s.push(
+            Vec3::new(0.3 * t - 0.15, 0.1 - 0.2 * t, 3.0 + t),
+            20.0,
+            0.1,
+            [f64::from(t), 0.5, 1.0 - f64::from(t)],
+        );
+    }
+    let cam = camera(320, 240, 60.0, 160.0, 120.0);
+    let mut r = renderer();
+    compare(&mut r, &s, &cam, &RenderOptions::default(), 1e-4);
+    let (_, stats) = r.render(&s.input(), &cam, &RenderOptions::default()).unwrap();
+    assert!(stats.tile_gaussian_pairs > 24 * 256, "{stats:?}");
+}
+
+#[test]
 fn more_gaussians_than_one_dispatch_row_and_a_growing_entry_list() {
     let s = random_scene(2000, 5);
     // 2000 Gaussians need 8 workgroups of 256; at most 3 a dimension makes the grid 2D.
@@ -164,7 +186,7 @@ fn inputs_larger_than_one_binding_are_projected_in_chunks() {
     let cam = random_camera();
     let options = RenderOptions::default();
     let (whole, whole_stats) = renderer().render(&s.input(), &cam, &options).expect("one chunk");
-    let mut split = GpuRenderer::new(test_gpu().with_binding_limit(limit));
+    let mut split = GpuRenderer::new(test_gpu_with_binding_limit(limit));
     let (chunked, chunked_stats) = split.render(&s.input(), &cam, &options).expect("chunks");
     assert_eq!(chunked_stats, whole_stats);
     assert!(chunked.rgba == whole.rgba, "largest difference {:e}", max_diff(&chunked, &whole));
@@ -172,11 +194,40 @@ fn inputs_larger_than_one_binding_are_projected_in_chunks() {
 }
 
 #[test]
+fn a_scene_in_one_binding_after_one_in_chunks_binds_no_more_than_it_holds() {
+    // The renderer keeps its input buffers between frames: after 6000 Gaussians in chunks they
+    // are larger than one binding, and 1000 that fit one must bind only their own bytes.
+    let limit = 512 << 10;
+    let mut r = GpuRenderer::new(test_gpu_with_binding_limit(limit));
+    let (cam, options) = (random_camera(), RenderOptions::default());
+    r.render(&random_scene(6000, 13).input(), &cam, &options).expect("chunks");
+    let small = random_scene(1000, 14);
+    assert!(small.input().sh.len() as u64 * 4 < limit);
+    let (after, after_stats) = r.render(&small.input(), &cam, &options).expect("one binding");
+    let (fresh, fresh_stats) = renderer().render(&small.input(), &cam, &options).unwrap();
+    assert_eq!(after_stats, fresh_stats);
+    assert!(after.rgba == fresh.rgba, "largest difference {:e}", max_diff(&after, &fresh));
+}
+
+#[test]
+fn an_entry_total_that_may_have_wrapped_is_refused() {
+    assert_eq!(entry_total(1000, 10, 0), Ok(1000));
+    assert_eq!(entry_total(4_000_000_000, 1000, 15_625_000), Ok(4_000_000_000));
+    // 600 000 splats over 8160 tiles each (a whole 1080p image): 4.9e9 entries, which the
+    // scan's u32 wraps to 6.7e8, within every limit.
+    let (visible, tiles) = (600_000u64, 8160u64);
+    let wrapped = (visible * tiles % (1 << 32)) as u32;
+    let coarse = (visible * (tiles >> 8)) as u32;
+    let bound = entry_total(wrapped, visible as u32, coarse).unwrap_err();
+    assert!(bound >= visible * tiles, "{bound}");
+}
+
+#[test]
 fn per_gaussian_outputs_over_the_binding_limit_are_a_clear_error() {
     // 16 bytes a Gaussian in the widest output: 5000 need 80 000 bytes, over a 64 KiB limit,
     // which holds 4096.
     let s = random_scene(5000, 2);
-    let mut r = GpuRenderer::new(test_gpu().with_binding_limit(64 << 10));
+    let mut r = GpuRenderer::new(test_gpu_with_binding_limit(64 << 10));
     let e = r.render(&s.input(), &random_camera(), &RenderOptions::default()).unwrap_err();
     let message = e.to_string();
     assert!(message.contains("splats") && message.contains("limit"), "{message}");
@@ -192,7 +243,7 @@ fn per_gaussian_outputs_of_16_bytes_each_fit_where_a_48_byte_splat_would_not() {
     let cam = Camera::look_at(Vec3::new(0.4, -0.3, -4.0), Vec3::ZERO, Vec3::Y, 55.0, 60, 40);
     let options = RenderOptions::default();
     let (whole, whole_stats) = renderer().render(&s.input(), &cam, &options).expect("unlimited");
-    let mut small = GpuRenderer::new(test_gpu().with_binding_limit(64 << 10));
+    let mut small = GpuRenderer::new(test_gpu_with_binding_limit(64 << 10));
     let (split, split_stats) = small.render(&s.input(), &cam, &options).expect("limited");
     assert_eq!(split_stats, whole_stats);
     assert!(split_stats.visible > 1000, "{split_stats:?}");
