@@ -7,6 +7,8 @@
 
 pub mod adapter;
 pub mod context;
+#[cfg(test)]
+pub(crate) mod hardware_rounding;
 pub mod mpm;
 pub mod render;
 pub mod scan;

@@ -200,19 +200,27 @@ impl GpuRenderer {
     /// # Panics
     /// Never for a working device: the 1 KiB threshold table is far below any binding limit.
     pub fn new(gpu: Gpu) -> Self {
+        Self::with_kernels_edited(gpu, str::to_owned)
+    }
+
+    /// [`GpuRenderer::new`] with each splat kernel's source through `edit` first (tests give
+    /// them a hardware GPU's rounding).
+    fn with_kernels_edited(gpu: Gpu, edit: impl Fn(&str) -> String) -> Self {
         let max_groups = gpu.limits().max_compute_workgroups_per_dimension;
         let thresholds = u8_thresholds();
         let thresholds = gpu
             .upload("8-bit thresholds", bytemuck::cast_slice(&thresholds))
             .expect("1 KiB fits every storage binding");
+        let kernel =
+            |label: &str, source: &str, entry: &str| gpu.pipeline(label, &edit(source), entry);
         Self {
-            pack: gpu.pipeline("splat pack", PACK, "pack"),
+            pack: kernel("splat pack", PACK, "pack"),
             thresholds,
-            project: gpu.pipeline("splat project", PROJECT, "project"),
-            gather: gpu.pipeline("splat gather", GATHER, "gather"),
-            emit: gpu.pipeline("splat emit", EMIT, "emit"),
-            ranges: gpu.pipeline("splat ranges", RANGES, "ranges_of_tiles"),
-            blend: gpu.pipeline("splat blend", BLEND, "blend"),
+            project: kernel("splat project", PROJECT, "project"),
+            gather: kernel("splat gather", GATHER, "gather"),
+            emit: kernel("splat emit", EMIT, "emit"),
+            ranges: kernel("splat ranges", RANGES, "ranges_of_tiles"),
+            blend: kernel("splat blend", BLEND, "blend"),
             scan: PrefixSum::new(&gpu),
             sort: RadixSort::new(&gpu),
             capacity: 1 << 16,

@@ -19,6 +19,7 @@ use super::{
     BOX, CLOCK, COMMON, DEFORM, G2P, GRID, GpuSimulation, KEYS, KINEMATICS, ORDER, RANGES,
     STORAGE_BUFFERS, TRANSFER,
 };
+use crate::gpu::hardware_rounding::with_hardware_rounding;
 use crate::gpu::{test_gpu, test_gpu_with_binding_limit};
 use crate::physics::boundary::{GridBoundary, ParticleBoundary, Surface};
 use crate::physics::clock::{CflBound, Clock};
@@ -353,75 +354,6 @@ fn rpic_damping_and_pic_agree_with_the_cpu() {
         let (g, _, _) = run_both(sim, 3);
         assert_close(name, &g);
     }
-}
-
-/// `source` with every call of exp, log, pow, sqrt and inverseSqrt given an error a Vulkan
-/// hardware GPU is allowed, and how many calls that changed. Vulkan's bounds: exp 3 + 2|x| ulp;
-/// log 3 ulp, or 2⁻²¹ absolute within [0.5, 2]; pow as exp2(y log2 x); sqrt as 1 / inversesqrt,
-/// which is 2 ulp. Each call is off by 3 ulp up (log by 3 ulp and 2⁻²¹), the same way every
-/// time: a bias, which drifts further than errors of either sign. Division (2.5 ulp) and fused
-/// multiply-adds are left as lavapipe does them.
-fn with_hardware_rounding(source: &str) -> (String, usize) {
-    const PRELUDE: &str = "const ROUNDED_UP: f32 = 1.0000003576;\n\
-                           const LOG_ABSOLUTE: f32 = 4.7683716e-7;\n";
-    /// The index of the parenthesis that closes the one `text` starts with.
-    fn closing(text: &str) -> usize {
-        let mut depth = 0;
-        for (i, c) in text.char_indices() {
-            depth += match c {
-                '(' => 1,
-                ')' => -1,
-                _ => 0,
-            };
-            if depth == 0 {
-                return i;
-            }
-        }
-        panic!("unbalanced parentheses in {text:?}");
-    }
-    fn rewrite(text: &str, calls: &mut usize) -> String {
-        let mut out = String::new();
-        let mut rest = text;
-        while let Some(c) = rest.chars().next() {
-            if rest.starts_with("//") {
-                let end = rest.find('\n').unwrap_or(rest.len());
-                out.push_str(&rest[..end]);
-                rest = &rest[end..];
-                continue;
-            }
-            let word =
-                rest.find(|c: char| !(c.is_alphanumeric() || c == '_')).unwrap_or(rest.len());
-            if word == 0 {
-                out.push(c);
-                rest = &rest[c.len_utf8()..];
-                continue;
-            }
-            let (name, after) = rest.split_at(word);
-            let known = matches!(name, "exp" | "log" | "pow" | "sqrt" | "inverseSqrt");
-            if !known || !after.starts_with('(') {
-                out.push_str(name);
-                rest = after;
-                continue;
-            }
-            let close = closing(after);
-            let args = rewrite(&after[1..close], calls);
-            *calls += 1;
-            out.push_str(&match name {
-                "log" => format!("(LOG_ABSOLUTE + ROUNDED_UP * log({args}))"),
-                "pow" => {
-                    let comma = args.rfind(',').expect("pow has two arguments");
-                    let (x, y) = (&args[..comma], &args[comma + 1..]);
-                    format!("(ROUNDED_UP * exp2(({y}) * (LOG_ABSOLUTE + ROUNDED_UP * log2({x}))))")
-                }
-                _ => format!("(ROUNDED_UP * {name}({args}))"),
-            });
-            rest = &after[close + 1..];
-        }
-        out
-    }
-    let mut calls = 0;
-    let rewritten = rewrite(source, &mut calls);
-    (format!("{PRELUDE}{rewritten}"), calls)
 }
 
 /// lavapipe's exp, log and pow are about as exact as the CPU's, so a formula that loses its

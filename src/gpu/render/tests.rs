@@ -3,6 +3,7 @@
 use glam::{Mat3, Vec3};
 
 use super::*;
+use crate::gpu::hardware_rounding::with_hardware_rounding;
 use crate::gpu::{test_gpu, test_gpu_with_binding_limit};
 use crate::render::rasterize::rasterize_with_stats;
 use crate::render::rasterize::tests::{Scene, camera, random_camera, random_scene};
@@ -314,6 +315,35 @@ fn antialiased_mode_matches_the_cpu() {
             compare(&mut renderer(), &s, &random_camera(), &options, 1e-3);
         }
     }
+}
+
+/// The render tests' standard for adapters that round otherwise than the CPU (see
+/// [`rounds_as_the_cpu`]), met on lavapipe with the kernels given the error Vulkan allows a
+/// hardware GPU's exp, log and sqrt (`with_hardware_rounding`).
+#[test]
+fn kernels_with_a_hardware_gpus_rounding_meet_the_standard_set_for_one() {
+    for kernel in [PROJECT, BLEND] {
+        assert!(with_hardware_rounding(kernel).1 > 0, "nothing rewritten");
+    }
+    let mut gpu = test_gpu();
+    // Judged as another adapter is, which these kernels make it.
+    gpu.report.name = "lavapipe with a hardware GPU's rounding".into();
+    let mut rounded = GpuRenderer::with_kernels_edited(gpu, |s| with_hardware_rounding(s).0);
+    assert!(!rounds_as_the_cpu(&rounded.gpu));
+    let options = RenderOptions::default();
+    let scenes = [
+        (random_scene(3000, 7), random_camera()),
+        (random_scene(3000, 9), random_camera()),
+        (random_scene(500, 11), Camera::look_at(Vec3::Z * -4.0, Vec3::ZERO, Vec3::Y, 50.0, 37, 23)),
+    ];
+    for (scene, cam) in &scenes {
+        compare(&mut rounded, scene, cam, &options, 1e-3);
+    }
+    // The rewritten kernels compute something else: this is not the exact run again.
+    let (scene, cam) = &scenes[0];
+    let (a, _) = rounded.render(&scene.input(), cam, &options).unwrap();
+    let (b, _) = renderer().render(&scene.input(), cam, &options).unwrap();
+    assert!(a.rgba != b.rgba, "the rounding changed no pixel");
 }
 
 /// Runs the 8-bit conversion alone on `values` (four a pixel).
