@@ -7,7 +7,8 @@
 #                               # and the wheels that travel (the peers, ffmpeg) cut into parts
 #                               # of 56 MiB, target/gpu-peers/part-K-of-N
 #   ci/gpu-check.sh --stash     # there, once a part: keeps the parts sent in target/gpu-stash
-#   ci/gpu-check.sh             # there: GPU tests on the real GPU, the solver and render
+#   ci/gpu-check.sh             # there: GPU tests on the real GPU (with the largest gaps
+#                               # from the CPU they print), the solver and render
 #                               # benchmarks against the CPU, the Taichi and Warp peers on CUDA
 #                               # beside the solver's benchmark, an end-to-end 1M-Gaussian job
 #                               # (simulated and rendered on the GPU, encoded); prints one table
@@ -126,11 +127,32 @@ start=$(date +%s%N)
 if [ "${GPU_TESTS:-1}" = 0 ]; then
     # tests/gpu_check.rs, which runs the rest of this script under `cargo test`.
     row "GPU tests ($adapter)" "not run (GPU_TESTS=0)"
-elif PHYSSPLAT_ADAPTER="$adapter" timeout 240 "$tests_bin" gpu:: 2>&1 | tee "$work/tests.log" | grep -E "^test result"; then
-    row "GPU tests ($adapter)" "$(grep -E '^test result' "$work/tests.log" | tail -1 | cut -c14-60)"
-    row "  time" "$(elapsed "$start")"
 else
-    row "GPU tests ($adapter)" "FAILED (see above)"
+    # --nocapture: the tests print their gaps from the CPU, which the table sums up.
+    if PHYSSPLAT_ADAPTER="$adapter" timeout 240 "$tests_bin" gpu:: --nocapture >"$work/tests.log" 2>&1; then
+        row "GPU tests ($adapter)" "$(grep -E '^test result' "$work/tests.log" | tail -1 | cut -c14-60)"
+        row "  time" "$(elapsed "$start")"
+    else
+        grep -E "^test .* FAILED|panicked|^test result" "$work/tests.log" | head -40
+        row "GPU tests ($adapter)" "FAILED: $(grep -cE '^test .* FAILED' "$work/tests.log") tests (listed above)"
+    fi
+    # The whole output beside the summary (under the device's $OUT when SUMMARY is there).
+    cp "$work/tests.log" "$(dirname "$summary")/gpu-tests.log" 2>/dev/null || true
+    # The largest of each gap the solver's parity tests print ("name: Gap { x: 1e-6, ... }"),
+    # apart for the runs given a hardware GPU's rounding on top (`with_hardware_rounding`).
+    gaps() {
+        grep -E ": Gap \{" "$work/tests.log" | grep $1 "rounded as a GPU may" | awk '
+            { for (i = 1; i < NF; i++) { k = $i; sub(/:$/, "", k); v = $(i + 1); sub(/[,}]$/, "", v)
+                if (k ~ /^(x|f|c|v|plastic)$/ && v + 0 > m[k]) m[k] = v + 0 } }
+            END { printf "x %.1e dx, F %.1e, C %.1e, v %.1e, plastic %.1e", m["x"], m["f"], m["c"], m["v"], m["plastic"] }'
+    }
+    row "  MPM parity, largest gaps" "$(gaps -v) (bounds 1e-5, 1e-4, 5e-4, 1e-4, 1e-3)"
+    row "    with a GPU's rounding added" "$(gaps "")"
+    # The render tests print "PSNR 139.4 dB, largest difference 5.4e-7, 0 channels over 1e-3".
+    row "  render parity" "$(grep -E '^PSNR [0-9.]+ dB' "$work/tests.log" | awk '
+        { p = $2 + 0; d = $6; sub(/,$/, "", d); d += 0; o += $7; n++
+          if (n == 1 || p < lo) lo = p; if (d > hi) hi = d }
+        END { printf "lowest PSNR %.1f dB, largest difference %.1e, %d channels over their bounds in %d images", lo, hi, o, n }')"
 fi
 
 declare -A sim_rate
@@ -245,7 +267,6 @@ for threads in 1 default; do
     done
 done
 
-# The encode needs ffmpeg; without it the frames are kept and the encode is left out.
 # The encode needs ffmpeg: the machine's, else the one that came with the wheels, else none (the
 # frames are kept and the encode is left out).
 carried_ffmpeg=$(ls "$stash"/site/imageio_ffmpeg/binaries/ffmpeg-* 2>/dev/null | head -1 || true)
