@@ -609,20 +609,31 @@ fn submit_refuses_a_folder_that_belongs_to_another_spec() {
 }
 
 #[test]
-fn a_worker_with_gpus_gives_each_render_stage_its_device() {
+fn a_worker_refuses_a_gpu_it_lacks_and_a_stage_given_one_falls_back_to_the_cpu() {
     let tmp = tempfile::tempdir().unwrap();
     let queue = tmp.path().join("queue");
     let spec = write_spec(tmp.path(), "ongpu", "static");
     let id = submit(tmp.path(), &queue, &spec, &[]);
-    // Only lavapipe is named, so GPU 3 does not exist: the `auto` render falls back to the CPU
-    // and its manifest says why, naming the device the worker gave it.
-    let out = worker_cmd(&queue, &["--once", "--gpus", "3"])
+    // Only lavapipe is named, so GPU 3 does not exist: the worker says so and takes nothing,
+    // rather than have every render it gives GPU 3 fall back to the CPU.
+    let out = worker_cmd(&queue, &["--once", "--gpus", "0,3"])
+        .env("PHYSSPLAT_ADAPTER", "llvmpipe")
+        .current_dir(tmp.path())
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out.stderr));
+    let err = text(&out.stderr);
+    assert!(err.contains("--gpus 0,3: this machine has 1 usable GPU") && err.contains("no GPU 3"));
+    assert_eq!(job(&queue, &id).state, JobState::Queued);
+    // A stage given a device that does not exist, as a worker elsewhere might: its `auto` render
+    // falls back to the CPU and its manifest says why, naming the device.
+    let out = bin()
+        .args(["run", spec.to_str().unwrap(), "--device", "3"])
         .env("PHYSSPLAT_ADAPTER", "llvmpipe")
         .current_dir(tmp.path())
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
-    assert_eq!(job(&queue, &id).state, JobState::Done);
     let manifest = std::fs::read_to_string(tmp.path().join("out/ongpu/manifest.json")).unwrap();
     let manifest: serde_json::Value = serde_json::from_str(&manifest).unwrap();
     let note = manifest["stages"]["render"]["backend_note"].as_str().unwrap_or_default();

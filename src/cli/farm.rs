@@ -70,7 +70,8 @@ pub struct WorkerArgs {
     pub render_slots: u32,
     /// GPUs for render and simulate stages, as `--device` indices (`physsplat devices`): each
     /// such stage is given a listed GPU no other stage holds (`--device N`), and render stages
-    /// wait for one, e.g. `--gpus 0,1,2,3` with `--render-slots 4`.
+    /// wait for one, e.g. `--gpus 0,1,2,3` with `--render-slots 4`. Each listed GPU must be
+    /// there: a worker does not start with one the machine lacks.
     #[arg(long, value_delimiter = ',', value_name = "N,...")]
     pub gpus: Vec<usize>,
     /// Seconds between scans of the queue folder.
@@ -258,21 +259,22 @@ pub fn worker(args: &WorkerArgs, global: &GlobalArgs) -> Result<(), Failure> {
             args.gpus
         )));
     }
+    let reports = crate::gpu::survey();
+    let request = crate::gpu::AdapterRequest::from_env();
+    let has = crate::gpu::choose(&reports, &request);
+    if let Err(e) = &has {
+        tracing::info!(
+            "this worker has no usable GPU ({e}): it leaves GPU-only render stages to others"
+        );
+    }
+    let usable = crate::gpu::qualifying(&reports, &request).map(|q| q.len());
+    listed_gpus_exist(&args.gpus, usable)?;
     let options = WorkerOptions {
         queue: args.queue.dir(),
         sim_slots: args.sim_slots as usize,
         render_slots: args.render_slots as usize,
         gpus: args.gpus.clone(),
-        has_gpu: {
-            let has =
-                crate::gpu::choose(&crate::gpu::survey(), &crate::gpu::AdapterRequest::from_env());
-            if let Err(e) = &has {
-                tracing::info!(
-                    "this worker has no usable GPU ({e}): it leaves GPU-only render stages to others"
-                );
-            }
-            has.is_ok()
-        },
+        has_gpu: has.is_ok(),
         poll: args.poll,
         once: args.once,
         lease_ttl: args.lease_ttl,
@@ -291,6 +293,26 @@ pub fn worker(args: &WorkerArgs, global: &GlobalArgs) -> Result<(), Failure> {
     };
     farm::worker::run(options).map_err(failure)?;
     Ok(())
+}
+
+/// Fails when `--gpus` lists a GPU this machine does not have (`usable`: how many adapters
+/// `--device` counts here, or why there are none), rather than giving its stages a `--device`
+/// that fails each of them.
+fn listed_gpus_exist(
+    gpus: &[usize],
+    usable: Result<usize, crate::gpu::NoAdapter>,
+) -> Result<(), Failure> {
+    let Some(&highest) = gpus.iter().max() else { return Ok(()) };
+    let list = gpus.iter().map(ToString::to_string).collect::<Vec<_>>().join(",");
+    match usable {
+        Err(e) => Err(Failure::new(Exit::Gpu, anyhow::anyhow!("--gpus {list}: {e}"))),
+        Ok(count) if highest >= count => Err(Failure::spec(anyhow::anyhow!(
+            "--gpus {list}: this machine has {count} usable GPU{} (numbered from 0, as `physsplat \
+             devices` lists them), so there is no GPU {highest}",
+            if count == 1 { "" } else { "s" }
+        ))),
+        Ok(_) => Ok(()),
+    }
 }
 
 pub fn status(args: &StatusArgs) -> Result<(), Failure> {
@@ -397,5 +419,25 @@ pub fn priority(args: &PriorityArgs) -> Result<(), Failure> {
         farm::PriorityOutcome::NotQueued(state) => Err(Failure::spec(anyhow::anyhow!(
             "{id} is {state}: only a queued job's priority changes"
         ))),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gpu::NoAdapter;
+
+    #[test]
+    fn a_worker_refuses_gpus_the_machine_does_not_have() {
+        assert!(listed_gpus_exist(&[], Err(NoAdapter::None)).is_ok());
+        assert!(listed_gpus_exist(&[1, 0], Ok(2)).is_ok());
+        let e = listed_gpus_exist(&[0, 5], Ok(1)).unwrap_err();
+        assert_eq!(e.exit, Exit::InvalidSpec);
+        let text = e.error.to_string();
+        assert!(text.contains("--gpus 0,5: this machine has 1 usable GPU "), "{text}");
+        assert!(text.contains("no GPU 5"), "{text}");
+        let e = listed_gpus_exist(&[0], Err(NoAdapter::None)).unwrap_err();
+        assert_eq!(e.exit, Exit::Gpu);
+        assert!(e.error.to_string().contains("--gpus 0: no GPU adapter was found"), "{e:?}");
     }
 }
