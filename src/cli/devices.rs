@@ -55,6 +55,9 @@ pub fn devices() -> Result<(), Failure> {
             lines.push(format!("backend = \"gpu\"{named}: exit 76, because {e}"));
         }
     }
+    if let Some(hint) = crate::gpu::driver_hint::nvidia_without_vulkan(&reports) {
+        lines.push(format!("hint: {hint}"));
+    }
     // A closed pipe (`physsplat devices | head`) is not an error.
     let _ = writeln!(out, "{}", lines.join("\n"));
     Ok(())

@@ -263,8 +263,11 @@ pub fn worker(args: &WorkerArgs, global: &GlobalArgs) -> Result<(), Failure> {
     let request = crate::gpu::AdapterRequest::from_env();
     let has = crate::gpu::choose(&reports, &request);
     if let Err(e) = &has {
+        let hint = crate::gpu::driver_hint::nvidia_without_vulkan(&reports)
+            .map(|h| format!("; {h}"))
+            .unwrap_or_default();
         tracing::info!(
-            "this worker has no usable GPU ({e}): it leaves GPU-only render stages to others"
+            "this worker has no usable GPU ({e}{hint}): it leaves GPU-only render stages to others"
         );
     }
     let usable = crate::gpu::qualifying(&reports, &request).map(|q| q.len());

@@ -13,8 +13,9 @@ use crate::backend::{BackendError, BackendInfo};
 /// (on another worker, where one has a usable GPU).
 #[derive(Debug, thiserror::Error)]
 pub enum GpuError {
-    #[error(transparent)]
-    NoAdapter(#[from] NoAdapter),
+    /// No adapter qualified; with what to do about it where this machine shows why.
+    #[error("{reason}{}", hint.as_ref().map(|h| format!(" ({h})")).unwrap_or_default())]
+    NoAdapter { reason: NoAdapter, hint: Option<String> },
     #[error("the adapter {adapter} refused a device: {reason}")]
     Device { adapter: String, reason: String },
     #[error(
@@ -144,7 +145,10 @@ impl Gpu {
         lower: impl FnOnce(&mut wgpu::Limits),
     ) -> Result<Self, GpuError> {
         let (adapters, reports) = survey_adapters();
-        let chosen = choose(&reports, request)?;
+        let chosen = choose(&reports, request).map_err(|reason| GpuError::NoAdapter {
+            reason,
+            hint: super::driver_hint::nvidia_without_vulkan(&reports),
+        })?;
         let adapter = &adapters[chosen];
         let report = reports[chosen].clone();
         let mut limits = adapter.limits();

@@ -7,6 +7,7 @@
 
 pub mod adapter;
 pub mod context;
+pub mod driver_hint;
 #[cfg(test)]
 pub(crate) mod hardware_rounding;
 pub mod mpm;
