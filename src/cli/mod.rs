@@ -59,6 +59,15 @@ pub fn main() -> ExitCode {
             std::env::set_var("NODEVICE_SELECT", "1");
         }
     }
+    // In a container of NVIDIA's runtime, its Vulkan manifest is mounted where the loader does
+    // not look; given to the loader, Vulkan sees the GPU.
+    let added_manifest = crate::gpu::driver_hint::manifest_to_add();
+    if let Some(manifest) = added_manifest {
+        // SAFETY: at start-up, before any thread exists.
+        unsafe {
+            std::env::set_var("VK_ADD_DRIVER_FILES", manifest);
+        }
+    }
     // A command whose output goes to a reader that has gone (`physsplat status | head`) ends
     // quietly, as Unix tools do, instead of panicking on the failed print. The long-running
     // servers keep the default of ignoring it: a client that hangs up must not end them.
@@ -71,6 +80,9 @@ pub fn main() -> ExitCode {
     if let Err(e) = logging::init(&cli.global.log_level) {
         eprintln!("error: {e}");
         return ExitCode::from(Exit::InvalidSpec.code());
+    }
+    if let Some(manifest) = added_manifest {
+        tracing::debug!("VK_ADD_DRIVER_FILES={manifest}: NVIDIA's mounted Vulkan manifest");
     }
     if let Some(n) = cli.global.threads {
         if n == 0 {
