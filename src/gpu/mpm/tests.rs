@@ -380,31 +380,38 @@ fn every_case_agrees_with_the_cpu_with_a_hardware_gpus_rounding() {
 
 #[test]
 fn incremental_kinematics_agree_with_the_cpu() {
-    let mut sim = ball(Model::NeoHookean, walls(), vec![]);
-    sim.kinematics = Kinematics::Incremental;
-    let mut cpu = CpuSimulation::new(sim.clone());
-    let mut gpu = GpuSimulation::new(test_gpu(), sim.clone()).unwrap();
-    for frame in 1..=3 {
-        cpu.advance_frame(frame).unwrap();
-        gpu.advance_frame(frame).unwrap();
-    }
-    let count = sim.rest_covariances.len();
-    let (mut a, mut b) = Default::default();
-    cpu.deformed_gaussians(count, &mut a).unwrap();
-    gpu.deformed_gaussians(count, &mut b).unwrap();
-    let (mut cov, mut rot, mut moved) = (0.0f32, 0.0f32, 0.0f32);
-    for i in 0..count {
-        let (ca, cb) = (a.covariances[i].0, b.covariances[i].0);
-        let scale = ca.iter().fold(0.0f32, |m, x| m.max(x.abs()));
-        for k in 0..6 {
-            cov = cov.max((ca[k] - cb[k]).abs() / scale);
+    let (common, _) = with_hardware_rounding(COMMON);
+    for (what, common) in [("incremental", COMMON), ("incremental, rounded as a GPU may", &common)]
+    {
+        let mut sim = ball(Model::NeoHookean, walls(), vec![]);
+        sim.kinematics = Kinematics::Incremental;
+        let mut cpu = CpuSimulation::new(sim.clone());
+        let mut gpu = GpuSimulation::with_common(test_gpu(), sim.clone(), common).unwrap();
+        for frame in 1..=3 {
+            cpu.advance_frame(frame).unwrap();
+            gpu.advance_frame(frame).unwrap();
         }
-        rot = rot.max(max_abs_mat(&(a.rotations[i] - b.rotations[i])));
-        moved = moved.max(max_abs_mat(&(a.rotations[i] - Mat3::IDENTITY)));
+        let count = sim.rest_covariances.len();
+        let (mut a, mut b) = Default::default();
+        cpu.deformed_gaussians(count, &mut a).unwrap();
+        gpu.deformed_gaussians(count, &mut b).unwrap();
+        let (mut cov, mut rot, mut moved) = (0.0f32, 0.0f32, 0.0f32);
+        for i in 0..count {
+            let (ca, cb) = (a.covariances[i].0, b.covariances[i].0);
+            let scale = ca.iter().fold(0.0f32, |m, x| m.max(x.abs()));
+            for k in 0..6 {
+                cov = cov.max((ca[k] - cb[k]).abs() / scale);
+            }
+            rot = rot.max(max_abs_mat(&(a.rotations[i] - b.rotations[i])));
+            moved = moved.max(max_abs_mat(&(a.rotations[i] - Mat3::IDENTITY)));
+        }
+        println!("{what}: covariance {cov}, rotation {rot}, turned {moved}");
+        assert!(moved > 1e-3, "{what}: the Gaussians did not turn ({moved})");
+        assert!(
+            cov < 1e-3 && rot < 1e-3,
+            "{what}: covariances differ by {cov}, rotations by {rot}"
+        );
     }
-    println!("incremental: covariance {cov}, rotation {rot}, turned {moved}");
-    assert!(moved > 1e-3, "the Gaussians did not turn ({moved})");
-    assert!(cov < 1e-3 && rot < 1e-3, "covariances differ by {cov}, rotations by {rot}");
 }
 
 fn bits(s: &SimState) -> Vec<u32> {
