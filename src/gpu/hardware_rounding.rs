@@ -27,6 +27,19 @@ pub(crate) fn with_hardware_rounding(source: &str) -> (String, usize) {
         }
         panic!("unbalanced parentheses in {text:?}");
     }
+    /// The first comma of `args` outside parentheses: where two arguments part.
+    fn top_level_comma(args: &str) -> Option<usize> {
+        let mut depth = 0;
+        args.char_indices().find_map(|(i, c)| {
+            match c {
+                '(' => depth += 1,
+                ')' => depth -= 1,
+                ',' if depth == 0 => return Some(i),
+                _ => {}
+            }
+            None
+        })
+    }
     fn rewrite(text: &str, calls: &mut usize) -> String {
         let mut out = String::new();
         let mut rest = text;
@@ -57,7 +70,7 @@ pub(crate) fn with_hardware_rounding(source: &str) -> (String, usize) {
             out.push_str(&match name {
                 "log" => format!("(LOG_ABSOLUTE + ROUNDED_UP * log({args}))"),
                 "pow" => {
-                    let comma = args.rfind(',').expect("pow has two arguments");
+                    let comma = top_level_comma(&args).expect("pow has two arguments");
                     let (x, y) = (&args[..comma], &args[comma + 1..]);
                     format!("(ROUNDED_UP * exp2(({y}) * (LOG_ABSOLUTE + ROUNDED_UP * log2({x}))))")
                 }
@@ -70,4 +83,25 @@ pub(crate) fn with_hardware_rounding(source: &str) -> (String, usize) {
     let mut calls = 0;
     let rewritten = rewrite(source, &mut calls);
     (format!("{PRELUDE}{rewritten}"), calls)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn calls_are_rewritten_and_nothing_else() {
+        let (text, calls) = with_hardware_rounding(
+            "let a = exp(x * log(y)); // exp(z) stays\nlet b = pow(u, f(v, 2.0)) + sqrt(w) + \
+             my_exp(q) + exp2(t) + m.sqrt;",
+        );
+        assert_eq!(calls, 4);
+        let body = text.split_once("4.7683716e-7;\n").unwrap().1;
+        assert_eq!(
+            body,
+            "let a = (ROUNDED_UP * exp(x * (LOG_ABSOLUTE + ROUNDED_UP * log(y)))); // exp(z) \
+             stays\nlet b = (ROUNDED_UP * exp2(( f(v, 2.0)) * (LOG_ABSOLUTE + ROUNDED_UP * \
+             log2(u)))) + (ROUNDED_UP * sqrt(w)) + my_exp(q) + exp2(t) + m.sqrt;"
+        );
+    }
 }
