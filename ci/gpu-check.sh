@@ -256,9 +256,10 @@ done
 
 # The host's side of a GPU job: writing a frame's Gaussians to MCAP on this machine's disk.
 echo "== bench segment: $job_count Gaussians a frame"
-# One writer and reader thread, then as many as the stages take here (a quarter of the CPUs).
-for threads in 1 default; do
-    flag=(); [ "$threads" = 1 ] && flag=(--file-threads 1)
+# One writer and reader thread, as many as the stages take here (a quarter of the CPUs, at most
+# 4), and 8: whether more writers than the default would keep up with the GPU's frames.
+for threads in 1 default 8; do
+    flag=(); [ "$threads" != default ] && flag=(--file-threads "$threads")
     timeout 120 "$ps" bench segment --count "$job_count" --frames 12 --dir "$work" "${flag[@]}" |
         tee "$work/segment.txt" || { row "segment, $threads writer threads" "FAILED (or past its 120 s)"; continue; }
     n=$(awk '/^bench segment/ {for (i = 1; i <= NF; i++) if ($i == "threads:") {print $(i + 1); exit}}' "$work/segment.txt")
