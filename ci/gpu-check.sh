@@ -29,7 +29,8 @@
 # not. PHYSSPLAT_ADAPTER names the adapter the tests use (default: the first hardware GPU, found
 # through `physsplat devices`). SIZES=small runs everything at lavapipe sizes, the peers on the
 # CPU, to try the script on a machine without a GPU (with the peers importable by python3, e.g.
-# from a virtual environment).
+# from a virtual environment). GPU_TESTS=0 leaves the GPU tests out; GPU_TESTS_LOG=FILE sums up
+# the output of an earlier run of them (a gpu-tests.log) instead of running them.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 dir=target/gpu-check
@@ -128,8 +129,12 @@ if [ "${GPU_TESTS:-1}" = 0 ]; then
     # tests/gpu_check.rs, which runs the rest of this script under `cargo test`.
     row "GPU tests ($adapter)" "not run (GPU_TESTS=0)"
 else
-    # --nocapture: the tests print their gaps from the CPU, which the table sums up.
-    if PHYSSPLAT_ADAPTER="$adapter" timeout 240 "$tests_bin" gpu:: --nocapture >"$work/tests.log" 2>&1; then
+    # --nocapture: the tests print their gaps from the CPU, which the table sums up. With
+    # GPU_TESTS_LOG, the output of an earlier run is summed up instead (tests/gpu_check.rs).
+    if [ -n "${GPU_TESTS_LOG:-}" ]; then
+        cp "$GPU_TESTS_LOG" "$work/tests.log"
+        row "GPU tests ($adapter)" "from $GPU_TESTS_LOG: $(grep -E '^test result' "$work/tests.log" | tail -1 | cut -c14-60)"
+    elif PHYSSPLAT_ADAPTER="$adapter" timeout 240 "$tests_bin" gpu:: --nocapture >"$work/tests.log" 2>&1; then
         row "GPU tests ($adapter)" "$(grep -E '^test result' "$work/tests.log" | tail -1 | cut -c14-60)"
         row "  time" "$(elapsed "$start")"
     else
