@@ -285,13 +285,18 @@ fn rpic_cases() -> Vec<(&'static str, Simulation)> {
         .collect()
 }
 
-#[test]
-fn every_material_agrees_with_the_cpu() {
-    for (name, sim) in material_cases() {
+/// Each case run three frames on both backends: it deformed, and the two agree.
+fn assert_cases_agree(cases: Vec<(&str, Simulation)>) {
+    for (name, sim) in cases {
         let (g, cpu, _) = run_both(sim.clone(), 3);
         assert_deformed(name, &sim, &cpu);
         assert_close(name, &g);
     }
+}
+
+#[test]
+fn every_material_agrees_with_the_cpu() {
+    assert_cases_agree(material_cases());
 }
 
 /// A ball pushed through the floor, so that over a quarter of its particles are clamped to the
@@ -341,11 +346,7 @@ fn plastic_models_yield_in_the_comparison() {
 
 #[test]
 fn every_boundary_kind_agrees_with_the_cpu() {
-    for (name, sim) in boundary_cases() {
-        let (g, cpu, _) = run_both(sim.clone(), 3);
-        assert_deformed(name, &sim, &cpu);
-        assert_close(name, &g);
-    }
+    assert_cases_agree(boundary_cases());
 }
 
 #[test]
