@@ -155,16 +155,17 @@ fn clamp_safe(x: vec3<f32>, lo: vec3<f32>, hi: vec3<f32>) -> vec3<f32> {
 }
 
 // GridSpec::stencil: the B-spline base ⌊x/dx − 0.5⌋, kept inside a grid of n nodes a side (so
-// its 3×3×3 nodes exist), and the offset x/dx − base from that base. A particle clamped to the
-// safe region's low edge has x/dx = 0.5 but for the rounding, which a GPU's division (a few ulp)
-// may take below it, to base −1: from the kept base 0 its offset still gives the right weights.
+// its 3×3×3 nodes exist), and the offset x/dx − base from that base. x/dx is x·(1/dx), as on the
+// CPU: a multiplication is rounded exactly on every Vulkan device, a division may be 2.5 ulp off.
+// A particle clamped to the safe region's low edge has x/dx = 0.5 but for the rounding, which
+// may take it below, to base −1: from the kept base 0 its offset still gives the right weights.
 struct Stencil {
     base: vec3<u32>,
     fx: vec3<f32>,
 }
 
-fn stencil(x: vec3<f32>, origin: vec3<f32>, dx: f32, n: vec3<u32>) -> Stencil {
-    let xg = (x - origin) / dx;
+fn stencil(x: vec3<f32>, origin: vec3<f32>, inv_dx: f32, n: vec3<u32>) -> Stencil {
+    let xg = (x - origin) * inv_dx;
     let base = clamp(vec3<i32>(floor(xg - vec3<f32>(0.5))), vec3<i32>(0), vec3<i32>(n) - vec3<i32>(3));
     return Stencil(vec3<u32>(base), xg - vec3<f32>(base));
 }
@@ -300,6 +301,14 @@ fn any_orthonormal(v: vec3<f32>) -> vec3<f32> {
     return vec3<f32>(b, sign + v.y * v.y * a, -v.y);
 }
 
+// A vector within a few ulp of unit length brought to it by one Newton step for 1/|v| from 1
+// (math::svd's `unit_again`): multiplications and additions only, which every Vulkan device
+// rounds exactly, where the sqrt and division that made v may be a few ulp off, the same way
+// each time on a GPU, and a plastic return compounds that every substep.
+fn unit_again(v: vec3<f32>) -> vec3<f32> {
+    return v * (1.5 - 0.5 * dot(v, v));
+}
+
 fn svd3(m: mat3x3<f32>) -> Svd {
     if !finite_mat(m) {
         return Svd(identity3(), vec3<f32>(nan()), identity3());
@@ -336,6 +345,9 @@ fn svd3(m: mat3x3<f32>) -> Svd {
         jacobi(&s00, &s22, &s02, &s01, &s12, &v0, &v2);
         jacobi(&s11, &s22, &s12, &s01, &s02, &v1, &v2);
     }
+    v0 = unit_again(v0);
+    v1 = unit_again(v1);
+    v2 = unit_again(v2);
     var b0 = a * v0;
     var b1 = a * v1;
     var b2 = a * v2;
@@ -345,19 +357,21 @@ fn svd3(m: mat3x3<f32>) -> Svd {
     svd_order(&n0, &n1, &b0, &b1, &v0, &v1);
     svd_order(&n0, &n2, &b0, &b2, &v0, &v2);
     svd_order(&n1, &n2, &b1, &b2, &v1, &v2);
-    let l0 = sqrt(n0);
+    var s0 = sqrt(n0);
     var u0 = vec3<f32>(1.0, 0.0, 0.0);
-    if 1e-30 < l0 {
-        u0 = b0 * (1.0 / l0);
+    if 1e-30 < s0 {
+        u0 = unit_again(b0 * (1.0 / s0));
+        s0 = dot(u0, b0);
     }
     let r1 = b1 - u0 * dot(u0, b1);
-    let l1 = sqrt(dot(r1, r1));
+    var s1 = sqrt(dot(r1, r1));
     var u1 = any_orthonormal(u0);
-    if 1e-30 < l1 {
-        u1 = r1 * (1.0 / l1);
+    if 1e-30 < s1 {
+        u1 = unit_again(r1 * (1.0 / s1));
+        s1 = dot(u1, r1);
     }
     let u2 = cross(u0, u1);
-    let sigma = vec3<f32>(l0, l1, dot(u2, b2));
+    let sigma = vec3<f32>(s0, s1, dot(u2, b2));
     return Svd(mat3x3<f32>(u0, u1, u2), sigma * unscale, mat3x3<f32>(v0, v1, v2));
 }
 
@@ -384,6 +398,13 @@ struct Plastic {
     sigma: vec3<f32>,
     yield_stress: f32,
     log_jp: f32,
+}
+
+// Principal stretches e^ε of log strains ε, as 1 + (e^ε − 1) since strains are small: Vulkan
+// lets a driver's exp be 3 ulp off, the same way each time, and a plastic return would
+// compound that into a drift of volume, every substep.
+fn stretch_of_strain(e: vec3<f32>) -> vec3<f32> {
+    return vec3<f32>(1.0 + exp_minus_one(e.x), 1.0 + exp_minus_one(e.y), 1.0 + exp_minus_one(e.z));
 }
 
 // Principal log strains; ln_near_one rather than log, since strains are small.
@@ -437,7 +458,7 @@ fn von_mises(s: vec3<f32>, mu: f32, yield_stress: f32) -> Plastic {
     if norm > 0.0 && 2.0 * mu * norm > tau_y {
         let dgamma = norm - tau_y / (2.0 * mu);
         // yield_stress carries Δγ back to the caller.
-        return Plastic(true, exp(eps - (dgamma / norm) * dev), dgamma, 0.0);
+        return Plastic(true, stretch_of_strain(eps - (dgamma / norm) * dev), dgamma, 0.0);
     }
     return Plastic(floored(s), max(s, vec3<f32>(SIGMA_FLOOR)), 0.0, 0.0);
 }
@@ -460,10 +481,10 @@ fn drucker_prager(
     let norm = length(dev);
     let dgamma = norm + (3.0 * lambda + 2.0 * mu) / (2.0 * mu) * tr * alpha;
     if dgamma > 0.0 && norm > 0.0 {
-        return Plastic(true, exp(eps - min(dgamma / norm, 1.0) * dev), 0.0, 0.0);
+        return Plastic(true, stretch_of_strain(eps - min(dgamma / norm, 1.0) * dev), 0.0, 0.0);
     }
     if log_jp != 0.0 || floored(s) {
-        return Plastic(true, exp(eps), 0.0, 0.0);
+        return Plastic(true, stretch_of_strain(eps), 0.0, 0.0);
     }
     return Plastic(false, s, 0.0, 0.0);
 }
@@ -520,7 +541,8 @@ fn herschel_bulkley(
         let mu_hat = mu * (b_bar.x + b_bar.y + b_bar.z) / 3.0;
         let x = herschel_bulkley_overstress(y, viscosity, flow_index, 2.0 * mu_hat * dt);
         let s_new = s_norm - y + x;
-        return Plastic(true, exp((s_new / s_norm) * dev + vec3<f32>(tr / 3.0)), yield_stress, 0.0);
+        let e = (s_new / s_norm) * dev + vec3<f32>(tr / 3.0);
+        return Plastic(true, stretch_of_strain(e), yield_stress, 0.0);
     }
     return Plastic(floored(s), max(s, vec3<f32>(SIGMA_FLOOR)), yield_stress, 0.0);
 }

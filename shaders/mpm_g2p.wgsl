@@ -39,7 +39,7 @@ fn gather_particles(
 // Particle i's G2P; returns its new speed (0 when its state is not finite).
 fn move_particle(i: u32) -> f32 {
     let q = pos[i];
-    let s = stencil(q.xyz, p.origin, p.dx, p.n);
+    let s = stencil(q.xyz, p.origin, p.inv_dx, p.n);
     let base = s.base;
     var w = bspline(s.fx);
     var vel = vec3<f32>(0.0);

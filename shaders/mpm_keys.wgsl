@@ -65,7 +65,7 @@ fn key_particle(i: u32) -> vec3<u32> {
         atomicAdd(&stats[STAT_CLAMPED], 1u);
         pos[i] = vec4<f32>(x, q.w);
     }
-    let base = stencil(x, p.origin, p.dx, p.n).base;
+    let base = stencil(x, p.origin, p.inv_dx, p.n).base;
     keys[i] = node_index(base, p.n);
     values[i] = i;
     return base;

@@ -18,7 +18,7 @@ fn keys_of_positions(@builtin(global_invocation_id) gid: vec3<u32>) {
     if i >= p.count {
         return;
     }
-    o_keys[i] = node_index(stencil(o_pos[i].xyz, p.origin, p.dx, p.n).base, p.n);
+    o_keys[i] = node_index(stencil(o_pos[i].xyz, p.origin, p.inv_dx, p.n).base, p.n);
     o_values[i] = i;
 }
 

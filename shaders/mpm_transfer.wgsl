@@ -48,9 +48,10 @@ fn transfer_of_particles(@builtin(global_invocation_id) gid: vec3<u32>) {
     let c = columns(c0[i], c1[i], c2[i]);
     let affine = m * rpic(c, p.rpic) - (p.dt * u.w * 4.0 * p.inv_dx * p.inv_dx) * r.tau;
     // The offset from the cell of the particle's key, not from a base computed again here: a
-    // driver may round x/dx differently in two kernels, and weights measured from one base but
-    // applied at another would move the particle's mass by a node.
-    let fx = (x.xyz - p.origin) / p.dx - vec3<f32>(cell_of_key(keys[q], p.n));
+    // driver may round x/dx differently in two kernels (fusing the subtraction below into the
+    // product, say), and weights measured from one base but applied at another would move the
+    // particle's mass by a node.
+    let fx = (x.xyz - p.origin) * p.inv_dx - vec3<f32>(cell_of_key(keys[q], p.n));
     let packed = pack_affine(affine, m * u.xyz);
     t0[q] = vec4<f32>(fx, m);
     t1[q] = packed[0];

@@ -442,10 +442,11 @@ struct Kernels {
 }
 
 impl Kernels {
-    /// The kernels, each `common` (the shared functions, `COMMON` but in tests) and its own source.
-    fn new(gpu: &Gpu, common: &str) -> Self {
+    /// The kernels, each the shared functions and its own source, through `edit` (which tests
+    /// use to give them a hardware GPU's rounding).
+    fn new(gpu: &Gpu, edit: &dyn Fn(&str) -> String) -> Self {
         let k = |label: &str, source: &str, entry: &str| {
-            gpu.pipeline(label, &format!("{common}\n{source}"), entry)
+            gpu.pipeline(label, &edit(&format!("{COMMON}\n{source}")), entry)
         };
         Self {
             keys: k("mpm keys", KEYS, "keys_of_cells"),
@@ -558,11 +559,15 @@ impl GpuSimulation {
     /// Loads `sim` (at rest, or as set up) onto `gpu`. Fails when a buffer would exceed the
     /// adapter's limits or the grid has more nodes than a u32 counts.
     pub fn new(gpu: Gpu, sim: Simulation) -> Result<Self, GpuError> {
-        Self::with_common(gpu, sim, COMMON)
+        Self::with_kernels_edited(gpu, sim, &str::to_owned)
     }
 
-    /// [`GpuSimulation::new`] with `common` for the kernels' shared functions.
-    fn with_common(gpu: Gpu, mut sim: Simulation, common: &str) -> Result<Self, GpuError> {
+    /// [`GpuSimulation::new`] with each kernel's source through `edit` first.
+    fn with_kernels_edited(
+        gpu: Gpu,
+        mut sim: Simulation,
+        edit: &dyn Fn(&str) -> String,
+    ) -> Result<Self, GpuError> {
         let nodes = sim.params.grid.node_count() as u64;
         gpu.require_storage_buffers("the GPU solver", STORAGE_BUFFERS)?;
         if nodes >= u64::from(u32::MAX) / 2 {
@@ -573,7 +578,7 @@ impl GpuSimulation {
                 "lower simulation.grid_resolution, or use the CPU backend",
             ));
         }
-        let kernels = Kernels::new(&gpu, common);
+        let kernels = Kernels::new(&gpu, edit);
         let incremental = sim.kinematics == Kinematics::Incremental;
         let kin = sim.incremental_state();
         let buffers = Buffers::new(&gpu, &kernels, &sim, &sim.state.particles, kin.as_ref())
@@ -1022,7 +1027,7 @@ impl Buffers {
             gravity: params.gravity.to_array(),
             dt: params.dt,
             safe_lo: lo.to_array(),
-            inv_dx: 1.0 / spec.dx,
+            inv_dx: spec.inv_dx(),
             safe_hi: hi.to_array(),
             damping: params.grid_velocity_damping,
             rpic: params.rpic_damping,

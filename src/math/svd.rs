@@ -457,6 +457,13 @@ impl<L: Lane> V3<L> {
     fn dot(self, o: Self) -> L {
         self.x * o.x + self.y * o.y + self.z * o.z
     }
+    /// `self`, within a few ulp of unit length, brought to it by one Newton step for 1/|v|
+    /// from 1: multiplications and additions only, which every device rounds exactly (the
+    /// GPU kernels' `unit_again`).
+    #[inline(always)]
+    fn unit_again(self) -> Self {
+        self.scale(L::splat(1.5) - L::splat(0.5) * self.dot(self))
+    }
     #[inline(always)]
     fn scale(self, s: L) -> Self {
         V3 { x: self.x * s, y: self.y * s, z: self.z * s }
@@ -582,6 +589,10 @@ fn svd3_scaled<L: Lane>(a: &[V3<L>; 3]) -> ([V3<L>; 3], V3<L>, [V3<L>; 3]) {
         rotate(done, &mut s00, &mut s22, &mut s02, &mut s01, &mut s12, &mut v0, &mut v2);
         rotate(done, &mut s11, &mut s22, &mut s12, &mut s01, &mut s02, &mut v1, &mut v2);
     }
+    // Each rounded rotation leaves V's columns an ulp or so off unit length, and a plastic
+    // return builds F_E = U Σ Vᵀ from them every substep: a GPU whose division is off the same
+    // way each time would compound that into a drift of volume.
+    let (mut v0, mut v1, mut v2) = (v0.unit_again(), v1.unit_again(), v2.unit_again());
     // B = A V; its column norms are the singular values, sorted decreasing.
     let (mut b0, mut b1, mut b2) =
         (V3::transform(a, v0), V3::transform(a, v1), V3::transform(a, v2));
@@ -590,16 +601,19 @@ fn svd3_scaled<L: Lane>(a: &[V3<L>; 3]) -> ([V3<L>; 3], V3<L>, [V3<L>; 3]) {
     order(&mut n0, &mut n2, &mut b0, &mut b2, &mut v0, &mut v2);
     order(&mut n1, &mut n2, &mut b1, &mut b2, &mut v1, &mut v2);
     // Gram–Schmidt: B = U R with R upper triangular; R's off-diagonal is at round-off level.
+    // Each column of U is brought to unit length as V's are, and its σ is measured with it.
     let (one, tiny) = (L::splat(1.0), L::splat(1e-30));
     let l0 = n0.sqrt();
     let ok0 = L::lt(tiny, l0);
-    let u0 = V3::select(ok0, b0.scale(one / l0), V3::axis(0));
+    let u0 = V3::select(ok0, b0.scale(one / l0).unit_again(), V3::axis(0));
+    let s0 = L::select(ok0, u0.dot(b0), l0);
     let r1 = b1.sub(u0.scale(u0.dot(b1)));
     let l1 = r1.dot(r1).sqrt();
     let ok1 = L::lt(tiny, l1);
-    let u1 = V3::select(ok1, r1.scale(one / l1), any_orthonormal(u0));
+    let u1 = V3::select(ok1, r1.scale(one / l1).unit_again(), any_orthonormal(u0));
+    let s1 = L::select(ok1, u1.dot(r1), l1);
     let u2 = u0.cross(u1);
-    let sigma = V3 { x: l0, y: l1, z: u2.dot(b2) };
+    let sigma = V3 { x: s0, y: s1, z: u2.dot(b2) };
     ([u0, u1, u2], sigma, [v0, v1, v2])
 }
 
@@ -762,6 +776,27 @@ mod tests {
             check(r1 * Mat3::from_diagonal(Vec3::new(1.5, 1.5, 1.0 + 1e-7)) * r2);
             check(r1 * Mat3::from_diagonal(Vec3::new(0.7, 0.7, -0.7)) * r2);
         }
+    }
+
+    /// U's and V's columns are unit vectors to the rounding of their entries: their squared
+    /// lengths are within 3.5e-7 of 1 here. Without `unit_again` they carry the rounding of
+    /// every rotation and division that made them, 1.2e-6 here, and on a GPU whose division
+    /// rounds up each time, more, and always the same way.
+    #[test]
+    fn singular_vectors_are_of_unit_length() {
+        let mut seed = 0x3cu64;
+        let mut worst = 0.0f64;
+        for _ in 0..4000 {
+            let a = Mat3::from_cols_array(&std::array::from_fn(|_| rng(&mut seed)));
+            let s = svd3(&a);
+            for r in [s.u, s.v] {
+                for c in [r.x_axis, r.y_axis, r.z_axis] {
+                    worst = worst.max((c.as_dvec3().length_squared() - 1.0).abs());
+                }
+            }
+        }
+        println!("largest | |c|² − 1 |: {worst:.2e}");
+        assert!(worst < 6e-7, "a singular vector's squared length is off by {worst:e}");
     }
 
     #[test]

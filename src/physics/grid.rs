@@ -21,6 +21,12 @@ impl GridSpec {
         Self { n: [n; 3], dx: size / n as f32, origin: Vec3::ZERO }
     }
 
+    /// 1/dx, rounded once: the GPU kernels' `inv_dx`.
+    #[inline]
+    pub fn inv_dx(&self) -> f32 {
+        1.0 / self.dx
+    }
+
     pub fn node_count(&self) -> usize {
         self.n[0] * self.n[1] * self.n[2]
     }
@@ -47,13 +53,16 @@ impl GridSpec {
     /// The quadratic B-spline stencil base ⌊x/dx − 0.5⌋, kept inside the grid (so its 3×3×3
     /// nodes exist), and the offset f = x/dx − base from that base.
     ///
+    /// x/dx is computed as x·(1/dx), as the GPU kernels do: a multiplication is rounded exactly
+    /// on every Vulkan device, where a division may be 2.5 ulp off, so both backends find the
+    /// same base and offset.
+    ///
     /// The safe region's low edge sits where x/dx is 0.5, and the rounding of the origin's sum
-    /// (or a GPU's division, a few ulp off) can put a particle clamped there a hair below it, at
-    /// base −1. Measured from the kept base 0, its f (just under 0.5) still gives the weights
-    /// of the nodes it is between.
+    /// can put a particle clamped there a hair below it, at base −1. Measured from the kept
+    /// base 0, its f (just under 0.5) still gives the weights of the nodes it is between.
     #[inline]
     pub fn stencil(&self, x: Vec3) -> (IVec3, Vec3) {
-        let xg = (x - self.origin) / self.dx;
+        let xg = (x - self.origin) * self.inv_dx();
         let h = xg - 0.5;
         let base = IVec3::new(floor_i32(h.x), floor_i32(h.y), floor_i32(h.z));
         let top = IVec3::new(self.n[0] as i32, self.n[1] as i32, self.n[2] as i32) - 3;

@@ -6,12 +6,13 @@
 //! elastic solver carries such differences along without amplifying them much over the short
 //! runs here (tens of substeps, a fraction of the material's wave-crossing time). The bounds
 //! below (positions to 1e-5 dx, F to 1e-4, C to 5e-4 of its largest entry, velocities to 1e-4
-//! of the largest speed, yield stresses to 1e-3 of 2μ) are 4–17× what lavapipe measures
-//! (`cargo test --lib gpu::mpm -- --nocapture` prints each gap: ≤ 2.4e-6 dx, 5.8e-6, 2.8e-5
-//! with PIC, 2.4e-6, 7.8e-5 of 2μ for plasticine), and 3–12× what it measures with the exp,
-//! log, pow and sqrt error Vulkan allows a hardware GPU (`with_hardware_rounding`: 3.6e-6 dx,
-//! 8.1e-6, 5.7e-5, 1.5e-5, 2.2e-4). They are far below anything physical: a mistake in a
-//! kernel (a wrong weight, a missed condition, a sign) shows at 1e-2 or more.
+//! of the largest speed, yield stresses to 1e-3 of 2μ) are 5–40× what lavapipe measures
+//! (`cargo test --lib gpu::mpm -- --nocapture` prints each gap: ≤ 1.8e-6 dx, 2.3e-6, 2.3e-5
+//! with PIC, 2.6e-6, 5.7e-5 of 2μ for plasticine), and 4–50× what it measures with the error
+//! Vulkan allows a hardware GPU's exp, log, pow, sqrt and division, and its multiply-adds fused
+//! (`with_hardware_rounding`: 2.4e-6 dx, 3.5e-6, 2.4e-5, 1.8e-6, 4.9e-5). They are far
+//! below anything physical: a mistake in a kernel (a wrong weight, a missed condition, a
+//! sign) shows at 1e-2 or more.
 
 use glam::{Mat3, Vec3};
 
@@ -148,15 +149,19 @@ fn gap(cpu: &SimState, gpu: &SimState, dx: f32, stress: f32) -> Gap {
 }
 
 fn run_both(sim: Simulation, frames: u32) -> (Gap, SimState, SimState) {
-    run_both_with(sim, frames, COMMON)
+    run_both_with(sim, frames, &str::to_owned)
 }
 
-/// [`run_both`] with `common` for the GPU kernels' shared functions.
-fn run_both_with(sim: Simulation, frames: u32, common: &str) -> (Gap, SimState, SimState) {
+/// [`run_both`] with each GPU kernel's source through `edit` first.
+fn run_both_with(
+    sim: Simulation,
+    frames: u32,
+    edit: &dyn Fn(&str) -> String,
+) -> (Gap, SimState, SimState) {
     let dx = sim.params.grid.dx;
     let stress = 2.0 * sim.params.materials[0].mu;
     let mut cpu = CpuSimulation::new(sim.clone());
-    let mut gpu = GpuSimulation::with_common(test_gpu(), sim, common).unwrap();
+    let mut gpu = GpuSimulation::with_kernels_edited(test_gpu(), sim, edit).unwrap();
     for frame in 1..=frames {
         let a = cpu.advance_frame(frame).unwrap();
         let b = gpu.advance_frame(frame).unwrap();
@@ -172,13 +177,24 @@ fn run_both_with(sim: Simulation, frames: u32, common: &str) -> (Gap, SimState, 
     (gap(&a, &b, dx, stress), a, b)
 }
 
+/// The bounds every GPU run is held to; see the module's notes.
+const BOUNDS: Gap = Gap { x: 1e-5, f: 1e-4, c: 5e-4, v: 1e-4, plastic: 1e-3 };
+
+/// The bounds of the run with a hardware GPU's rounding on lavapipe, about twice its gaps:
+/// each of the kernels' guards against that rounding, taken out, fails one of them.
+const ROUNDED_BOUNDS: Gap = Gap { x: 5e-6, f: 8e-6, c: 5e-5, v: 4e-6, plastic: 1e-4 };
+
 fn assert_close(what: &str, g: &Gap) {
+    assert_within(what, g, &BOUNDS);
+}
+
+fn assert_within(what: &str, g: &Gap, bound: &Gap) {
     println!("{what}: {g:?}");
-    assert!(g.x < 1e-5, "{what}: positions differ by {} dx", g.x);
-    assert!(g.f < 1e-4, "{what}: F differs by {}", g.f);
-    assert!(g.c < 5e-4, "{what}: C differs by {} of its scale", g.c);
-    assert!(g.v < 1e-4, "{what}: velocities differ by {} of the largest", g.v);
-    assert!(g.plastic < 1e-3, "{what}: plastic state differs by {}", g.plastic);
+    assert!(g.x < bound.x, "{what}: positions differ by {} dx", g.x);
+    assert!(g.f < bound.f, "{what}: F differs by {}", g.f);
+    assert!(g.c < bound.c, "{what}: C differs by {} of its scale", g.c);
+    assert!(g.v < bound.v, "{what}: velocities differ by {} of the largest", g.v);
+    assert!(g.plastic < bound.plastic, "{what}: plastic state differs by {}", g.plastic);
 }
 
 /// The state moved: the test compares a simulation, not two copies of the initial state.
@@ -357,37 +373,55 @@ fn rpic_damping_and_pic_agree_with_the_cpu() {
     }
 }
 
-/// lavapipe's exp, log and pow are about as exact as the CPU's, so a formula that loses its
-/// digits to cancellation there still matches the CPU, and fails only on a GPU. Here every case
-/// above runs again with the rounding of `with_hardware_rounding`, and agrees with the CPU as
-/// closely. `pow(J, −γ) − 1` for the fluid's pressure was such a formula: at J near 1 the error
-/// Vulkan allows pow is 1e-3 of the pressure, and this run put its positions 1.8e-5 dx from
-/// the CPU's, against 7e-6 on lavapipe; it is e^(−γ ln J) − 1 from series now.
+/// lavapipe's exp, log, pow, sqrt and divisions are about as exact as the CPU's, so a formula
+/// that loses its digits to cancellation, or compounds a rounding that always goes one way,
+/// still matches the CPU there, and fails only on a GPU. Here every case above runs again with
+/// the rounding of `with_hardware_rounding`, and agrees with the CPU as closely. Such formulas
+/// it found, each fixed since:
+/// - `pow(J, −γ) − 1` for the fluid's pressure: at J near 1 the error Vulkan allows pow is 1e-3
+///   of the pressure (positions 1.8e-5 dx off); it is e^(−γ ln J) − 1 from series now.
+/// - x/dx as a division, for every particle's stencil (von Mises 1.1e-5 dx off with the other
+///   fixes but this one); it is x·(1/dx) on both backends now, which rounds exactly.
+/// - The SVD's U and V from rotations and divisions rounded up every time: F_E = U Σ Vᵀ grew
+///   with them at every plastic return (von Mises' F 7.6e-5 off, its positions 1.3e-5 dx); each
+///   column is brought back to unit length now, on both backends (`unit_again`).
+/// - The plastic returns' e^ε, and the grid's momentum / mass; see `stretch_of_strain` and
+///   `divided` in the kernels.
+///
+/// On lavapipe the run is held to [`ROUNDED_BOUNDS`]. Taken out one at a time, each of the last
+/// four fixes fails them: V's `unit_again` by 1.2e-5 dx, U's by 1.3e-4 in plasticine's yield
+/// stress, `divided` by 6.4e-6 of the speed, `stretch_of_strain` by 1.3e-5 in F, and a stencil
+/// that divides by dx by 5.2e-6 of the speed. On another adapter the rounding comes on top of
+/// its own, so it is held to [`BOUNDS`] only.
 #[test]
 fn every_case_agrees_with_the_cpu_with_a_hardware_gpus_rounding() {
-    let (common, calls) = with_hardware_rounding(COMMON);
+    let common = with_hardware_rounding(COMMON);
+    let (calls, divisions, fused) = (common.calls, common.divisions, common.contractions);
     assert!(calls >= 15, "only {calls} calls given a hardware GPU's rounding");
+    assert!(divisions >= 15 && fused >= 50, "only {divisions} divisions and {fused} fused");
+    let edit = |s: &str| with_hardware_rounding(s).source;
+    let bound = if test_gpu().report.name.contains("llvmpipe") { &ROUNDED_BOUNDS } else { &BOUNDS };
     let cases = material_cases().into_iter().chain(boundary_cases()).chain(rpic_cases());
     for (i, (name, sim)) in cases.enumerate() {
-        let (g, _, rounded) = run_both_with(sim.clone(), 3, &common);
+        let (g, _, rounded) = run_both_with(sim.clone(), 3, &edit);
         if i == 0 {
             // The rewritten kernels compute something else: this is not the run above again.
             let (_, _, exact) = run_both(sim, 3);
             assert_ne!(bits(&exact), bits(&rounded), "{name}: the rounding changed nothing");
         }
-        assert_close(&format!("{name}, rounded as a GPU may"), &g);
+        assert_within(&format!("{name}, rounded as a GPU may"), &g, bound);
     }
 }
 
 #[test]
 fn incremental_kinematics_agree_with_the_cpu() {
-    let (common, _) = with_hardware_rounding(COMMON);
-    for (what, common) in [("incremental", COMMON), ("incremental, rounded as a GPU may", &common)]
-    {
+    let exact: &dyn Fn(&str) -> String = &str::to_owned;
+    let rounded: &dyn Fn(&str) -> String = &|s| with_hardware_rounding(s).source;
+    for (what, edit) in [("incremental", exact), ("incremental, rounded as a GPU may", rounded)] {
         let mut sim = ball(Model::NeoHookean, walls(), vec![]);
         sim.kinematics = Kinematics::Incremental;
         let mut cpu = CpuSimulation::new(sim.clone());
-        let mut gpu = GpuSimulation::with_common(test_gpu(), sim.clone(), common).unwrap();
+        let mut gpu = GpuSimulation::with_kernels_edited(test_gpu(), sim.clone(), edit).unwrap();
         for frame in 1..=3 {
             cpu.advance_frame(frame).unwrap();
             gpu.advance_frame(frame).unwrap();

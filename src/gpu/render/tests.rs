@@ -319,16 +319,18 @@ fn antialiased_mode_matches_the_cpu() {
 
 /// The render tests' standard for adapters that round otherwise than the CPU (see
 /// [`rounds_as_the_cpu`]), met on lavapipe with the kernels given the error Vulkan allows a
-/// hardware GPU's exp, log and sqrt (`with_hardware_rounding`).
+/// hardware GPU's exp, log, sqrt and division, and their multiply-adds fused
+/// (`with_hardware_rounding`).
 #[test]
 fn kernels_with_a_hardware_gpus_rounding_meet_the_standard_set_for_one() {
-    for kernel in [PROJECT, BLEND] {
-        assert!(with_hardware_rounding(kernel).1 > 0, "nothing rewritten");
-    }
+    let project = with_hardware_rounding(PROJECT);
+    assert!(project.calls > 0 && project.divisions > 0 && project.contractions > 0);
+    let blend = with_hardware_rounding(BLEND);
+    assert!(blend.calls > 0 && blend.contractions > 0); // its one division is a constant's
     let mut gpu = test_gpu();
     // Judged as another adapter is, which these kernels make it.
     gpu.report.name = "lavapipe with a hardware GPU's rounding".into();
-    let mut rounded = GpuRenderer::with_kernels_edited(gpu, |s| with_hardware_rounding(s).0);
+    let mut rounded = GpuRenderer::with_kernels_edited(gpu, |s| with_hardware_rounding(s).source);
     assert!(!rounds_as_the_cpu(&rounded.gpu));
     let options = RenderOptions::default();
     let scenes = [
