@@ -1,7 +1,9 @@
 //! A hardware GPU's rounding on a software adapter, for tests: lavapipe's `exp`, `log` and
-//! `sqrt` are about as exact as the CPU's, its divisions are exact, and it does not fuse a
-//! multiply with an add, so kernels whose results hang on the last bits pass there and may fail
-//! on a GPU. Tests run kernels rewritten with the error Vulkan allows instead.
+//! `sqrt` are about as exact as the CPU's and its divisions are exact, so kernels whose results
+//! hang on the last bits pass there and may fail on a GPU. Tests run kernels rewritten with the
+//! error Vulkan allows instead. (Fusing every multiply-add left every bit of the fixed-corotated
+//! parity run as it was on an x86 CPU with FMA, so lavapipe seems to fuse them there already;
+//! on a CPU without FMA it may not.)
 
 use std::cmp::Reverse;
 use std::ops::Range;
@@ -12,7 +14,7 @@ use naga::{BinaryOperator, Expression, Handle, Scalar, TypeInner};
 /// changed.
 pub(crate) struct Rounded {
     pub source: String,
-    /// Calls of exp, log, pow, sqrt and inverseSqrt.
+    /// Calls of exp, exp2, log, log2, pow, sqrt, inverseSqrt, length and distance.
     pub calls: usize,
     /// Floating-point divisions.
     pub divisions: usize,
@@ -21,9 +23,9 @@ pub(crate) struct Rounded {
 }
 
 /// `source` (a whole WGSL module) with the error Vulkan allows a hardware GPU:
-/// - exp 3 + 2|x| ulp; log 3 ulp, or 2⁻²¹ absolute within [0.5, 2]; pow as exp2(y log2 x);
-///   sqrt as 1 / inversesqrt, which is 2 ulp. Each call is off by 3 ulp up (log by 3 ulp and
-///   2⁻²¹).
+/// - exp and exp2 3 + 2|x| ulp; log and log2 3 ulp, or 2⁻²¹ absolute within [0.5, 2]; pow as
+///   exp2(y log2 x); sqrt as 1 / inversesqrt, which is 2 ulp, and length and distance as the
+///   sqrt of a dot product. Each call is off by 3 ulp up (a log by 3 ulp and 2⁻²¹).
 /// - A floating-point division 2.5 ulp: each is off by 2 ulp up, after its own rounding.
 /// - Any `a * b + c` may be fused into one rounding (SPIR-V contracts unless told not to, and
 ///   NVIDIA's compiler does): every one whose operands have one type is, `fma(a, b, c)`.
@@ -319,8 +321,8 @@ fn render(source: &str, edits: &[Edit], range: Range<usize>, out: &mut String) {
     out.push_str(&source[at..range.end]);
 }
 
-/// `source` with every call of exp, log, pow, sqrt and inverseSqrt off as [`with_hardware_rounding`]
-/// says, and how many calls that changed.
+/// `source` with every call [`Rounded::calls`] counts off as [`with_hardware_rounding`] says,
+/// and how many calls that changed.
 fn with_rounded_calls(source: &str) -> (String, usize) {
     /// The index of the parenthesis that closes the one `text` starts with.
     fn closing(text: &str) -> usize {
@@ -368,7 +370,18 @@ fn with_rounded_calls(source: &str) -> (String, usize) {
                 continue;
             }
             let (name, after) = rest.split_at(word);
-            let known = matches!(name, "exp" | "log" | "pow" | "sqrt" | "inverseSqrt");
+            let known = matches!(
+                name,
+                "exp"
+                    | "exp2"
+                    | "log"
+                    | "log2"
+                    | "pow"
+                    | "sqrt"
+                    | "inverseSqrt"
+                    | "length"
+                    | "distance"
+            );
             if !known || !after.starts_with('(') {
                 out.push_str(name);
                 rest = after;
@@ -378,7 +391,7 @@ fn with_rounded_calls(source: &str) -> (String, usize) {
             let args = rewrite(&after[1..close], calls);
             *calls += 1;
             out.push_str(&match name {
-                "log" => format!("(LOG_ABSOLUTE + ROUNDED_UP * log({args}))"),
+                "log" | "log2" => format!("(LOG_ABSOLUTE + ROUNDED_UP * {name}({args}))"),
                 "pow" => {
                     let comma = top_level_comma(&args).expect("pow has two arguments");
                     let (x, y) = (&args[..comma], &args[comma + 1..]);
@@ -403,14 +416,15 @@ mod tests {
     fn calls_are_rewritten_and_nothing_else() {
         let (text, calls) = with_rounded_calls(
             "let a = exp(x * log(y)); // exp(z) stays\nlet b = pow(u, f(v, 2.0)) + sqrt(w) + \
-             my_exp(q) + exp2(t) + m.sqrt;",
+             my_exp(q) + exp2(t) + m.sqrt + length(v);",
         );
-        assert_eq!(calls, 4);
+        assert_eq!(calls, 6);
         assert_eq!(
             text,
             "let a = (ROUNDED_UP * exp(x * (LOG_ABSOLUTE + ROUNDED_UP * log(y)))); // exp(z) \
              stays\nlet b = (ROUNDED_UP * exp2(( f(v, 2.0)) * (LOG_ABSOLUTE + ROUNDED_UP * \
-             log2(u)))) + (ROUNDED_UP * sqrt(w)) + my_exp(q) + exp2(t) + m.sqrt;"
+             log2(u)))) + (ROUNDED_UP * sqrt(w)) + my_exp(q) + (ROUNDED_UP * exp2(t)) + m.sqrt + \
+             (ROUNDED_UP * length(v));"
         );
     }
 

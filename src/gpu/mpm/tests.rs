@@ -10,7 +10,7 @@
 //! (`cargo test --lib gpu::mpm -- --nocapture` prints each gap: ≤ 1.8e-6 dx, 2.3e-6, 2.3e-5
 //! with PIC, 2.6e-6, 5.7e-5 of 2μ for plasticine), and 4–50× what it measures with the error
 //! Vulkan allows a hardware GPU's exp, log, pow, sqrt and division, and its multiply-adds fused
-//! (`with_hardware_rounding`: 2.4e-6 dx, 3.5e-6, 2.4e-5, 1.8e-6, 4.9e-5). They are far
+//! (`with_hardware_rounding`: 2.4e-6 dx, 3.3e-6, 2.4e-5, 1.8e-6, 4.8e-5). They are far
 //! below anything physical: a mistake in a kernel (a wrong weight, a missed condition, a
 //! sign) shows at 1e-2 or more.
 
@@ -180,9 +180,10 @@ fn run_both_with(
 /// The bounds every GPU run is held to; see the module's notes.
 const BOUNDS: Gap = Gap { x: 1e-5, f: 1e-4, c: 5e-4, v: 1e-4, plastic: 1e-3 };
 
-/// The bounds of the run with a hardware GPU's rounding on lavapipe, about twice its gaps:
-/// each of the kernels' guards against that rounding, taken out, fails one of them.
-const ROUNDED_BOUNDS: Gap = Gap { x: 5e-6, f: 8e-6, c: 5e-5, v: 4e-6, plastic: 1e-4 };
+/// The bounds of the run with a hardware GPU's rounding on lavapipe, about twice its gaps
+/// (positions: 3 ulp, 1.2e-6 dx each in most of these scenes, where it measures 2): each of the
+/// kernels' guards against that rounding, taken out, fails one of them.
+const ROUNDED_BOUNDS: Gap = Gap { x: 4e-6, f: 8e-6, c: 5e-5, v: 4e-6, plastic: 1e-4 };
 
 fn assert_close(what: &str, g: &Gap) {
     assert_within(what, g, &BOUNDS);
@@ -388,11 +389,11 @@ fn rpic_damping_and_pic_agree_with_the_cpu() {
 /// - The plastic returns' e^ε, and the grid's momentum / mass; see `stretch_of_strain` and
 ///   `divided` in the kernels.
 ///
-/// On lavapipe the run is held to [`ROUNDED_BOUNDS`]. Taken out one at a time, each of the last
-/// four fixes fails them: V's `unit_again` by 1.2e-5 dx, U's by 1.3e-4 in plasticine's yield
-/// stress, `divided` by 6.4e-6 of the speed, `stretch_of_strain` by 1.3e-5 in F, and a stencil
-/// that divides by dx by 5.2e-6 of the speed. On another adapter the rounding comes on top of
-/// its own, so it is held to [`BOUNDS`] only.
+/// On lavapipe the run is held to [`ROUNDED_BOUNDS`]. Taken out one at a time, each fix fails
+/// them: the fluid's series by 4.8e-6 dx, a stencil that divides by dx by 5.2e-6 of the speed,
+/// V's `unit_again` by 1.2e-5 dx, U's by 1.3e-4 in plasticine's yield stress, `divided` by
+/// 6.4e-6 of the speed, and `stretch_of_strain` by 1.3e-5 in F. On another adapter the rounding
+/// comes on top of its own, so it is held to [`BOUNDS`] only.
 #[test]
 fn every_case_agrees_with_the_cpu_with_a_hardware_gpus_rounding() {
     let common = with_hardware_rounding(COMMON);
