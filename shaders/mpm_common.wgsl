@@ -304,9 +304,11 @@ fn any_orthonormal(v: vec3<f32>) -> vec3<f32> {
 // A vector within a few ulp of unit length brought to it by one Newton step for 1/|v| from 1
 // (math::svd's `unit_again`): multiplications and additions only, which every Vulkan device
 // rounds exactly, where the sqrt and division that made v may be a few ulp off, the same way
-// each time on a GPU, and a plastic return compounds that every substep.
+// each time on a GPU, and a plastic return compounds that every substep. As v + v·h with the
+// small h = (1 − |v|²)/2, so each entry rounds on its own: a factor 1 + h rounded near 1,
+// where floats below are twice as close as above, would shrink U Σ Vᵀ's volume on average.
 fn unit_again(v: vec3<f32>) -> vec3<f32> {
-    return v * (1.5 - 0.5 * dot(v, v));
+    return v + v * (0.5 * (1.0 - dot(v, v)));
 }
 
 fn svd3(m: mat3x3<f32>) -> Svd {

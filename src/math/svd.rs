@@ -459,10 +459,13 @@ impl<L: Lane> V3<L> {
     }
     /// `self`, within a few ulp of unit length, brought to it by one Newton step for 1/|v|
     /// from 1: multiplications and additions only, which every device rounds exactly (the
-    /// GPU kernels' `unit_again`).
+    /// GPU kernels' `unit_again`). As v + v·h with the small h = (1 − |v|²)/2, so that each
+    /// entry rounds on its own: v·(1 + h) would round the factor near 1, where floats below
+    /// are twice as close as above, and shrink U Σ Vᵀ's volume by 1.5e-7 on average.
     #[inline(always)]
     fn unit_again(self) -> Self {
-        self.scale(L::splat(1.5) - L::splat(0.5) * self.dot(self))
+        let h = L::splat(0.5) * (L::splat(1.0) - self.dot(self));
+        V3 { x: self.x + self.x * h, y: self.y + self.y * h, z: self.z + self.z * h }
     }
     #[inline(always)]
     fn scale(self, s: L) -> Self {
@@ -797,6 +800,31 @@ mod tests {
         }
         println!("largest | |c|² − 1 |: {worst:.2e}");
         assert!(worst < 6e-7, "a singular vector's squared length is off by {worst:e}");
+    }
+
+    /// U Σ Vᵀ keeps the volume of near-rotations (MPM's F) without a bias of round-off: a
+    /// plastic return builds F_E from it every substep, so a bias would compound. The mean of
+    /// det(U Σ Vᵀ)/det A − 1 is −4.9e-8 here; with `unit_again` as v·(1 + h) it was −1.5e-7,
+    /// and without it −1.7e-7.
+    #[test]
+    fn near_rotations_keep_their_volume_on_average() {
+        let mut seed = 0x1234u64;
+        let n = 20_000;
+        let mut sum = 0.0f64;
+        for _ in 0..n {
+            let r = Mat3::from_rotation_x(rng(&mut seed) * 3.0)
+                * Mat3::from_rotation_y(rng(&mut seed) * 3.0);
+            let e = Mat3::from_cols_array(&std::array::from_fn(|_| rng(&mut seed) * 0.01));
+            let a = r * (Mat3::IDENTITY + e);
+            let s = svd3(&a);
+            let kept = s.u.as_dmat3().determinant()
+                * s.v.as_dmat3().determinant()
+                * s.sigma.as_dvec3().element_product();
+            sum += kept / a.as_dmat3().determinant() - 1.0;
+        }
+        let bias = sum / n as f64;
+        println!("mean det(U Σ Vᵀ) / det A − 1: {bias:.2e}");
+        assert!(bias.abs() < 1e-7, "U Σ Vᵀ changes the volume by {bias:e} on average");
     }
 
     #[test]

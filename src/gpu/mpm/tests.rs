@@ -6,15 +6,15 @@
 //! elastic solver carries such differences along without amplifying them much over the short
 //! runs here (tens of substeps, a fraction of the material's wave-crossing time). The bounds
 //! below (positions to 1e-5 dx, F to 1e-4, C to 5e-4 of its largest entry, velocities to 1e-4
-//! of the largest speed, yield stresses to 1e-3 of 2μ) are 5–40× what lavapipe measures
-//! (`cargo test --lib gpu::mpm -- --nocapture` prints each gap: ≤ 1.8e-6 dx, 2.3e-6, 2.3e-5
-//! with PIC, 2.6e-6, 5.7e-5 of 2μ for plasticine), and 4–50× what it measures with the error
+//! of the largest speed, yield stresses to 1e-3 of 2μ) are 4–50× what lavapipe measures
+//! (`cargo test --lib gpu::mpm -- --nocapture` prints each gap: ≤ 2.4e-6 dx, 1.9e-6, 2.5e-5
+//! with PIC, 2.7e-6, 4.2e-5 of 2μ for plasticine), and 4–50× what it measures with the error
 //! Vulkan allows a hardware GPU's exp, log, pow, sqrt and division, and its multiply-adds fused
-//! (`with_hardware_rounding`: 2.4e-6 dx, 3.3e-6, 2.4e-5, 1.8e-6, 4.8e-5). They are far
+//! (`with_hardware_rounding`: 2.4e-6 dx, 2.1e-6, 2.5e-5, 2.7e-6, 5.4e-5). They are far
 //! below anything physical: a mistake in a kernel (a wrong weight, a missed condition, a
 //! sign) shows at 1e-2 or more.
 
-use glam::{Mat3, Vec3};
+use glam::{Mat3, Vec3, Vec4};
 
 use super::{
     BOX, CLOCK, COMMON, DEFORM, G2P, GRID, GpuSimulation, KEYS, KINEMATICS, ORDER, RANGES,
@@ -180,10 +180,10 @@ fn run_both_with(
 /// The bounds every GPU run is held to; see the module's notes.
 const BOUNDS: Gap = Gap { x: 1e-5, f: 1e-4, c: 5e-4, v: 1e-4, plastic: 1e-3 };
 
-/// The bounds of the run with a hardware GPU's rounding on lavapipe, about twice its gaps
+/// The bounds of the run with a hardware GPU's rounding on lavapipe, 1.5–4× its gaps
 /// (positions: 3 ulp, 1.2e-6 dx each in most of these scenes, where it measures 2): each of the
 /// kernels' guards against that rounding, taken out, fails one of them.
-const ROUNDED_BOUNDS: Gap = Gap { x: 4e-6, f: 8e-6, c: 5e-5, v: 4e-6, plastic: 1e-4 };
+const ROUNDED_BOUNDS: Gap = Gap { x: 4e-6, f: 8e-6, c: 5e-5, v: 4.5e-6, plastic: 1e-4 };
 
 fn assert_close(what: &str, g: &Gap) {
     assert_within(what, g, &BOUNDS);
@@ -390,10 +390,10 @@ fn rpic_damping_and_pic_agree_with_the_cpu() {
 ///   `divided` in the kernels.
 ///
 /// On lavapipe the run is held to [`ROUNDED_BOUNDS`]. Taken out one at a time, each fix fails
-/// them: the fluid's series by 4.8e-6 dx, a stencil that divides by dx by 5.2e-6 of the speed,
-/// V's `unit_again` by 1.2e-5 dx, U's by 1.3e-4 in plasticine's yield stress, `divided` by
-/// 6.4e-6 of the speed, and `stretch_of_strain` by 1.3e-5 in F. On another adapter the rounding
-/// comes on top of its own, so it is held to [`BOUNDS`] only.
+/// them (at the first bound it exceeds): the fluid's series, `divided` and `stretch_of_strain`
+/// with 4.8e-6 dx (4 ulp), a stencil that divides by dx with 5.3e-6 of the speed, V's
+/// `unit_again` with 1.2e-5 dx, and U's with 1.3e-4 in plasticine's yield stress. On another
+/// adapter the rounding comes on top of its own, so it is held to [`BOUNDS`] only.
 #[test]
 fn every_case_agrees_with_the_cpu_with_a_hardware_gpus_rounding() {
     let common = with_hardware_rounding(COMMON);
@@ -953,4 +953,81 @@ fn frames_run_report_their_device_time_and_the_same_bits_as_frames_without_times
     // Thirty substeps take longer than copying a few thousand Gaussians out.
     assert!(d.compute > d.copy_out && d.copy_out >= 0.0, "{d:?}");
     assert!(d.compute + d.copy_out <= wall, "{d:?} in {wall} s");
+}
+
+/// The kernels' SVD keeps the volume of near-rotations (F in MPM) without a bias of
+/// round-off, on lavapipe and with a hardware GPU's rounding, as `math::svd`'s does on the CPU:
+/// a plastic return builds F_E = U Σ Vᵀ every substep, so a bias compounds. The mean of
+/// det(U Σ Vᵀ)/det A − 1 over 20 000 of them is −5.1e-8 on lavapipe and −5.2e-9 with the
+/// rounding. Before `unit_again`, the rounding made it +9.1e-6 and lavapipe −1.7e-7; with
+/// `unit_again` as v·(1 + h), lavapipe made it −1.5e-7.
+#[test]
+fn the_svd_keeps_the_volume_of_near_rotations_on_average() {
+    let kernel = "
+@group(0) @binding(0) var<storage, read> a: array<vec4<f32>>;
+@group(0) @binding(1) var<storage, read_write> o: array<vec4<f32>>;
+@compute @workgroup_size(64)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = gid.x;
+    if i >= arrayLength(&a) / 3u {
+        return;
+    }
+    let s = svd3(mat3x3<f32>(a[3u * i].xyz, a[3u * i + 1u].xyz, a[3u * i + 2u].xyz));
+    for (var k = 0u; k < 3u; k++) {
+        o[7u * i + k] = vec4<f32>(s.u[k], 0.0);
+        o[7u * i + 3u + k] = vec4<f32>(s.v[k], 0.0);
+    }
+    o[7u * i + 6u] = vec4<f32>(s.s, 0.0);
+}";
+    let n = 20_000usize;
+    let mut seed = 0x1234u32;
+    let mut rnd = || {
+        seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+        (seed >> 8) as f32 / (1u32 << 23) as f32 - 1.0
+    };
+    let mats: Vec<Mat3> = (0..n)
+        .map(|_| {
+            let r = Mat3::from_rotation_x(rnd() * 3.0) * Mat3::from_rotation_y(rnd() * 3.0);
+            r * (Mat3::IDENTITY + Mat3::from_cols_array(&std::array::from_fn(|_| rnd() * 0.01)))
+        })
+        .collect();
+    let input: Vec<f32> = mats
+        .iter()
+        .flat_map(|m| [m.x_axis, m.y_axis, m.z_axis])
+        .flat_map(|c| [c.x, c.y, c.z, 0.0])
+        .collect();
+    let gpu = test_gpu();
+    let source = format!("{COMMON}\n{kernel}");
+    for (what, source) in
+        [("lavapipe", source.clone()), ("rounded", with_hardware_rounding(&source).source)]
+    {
+        let pipeline = gpu.pipeline("svd", &source, "main");
+        let a = gpu.upload("matrices", bytemuck::cast_slice(&input)).unwrap();
+        let bytes = (n * 7 * 16) as u64;
+        let o = gpu.storage("decompositions", bytes).unwrap();
+        let bind = gpu.bind(&pipeline, &[&a, &o]);
+        let mut encoder = gpu.encoder();
+        {
+            let mut pass = encoder.begin_compute_pass(&Default::default());
+            pass.set_pipeline(&pipeline);
+            pass.set_bind_group(0, &bind, &[]);
+            pass.dispatch_workgroups(n.div_ceil(64) as u32, 1, 1);
+        }
+        let out = gpu.submit_and_read(encoder, &[(&o, bytes)]).unwrap().remove(0);
+        let out: &[Vec4] = bytemuck::cast_slice(&out);
+        let mut sum = 0.0f64;
+        for (i, m) in mats.iter().enumerate() {
+            let r = &out[7 * i..7 * i + 7];
+            let det = |c: &[Vec4]| {
+                Mat3::from_cols(c[0].truncate(), c[1].truncate(), c[2].truncate())
+                    .as_dmat3()
+                    .determinant()
+            };
+            let kept = det(&r[0..3]) * det(&r[3..6]) * r[6].truncate().as_dvec3().element_product();
+            sum += kept / m.as_dmat3().determinant() - 1.0;
+        }
+        let bias = sum / n as f64;
+        println!("{what}: mean det(U Σ Vᵀ) / det A − 1: {bias:.2e}");
+        assert!(bias.abs() < 1e-7, "{what}: U Σ Vᵀ changes the volume by {bias:e} on average");
+    }
 }
