@@ -1,9 +1,8 @@
 //! A hardware GPU's rounding on a software adapter, for tests: lavapipe's `exp`, `log` and
 //! `sqrt` are about as exact as the CPU's and its divisions are exact, so kernels whose results
 //! hang on the last bits pass there and may fail on a GPU. Tests run kernels rewritten with the
-//! error Vulkan allows instead. (Fusing every multiply-add left every bit of the fixed-corotated
-//! parity run as it was on an x86 CPU with FMA, so lavapipe seems to fuse them there already;
-//! on a CPU without FMA it may not.)
+//! error Vulkan allows instead. (Whether lavapipe fuses a multiply with an add depends on the
+//! CPU under it; the rewrite fuses every one explicitly, so the run does not.)
 
 use std::cmp::Reverse;
 use std::ops::Range;
@@ -116,10 +115,10 @@ fn with_divisions_and_contractions(source: &str) -> (String, usize, usize) {
         for (h, expression) in exprs.iter() {
             let Expression::Binary { op, left, right } = *expression else { continue };
             let result = ty(h);
-            let Some(whole) = function.expressions.get_span(h).to_range() else { continue };
             if !is_f32(result) {
                 continue;
             }
+            let Some(whole) = exprs.get_span(h).to_range() else { continue };
             let edit = match op {
                 BinaryOperator::Divide => {
                     let Some((l, "/", r)) = split_binary(source, whole.clone(), &["/", "*", "%"])

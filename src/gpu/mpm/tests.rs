@@ -431,16 +431,7 @@ fn incremental_kinematics_agree_with_the_cpu() {
         let (mut a, mut b) = Default::default();
         cpu.deformed_gaussians(count, &mut a).unwrap();
         gpu.deformed_gaussians(count, &mut b).unwrap();
-        let (mut cov, mut rot, mut moved) = (0.0f32, 0.0f32, 0.0f32);
-        for i in 0..count {
-            let (ca, cb) = (a.covariances[i].0, b.covariances[i].0);
-            let scale = ca.iter().fold(0.0f32, |m, x| m.max(x.abs()));
-            for k in 0..6 {
-                cov = cov.max((ca[k] - cb[k]).abs() / scale);
-            }
-            rot = rot.max(max_abs_mat(&(a.rotations[i] - b.rotations[i])));
-            moved = moved.max(max_abs_mat(&(a.rotations[i] - Mat3::IDENTITY)));
-        }
+        let (cov, rot, moved) = deformed_gap(&a, &b);
         println!("{what}: covariance {cov}, rotation {rot}, turned {moved}");
         assert!(moved > 1e-3, "{what}: the Gaussians did not turn ({moved})");
         assert!(
