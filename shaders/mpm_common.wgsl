@@ -402,17 +402,15 @@ struct Plastic {
     log_jp: f32,
 }
 
-// Principal stretches e^ε of log strains ε, as 1 + (e^ε − 1) since strains are small: Vulkan
-// lets a driver's exp be 3 ulp off, the same way each time, and a plastic return would
-// compound that into a drift of volume, every substep.
+// Principal stretches e^ε of log strains ε.
 fn stretch_of_strain(e: vec3<f32>) -> vec3<f32> {
-    return vec3<f32>(1.0 + exp_minus_one(e.x), 1.0 + exp_minus_one(e.y), 1.0 + exp_minus_one(e.z));
+    return vec3<f32>(exp_reduced(e.x), exp_reduced(e.y), exp_reduced(e.z));
 }
 
-// Principal log strains; ln_near_one rather than log, since strains are small.
+// Principal log strains.
 fn log_strain(s: vec3<f32>) -> vec3<f32> {
     let c = max(s, vec3<f32>(SIGMA_FLOOR));
-    return vec3<f32>(ln_near_one(c.x), ln_near_one(c.y), ln_near_one(c.z));
+    return vec3<f32>(ln_reduced(c.x), ln_reduced(c.y), ln_reduced(c.z));
 }
 
 fn floored(s: vec3<f32>) -> bool {
@@ -477,7 +475,7 @@ fn drucker_prager(
     let shifted = eps - vec3<f32>(cohesion);
     let tr = shifted.x + shifted.y + shifted.z;
     if tr > 0.0 {
-        return Plastic(true, vec3<f32>(exp(cohesion)), 0.0, min(tr, LOG_JP_LIMIT));
+        return Plastic(true, vec3<f32>(exp_reduced(cohesion)), 0.0, min(tr, LOG_JP_LIMIT));
     }
     let dev = eps - vec3<f32>((eps.x + eps.y + eps.z) / 3.0);
     let norm = length(dev);
@@ -503,14 +501,14 @@ fn herschel_bulkley_overstress(y: f32, eta: f32, h: f32, c: f32) -> f32 {
         return y / (1.0 + c / eta);
     }
     let p = 1.0 / h;
-    let ln_k = log(c / eta) + (p - 1.0) * log(y / eta);
+    let ln_k = ln_reduced(c / eta) + (p - 1.0) * ln_reduced(y / eta);
     let ln2 = 0.6931472;
     let hi = min(-ln_k / p, 0.0);
     let lo = min(-ln2, (-ln2 - ln_k) / p);
     var u = hi;
     for (var i = 0; i < 100; i++) {
-        let a = exp(u);
-        let b = exp(ln_k + p * u);
+        let a = exp_reduced(u);
+        let b = exp_reduced(ln_k + p * u);
         let phi = a + b - 1.0;
         if phi <= 0.0 {
             break;
@@ -521,7 +519,7 @@ fn herschel_bulkley_overstress(y: f32, eta: f32, h: f32, c: f32) -> f32 {
             break;
         }
     }
-    return y * exp(u);
+    return y * exp_reduced(u);
 }
 
 fn herschel_bulkley(
@@ -539,7 +537,7 @@ fn herschel_bulkley(
     let s_norm = 2.0 * mu * norm;
     let y = s_norm - SQRT_2_3 * max(yield_stress, 0.0);
     if y > 0.0 && norm > 0.0 {
-        let b_bar = exp(2.0 * dev);
+        let b_bar = vec3<f32>(exp_reduced(2.0 * dev.x), exp_reduced(2.0 * dev.y), exp_reduced(2.0 * dev.z));
         let mu_hat = mu * (b_bar.x + b_bar.y + b_bar.z) / 3.0;
         let x = herschel_bulkley_overstress(y, viscosity, flow_index, 2.0 * mu_hat * dt);
         let s_new = s_norm - y + x;
@@ -556,38 +554,101 @@ fn snow(s: vec3<f32>, theta_c: f32, theta_s: f32, log_jp: f32) -> Plastic {
     }
     let eps_trial = log_strain(s);
     let moved = (eps_trial.x + eps_trial.y + eps_trial.z)
-        - (ln_near_one(clamped.x) + ln_near_one(clamped.y) + ln_near_one(clamped.z));
+        - (ln_reduced(clamped.x) + ln_reduced(clamped.y) + ln_reduced(clamped.z));
     return Plastic(true, clamped, 0.0, clamp(log_jp + moved, -LOG_JP_LIMIT, LOG_JP_LIMIT));
 }
 
 // exp(ξ (1 − J_P)), its exponent capped below f32 overflow.
 fn snow_hardening(xi: f32, log_jp: f32) -> f32 {
-    let jp = exp(clamp(log_jp, -LOG_JP_LIMIT, LOG_JP_LIMIT));
-    return exp(min(xi * (1.0 - jp), 80.0));
+    let jp = exp_reduced(clamp(log_jp, -LOG_JP_LIMIT, LOG_JP_LIMIT));
+    return exp_reduced(min(xi * (1.0 - jp), 80.0));
 }
 
-// ln J for J near 1, to a few ulp of ln J itself: 2 atanh(u / (2 + u)) with u = J − 1 (exact
-// there). Vulkan lets a driver's log be off by 2⁻²¹ absolute near 1, which is 5e-4 of ln J at a
-// fluid's J ≈ 0.999.
-fn ln_near_one(j: f32) -> f32 {
-    let u = j - 1.0;
-    if abs(u) > 0.25 {
-        return log(j);
+// The kernels call no driver's exp or log: Vulkan lets those be 3 ulp off (a log 2⁻²¹ absolute
+// within [0.5, 2], which is 5e-4 of ln J at a fluid's J ≈ 0.999), the same way each time, and a
+// plastic return that takes ln σ and gives back e^ε every substep would compound that into a
+// drift of volume. These reduce the argument exactly (x = m·2ᵏ) and sum a series with
+// multiplications, additions and one corrected division, which every device rounds as the CPU
+// does.
+
+// ln 2 as LN2_HI + LN2_LO: LN2_HI has 15 significant bits, so k·LN2_HI is exact for |k| < 512.
+const LN2_HI: f32 = 0.693145751953125;
+const LN2_LO: f32 = 1.4286068e-6;
+const LOG2_E: f32 = 1.442695;
+const HALF_LN2: f32 = 0.34657359;
+const SQRT_2: f32 = 1.4142135;
+// The series' coefficients 1/n, rounded once here rather than divided by a driver.
+const THIRD: f32 = 0.33333334;
+const SIXTH: f32 = 0.16666667;
+const SEVENTH: f32 = 0.14285715;
+const NINTH: f32 = 0.11111111;
+const ELEVENTH: f32 = 0.09090909;
+
+// a / b as the CPU rounds it, but in rare ties: Vulkan lets a GPU's division be 2.5 ulp off,
+// the same way each time. One Newton step on the residual, exact with a fused multiply-add,
+// takes the quotient back to within the rounding of its last addition; where the division is
+// exact already (the residual under half an ulp), the sum rounds back to the same quotient.
+// A device whose fma rounds twice (lavapipe) gets a residual off by the product's rounding:
+// a tenth of its quotients are then an ulp off, on either side, and a biased division's bias
+// is still taken out.
+fn quotient(a: f32, b: f32) -> f32 {
+    let q = a / b;
+    return q + fma(-q, b, a) / b;
+}
+
+// quotient(a, b) of each component.
+fn divided(a: vec3<f32>, b: f32) -> vec3<f32> {
+    let q = a / b;
+    return q + fma(-q, vec3<f32>(b), a) / b;
+}
+
+// ln x for x > 0: x = m·2ᵏ with m in [√½, √2), and ln m = 2 atanh(s) with s = (m − 1)/(m + 1),
+// |s| < 0.172, whose series to s¹¹ leaves out less than 6e-11 of it. m − 1 is exact there.
+fn ln_reduced(x: f32) -> f32 {
+    if !(x >= 1.2e-38 && x <= 3.4e38) {
+        return log(x); // zero, subnormal, infinite or NaN: as the driver has it
     }
-    // |s| ≤ 1/7: the next term, 2 s¹¹/11, is below 4e-10 of the sum.
-    let s = u / (2.0 + u);
+    let bits = bitcast<u32>(x);
+    var k = i32((bits >> 23u) & 0xffu) - 127;
+    var m = bitcast<f32>((bits & 0x007fffffu) | 0x3f800000u);
+    if m >= SQRT_2 {
+        m = m * 0.5;
+        k = k + 1;
+    }
+    let u = m - 1.0;
+    let s = quotient(u, 2.0 + u);
     let s2 = s * s;
-    return 2.0 * s * (1.0 + s2 * (1.0 / 3.0 + s2 * (1.0 / 5.0 + s2 * (1.0 / 7.0 + s2 / 9.0))));
+    let series = 2.0 * s * (1.0 + s2 * (THIRD + s2 * (0.2 + s2 * (SEVENTH + s2 * (NINTH
+        + s2 * ELEVENTH)))));
+    let kf = f32(k);
+    return kf * LN2_HI + (kf * LN2_LO + series);
 }
 
-// eˣ − 1 without the cancellation of exp(x) − 1 near 0.
-fn exp_minus_one(x: f32) -> f32 {
-    if abs(x) > 0.25 {
-        return exp(x) - 1.0;
+// eˣ − 1 for |x| ≤ ln 2 / 2, without the cancellation of eˣ − 1 near 0: the Taylor series in
+// Horner form, whose first term left out, x¹⁰/10!, is below 3e-11 of it.
+fn expm1_series(x: f32) -> f32 {
+    return x * (1.0 + x * 0.5 * (1.0 + x * THIRD * (1.0 + x * 0.25 * (1.0 + x * 0.2
+        * (1.0 + x * SIXTH * (1.0 + x * SEVENTH * (1.0 + x * 0.125 * (1.0 + x * NINTH))))))));
+}
+
+// eˣ: x = k ln 2 + r with |r| ≤ ln 2 / 2, e^r from the series, and 2ᵏ applied exactly.
+fn exp_reduced(x: f32) -> f32 {
+    if abs(x) <= HALF_LN2 {
+        return 1.0 + expm1_series(x);
     }
-    // Horner form of the Taylor series; the first term left out, x⁹/9!, is below 5e-11 of it.
-    return x * (1.0 + x / 2.0 * (1.0 + x / 3.0 * (1.0 + x / 4.0 * (1.0 + x / 5.0
-        * (1.0 + x / 6.0 * (1.0 + x / 7.0 * (1.0 + x / 8.0)))))));
+    if !(abs(x) < 87.0) {
+        return exp(x); // overflowing, nearly underflowing or NaN: as the driver has it
+    }
+    let k = round(x * LOG2_E);
+    let r = (x - k * LN2_HI) - k * LN2_LO;
+    return ldexp(1.0 + expm1_series(r), i32(k));
+}
+
+fn exp_minus_one(x: f32) -> f32 {
+    if abs(x) <= HALF_LN2 {
+        return expm1_series(x);
+    }
+    return exp_reduced(x) - 1.0;
 }
 
 // J^(1/3) for J > 0, one Newton step after pow: a driver's pow(J, 1/3) is exp2(log2(J) / 3),
@@ -601,7 +662,7 @@ fn cube_root(j: f32) -> f32 {
 // J^(−γ) − 1 is e^(−γ ln J) − 1 from the two functions above, because pow(J, −γ) − 1 in f32
 // keeps only the digits of J^(−γ) that differ from 1.
 fn fluid_stress(bulk_modulus: f32, gamma: f32, j: f32) -> mat3x3<f32> {
-    let p = bulk_modulus * exp_minus_one(-gamma * ln_near_one(j));
+    let p = bulk_modulus * exp_minus_one(-gamma * ln_reduced(j));
     return diagonal3(vec3<f32>(clamp(-p * j, -STRESS_LIMIT, STRESS_LIMIT)));
 }
 
@@ -628,7 +689,7 @@ fn project_and_stress(mat: Material, f_trial: mat3x3<f32>, yield0: f32, log_jp0:
         case MODEL_NEO_HOOKEAN: {
             let j = max(determinant(f_trial), SIGMA_FLOOR * SIGMA_FLOOR * SIGMA_FLOOR);
             let b = f_trial * transpose(f_trial);
-            let tau = mu * (b - identity3()) + diagonal3(vec3<f32>(lambda * ln_near_one(j)));
+            let tau = mu * (b - identity3()) + diagonal3(vec3<f32>(lambda * ln_reduced(j)));
             return Projected(f_trial, tau, yield0, log_jp0);
         }
         case MODEL_FLUID: {

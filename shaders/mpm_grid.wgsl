@@ -78,6 +78,7 @@ fn update_nodes(@builtin(global_invocation_id) gid: vec3<u32>) {
         return;
     }
     let time = bitcast<f32>(frame[FRAME_TIMES + frame[FRAME_SUBSTEP]]);
+    // Corrected: velocities off by a driver's biased division would carry every particle along.
     var v = divided(momentum, mass) + p.dt * p.gravity;
     v *= p.damping;
     let x = p.origin + p.dx * vec3<f32>(node);
@@ -87,12 +88,3 @@ fn update_nodes(@builtin(global_invocation_id) gid: vec3<u32>) {
     grid[idx] = vec4<f32>(v, mass);
 }
 
-// a / b as the CPU rounds it, but in rare ties: Vulkan lets a GPU's division be 2.5 ulp off,
-// the same way each time, and velocities off that way would carry every particle along with
-// them. One Newton step on the residual, exact with a fused multiply-add, takes the quotient
-// back to within the rounding of its last addition; where the division is exact already (the
-// residual under half an ulp), the sum rounds back to the same quotient.
-fn divided(a: vec3<f32>, b: f32) -> vec3<f32> {
-    let q = a / b;
-    return q + fma(-q, vec3<f32>(b), a) / b;
-}

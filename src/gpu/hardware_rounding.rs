@@ -1,8 +1,13 @@
-//! A hardware GPU's rounding on a software adapter, for tests: lavapipe's `exp`, `log` and
-//! `sqrt` are about as exact as the CPU's and its divisions are exact, so kernels whose results
-//! hang on the last bits pass there and may fail on a GPU. Tests run kernels rewritten with the
-//! error Vulkan allows instead. (Whether lavapipe fuses a multiply with an add depends on the
-//! CPU under it; the rewrite fuses every one explicitly, so the run does not.)
+//! A hardware GPU's rounding on a software adapter, for tests: lavapipe's `log` and `sqrt` are
+//! about as exact as the CPU's and its divisions are exact, so kernels whose results hang on
+//! the last bits pass there and may fail on a GPU. Tests run kernels rewritten with the error
+//! Vulkan allows instead.
+//!
+//! One part is not modelled there: lavapipe (Mesa 22.3) rounds `fma(a, b, c)` twice, as a
+//! multiplication and an addition, which Vulkan allows, and fuses no `a * b + c` either (for
+//! a = 1 + 2⁻¹², `fma(a, a, −round(a²))` is 0 there, 2⁻²⁴ fused). So the rewrite's explicit
+//! `fma`s round as the source's expressions did, and a kernel's own `fma` (the corrected
+//! quotients) is not exact there.
 
 use std::cmp::Reverse;
 use std::ops::Range;
@@ -27,7 +32,8 @@ pub(crate) struct Rounded {
 ///   sqrt of a dot product. Each call is off by 3 ulp up (a log by 3 ulp and 2⁻²¹).
 /// - A floating-point division 2.5 ulp: each is off by 2 ulp up, after its own rounding.
 /// - Any `a * b + c` may be fused into one rounding (SPIR-V contracts unless told not to, and
-///   NVIDIA's compiler does): every one whose operands have one type is, `fma(a, b, c)`.
+///   NVIDIA's compiler does): every one whose operands have one type is written `fma(a, b, c)`,
+///   which a device that fuses it rounds once (lavapipe does not; see the module's notes).
 ///
 /// The same way every time: a bias, which drifts further than errors of either sign.
 ///

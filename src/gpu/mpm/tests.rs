@@ -8,9 +8,9 @@
 //! below (positions to 1e-5 dx, F to 1e-4, C to 5e-4 of its largest entry, velocities to 1e-4
 //! of the largest speed, yield stresses to 1e-3 of 2μ) are 4–50× what lavapipe measures
 //! (`cargo test --lib gpu::mpm -- --nocapture` prints each gap: ≤ 2.4e-6 dx, 1.9e-6, 2.5e-5
-//! with PIC, 2.7e-6, 4.2e-5 of 2μ for plasticine), and 4–50× what it measures with the error
+//! with PIC, 2.7e-6, 4.2e-5 of 2μ for plasticine), and 4–40× what it measures with the error
 //! Vulkan allows a hardware GPU's exp, log, pow, sqrt and division, and its multiply-adds fused
-//! (`with_hardware_rounding`: 2.4e-6 dx, 2.1e-6, 2.5e-5, 2.7e-6, 5.4e-5). They are far
+//! (`with_hardware_rounding`: 2.4e-6 dx, 2.3e-6, 2.5e-5, 2.7e-6, 5.5e-5). They are far
 //! below anything physical: a mistake in a kernel (a wrong weight, a missed condition, a
 //! sign) shows at 1e-2 or more.
 
@@ -374,9 +374,9 @@ fn rpic_damping_and_pic_agree_with_the_cpu() {
     }
 }
 
-/// lavapipe's exp, log, pow, sqrt and divisions are about as exact as the CPU's, so a formula
-/// that loses its digits to cancellation, or compounds a rounding that always goes one way,
-/// still matches the CPU there, and fails only on a GPU. Here every case above runs again with
+/// lavapipe's log, pow, sqrt and divisions are about as exact as the CPU's, so a formula that
+/// loses its digits to cancellation, or compounds a rounding that always goes one way, still
+/// matches the CPU there, and fails only on a GPU. Here every case above runs again with
 /// the rounding of `with_hardware_rounding`, and agrees with the CPU as closely. Such formulas
 /// it found, each fixed since:
 /// - `pow(J, −γ) − 1` for the fluid's pressure: at J near 1 the error Vulkan allows pow is 1e-3
@@ -386,19 +386,19 @@ fn rpic_damping_and_pic_agree_with_the_cpu() {
 /// - The SVD's U and V from rotations and divisions rounded up every time: F_E = U Σ Vᵀ grew
 ///   with them at every plastic return (von Mises' F 7.6e-5 off, its positions 1.3e-5 dx); each
 ///   column is brought back to unit length now, on both backends (`unit_again`).
-/// - The plastic returns' e^ε, and the grid's momentum / mass; see `stretch_of_strain` and
-///   `divided` in the kernels.
+/// - The plastic returns' e^ε and ln σ, and the grid's momentum / mass; see `exp_reduced`,
+///   `ln_reduced` and `divided` in the kernels.
 ///
 /// On lavapipe the run is held to [`ROUNDED_BOUNDS`]. Taken out one at a time, each fix fails
-/// them (at the first bound it exceeds): the fluid's series, `divided` and `stretch_of_strain`
-/// with 4.8e-6 dx (4 ulp), a stencil that divides by dx with 5.3e-6 of the speed, V's
+/// them (at the first bound it exceeds): the fluid's series, `divided`, the driver's exp for
+/// e^ε and its log for ln σ with 4.8e-6 dx (4 ulp), a stencil that divides by dx with 5.3e-6 of the speed, V's
 /// `unit_again` with 1.2e-5 dx, and U's with 1.3e-4 in plasticine's yield stress. On another
 /// adapter the rounding comes on top of its own, so it is held to [`BOUNDS`] only.
 #[test]
 fn every_case_agrees_with_the_cpu_with_a_hardware_gpus_rounding() {
     let common = with_hardware_rounding(COMMON);
     let (calls, divisions, fused) = (common.calls, common.divisions, common.contractions);
-    assert!(calls >= 15, "only {calls} calls given a hardware GPU's rounding");
+    assert!(calls >= 8, "only {calls} calls given a hardware GPU's rounding");
     assert!(divisions >= 15 && fused >= 50, "only {divisions} divisions and {fused} fused");
     let edit = |s: &str| with_hardware_rounding(s).source;
     let bound = if test_gpu().report.name.contains("llvmpipe") { &ROUNDED_BOUNDS } else { &BOUNDS };
@@ -1020,5 +1020,94 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         let bias = sum / n as f64;
         println!("{what}: mean det(U Σ Vᵀ) / det A − 1: {bias:.2e}");
         assert!(bias.abs() < 1e-7, "{what}: U Σ Vᵀ changes the volume by {bias:e} on average");
+    }
+}
+
+/// Error of `got` from `want` in units of the last place of `want` rounded to f32.
+fn ulps(got: f32, want: f64) -> f64 {
+    let w = (want as f32).abs();
+    let ulp = if w == 0.0 { f32::from_bits(1) } else { f32::from_bits(w.to_bits() + 1) - w };
+    (got as f64 - want) / ulp as f64
+}
+
+/// The kernels' ln and eˣ call no driver's log or exp, and their one division is corrected: on
+/// lavapipe and with a hardware GPU's rounding alike they are within a few ulp of the f64
+/// functions and not biased, so the plastic returns' ln σ → e^ε keeps the volume whatever
+/// device runs them. With the driver's log and exp where the argument (of exp) or its log (of
+/// ln) passes ±0.25, as the kernels had them, lavapipe's own exp is 61 ulp off at ±80 and 0.33
+/// ulp biased on strains, and with a hardware GPU's rounding ln of stretches is 40 ulp off and
+/// biased by 3.5 ulp.
+#[test]
+fn logs_and_exponentials_are_the_same_with_a_hardware_gpus_rounding() {
+    let kernel = "
+@group(0) @binding(0) var<storage, read> a: array<vec2<f32>>;
+@group(0) @binding(1) var<storage, read_write> o: array<vec4<f32>>;
+@compute @workgroup_size(64)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = gid.x;
+    if i >= arrayLength(&a) {
+        return;
+    }
+    let x = a[i].x;
+    o[i] = vec4<f32>(ln_reduced(x), exp_reduced(x), exp_minus_one(x), quotient(x, a[i].y));
+}";
+    let mut seed = 0x5eedu32;
+    let mut rnd = || {
+        seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+        (seed >> 8) as f32 / (1u32 << 24) as f32
+    };
+    // Four sets: stretches near 1 (where the returns live), any magnitude, exponents to ±80,
+    // strains; each argument with a divisor of any magnitude for the quotient.
+    let len = 20_000;
+    let sets: [&dyn Fn(f32) -> f32; 4] =
+        [&|r| 0.7 + 0.6 * r, &|r| (r * 80.0 - 40.0).exp2(), &|r| r * 160.0 - 80.0, &|r| {
+            r * 0.7 - 0.35
+        }];
+    let input: Vec<[f32; 2]> = (0..4 * len)
+        .map(|i| [sets[i / len](rnd()), (1.0 + rnd()) * (rnd() * 40.0 - 20.0).exp2()])
+        .collect();
+    let n = input.len();
+    let gpu = test_gpu();
+    let source = format!("{COMMON}\n{kernel}");
+    for (what, source) in
+        [("lavapipe", source.clone()), ("rounded", with_hardware_rounding(&source).source)]
+    {
+        let pipeline = gpu.pipeline("ln and exp", &source, "main");
+        let a = gpu.upload("arguments", bytemuck::cast_slice(&input)).unwrap();
+        let bytes = (n * 16) as u64;
+        let o = gpu.storage("values", bytes).unwrap();
+        let bind = gpu.bind(&pipeline, &[&a, &o]);
+        let mut encoder = gpu.encoder();
+        {
+            let mut pass = encoder.begin_compute_pass(&Default::default());
+            pass.set_pipeline(&pipeline);
+            pass.set_bind_group(0, &bind, &[]);
+            pass.dispatch_workgroups(n.div_ceil(64) as u32, 1, 1);
+        }
+        let out = gpu.submit_and_read(encoder, &[(&o, bytes)]).unwrap().remove(0);
+        let out: &[Vec4] = bytemuck::cast_slice(&out);
+        // The largest and the mean error in ulps of one function over some of the sets.
+        let stats =
+            |sets: std::ops::Range<usize>, f: fn(Vec4) -> f32, want: fn(f64, f64) -> f64| {
+                let range = sets.start * len..sets.end * len;
+                let count = range.len() as f64;
+                let e: Vec<f64> = range
+                    .map(|i| ulps(f(out[i]), want(input[i][0] as f64, input[i][1] as f64)))
+                    .collect();
+                (e.iter().fold(0.0f64, |m, x| m.max(x.abs())), e.iter().sum::<f64>() / count)
+            };
+        let rows = [
+            ("ln of stretches", stats(0..1, |r| r.x, |x, _| x.ln()), 3.0, 0.2),
+            ("ln of any magnitude", stats(1..2, |r| r.x, |x, _| x.ln()), 3.0, 0.05),
+            ("exp to ±80", stats(2..3, |r| r.y, |x, _| x.exp()), 1.5, 0.05),
+            ("exp of strains", stats(3..4, |r| r.y, |x, _| x.exp()), 1.5, 0.05),
+            ("expm1 of strains", stats(3..4, |r| r.z, |x, _| x.exp_m1()), 4.0, 0.05),
+            ("quotient", stats(0..4, |r| r.w, |a, b| a / b), 1.5, 0.01),
+        ];
+        for (name, (worst, mean), worst_bound, mean_bound) in rows {
+            println!("{what}: {name}: worst {worst:.2} ulp, mean {mean:+.4} ulp");
+            assert!(worst <= worst_bound, "{what}: {name} is {worst} ulp off");
+            assert!(mean.abs() <= mean_bound, "{what}: {name} is biased by {mean} ulp");
+        }
     }
 }
