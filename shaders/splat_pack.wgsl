@@ -2,7 +2,8 @@
 // a << 24 (the host's RGBA byte order). The level is the host's (image::to_u8: clamp, ·255,
 // +½, truncate), settled by comparisons with the least value of each level (`thresholds`,
 // image::u8_thresholds): `v · 255 + 0.5` alone may be contracted into one fused multiply–add
-// here, which rounds once where the host rounds twice and can move a tie by a level.
+// here, which rounds once where the host rounds twice. (For · 255 that moves no f32 in [0, 1]
+// by a level, as every level's least value shows; the thresholds do not rest on that.)
 
 struct Params {
     pixels: u32,

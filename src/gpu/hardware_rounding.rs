@@ -3,16 +3,15 @@
 //! the last bits pass there and may fail on a GPU. Tests run kernels rewritten with the error
 //! Vulkan allows instead.
 //!
-//! One part is not modelled there: lavapipe (Mesa 22.3) rounds `fma(a, b, c)` twice, as a
-//! multiplication and an addition, which Vulkan allows, and fuses no `a * b + c` either (for
-//! a = 1 + 2⁻¹², `fma(a, a, −round(a²))` is 0 there, 2⁻²⁴ fused). So the rewrite's explicit
-//! `fma`s round as the source's expressions did, and a kernel's own `fma` (the corrected
-//! quotients) is not exact there.
+//! lavapipe (Mesa 22.3) also rounds `fma(a, b, c)` twice, as a multiplication and an addition,
+//! which Vulkan allows, and fuses no `a * b + c`: for a = 1 + 2⁻¹², `fma(a, a, −round(a²))` is 0
+//! there, where one rounding gives 2⁻²⁴. A GPU that fuses (NVIDIA's does) rounds those once, so
+//! the rewrite fuses them in code of its own, exact where the device itself fuses nothing.
 
 use std::cmp::Reverse;
 use std::ops::Range;
 
-use naga::{BinaryOperator, Expression, Handle, Scalar, TypeInner};
+use naga::{BinaryOperator, Expression, Handle, MathFunction, Scalar, TypeInner};
 
 /// A kernel's source rewritten by [`with_hardware_rounding`], and how many of each operation it
 /// changed.
@@ -22,7 +21,7 @@ pub(crate) struct Rounded {
     pub calls: usize,
     /// Floating-point divisions.
     pub divisions: usize,
-    /// Floating-point `a * b ± c`, now fused.
+    /// Floating-point `a * b ± c`, now fused (the source's own `fma`s are fused too, uncounted).
     pub contractions: usize,
 }
 
@@ -32,8 +31,8 @@ pub(crate) struct Rounded {
 ///   sqrt of a dot product. Each call is off by 3 ulp up (a log by 3 ulp and 2⁻²¹).
 /// - A floating-point division 2.5 ulp: each is off by 2 ulp up, after its own rounding.
 /// - Any `a * b + c` may be fused into one rounding (SPIR-V contracts unless told not to, and
-///   NVIDIA's compiler does): every one whose operands have one type is written `fma(a, b, c)`,
-///   which a device that fuses it rounds once (lavapipe does not; see the module's notes).
+///   NVIDIA's compiler does): every one whose operands have one type is, and so is every `fma`
+///   of the source, by [`FUSED`]'s functions (`fused_f32`, `fused_vec3`, …).
 ///
 /// The same way every time: a bias, which drifts further than errors of either sign.
 ///
@@ -45,7 +44,38 @@ pub(crate) fn with_hardware_rounding(source: &str) -> Rounded {
                            const LOG_ABSOLUTE: f32 = 4.7683716e-7;\n";
     let (fused, divisions, contractions) = with_divisions_and_contractions(source);
     let (text, calls) = with_rounded_calls(&fused);
-    Rounded { source: format!("{PRELUDE}{text}"), calls, divisions, contractions }
+    let fused_functions: String = ["f32", "vec2<f32>", "vec3<f32>", "vec4<f32>"]
+        .iter()
+        .map(|ty| FUSED.replace("NAME", &fused_name(ty)).replace("TYPE", ty))
+        .collect();
+    Rounded { source: format!("{fused_functions}{PRELUDE}{text}"), calls, divisions, contractions }
+}
+
+/// a·b + c rounded once, as a fused multiply-add, where a device's own `fma` rounds twice
+/// (lavapipe's): a·b = p + e exactly by Dekker's product of 12-bit halves, p + c = s + r exactly
+/// by Knuth's sum, then s + (r + e), which is a·b + c correctly rounded but in rare double
+/// roundings. The halves are exact only where the device fuses none of these steps itself, as
+/// on lavapipe; arguments past 7e34 (whose halves would overflow) round twice.
+const FUSED: &str = "fn NAME(a: TYPE, b: TYPE, c: TYPE) -> TYPE {
+    let p = a * b;
+    let ta = 4097.0 * a;
+    let ah = ta - (ta - a);
+    let al = a - ah;
+    let tb = 4097.0 * b;
+    let bh = tb - (tb - b);
+    let bl = b - bh;
+    let e = ((ah * bh - p) + ah * bl + al * bh) + al * bl;
+    let s = p + c;
+    let v = s - p;
+    let r = (p - (s - v)) + (c - v);
+    let split = abs(ta) < TYPE(3e38) & abs(tb) < TYPE(3e38);
+    return select(p + c, s + (r + e), split);
+}
+";
+
+/// The name of the fused multiply-add of `ty` (as WGSL writes the type) in the rewritten source.
+fn fused_name(ty: &str) -> String {
+    format!("fused_{}", ty.trim_end_matches("<f32>"))
 }
 
 /// One rewrite: the source in `range` becomes `parts`.
@@ -119,6 +149,18 @@ fn with_divisions_and_contractions(source: &str) -> (String, usize, usize) {
             Some((operand(left, a, result)?, operand(right, b, result)?))
         };
         for (h, expression) in exprs.iter() {
+            if let Expression::Math { fun: MathFunction::Fma, .. } = *expression {
+                // The source's own fma: fused here as the contractions are.
+                let Some(whole) = exprs.get_span(h).to_range() else { continue };
+                if source[whole.clone()].starts_with("fma") {
+                    let name = fused_name(&type_name(ty(h)));
+                    edits.push(Edit {
+                        range: whole.start..whole.start + 3,
+                        parts: vec![text(&name)],
+                    });
+                }
+                continue;
+            }
             let Expression::Binary { op, left, right } = *expression else { continue };
             let result = ty(h);
             if !is_f32(result) {
@@ -172,7 +214,7 @@ fn with_divisions_and_contractions(source: &str) -> (String, usize, usize) {
                     if compound {
                         parts.extend([Part::Source(l), text(" = ")]);
                     }
-                    parts.push(text("fma("));
+                    parts.push(text(&format!("{}(", fused_name(&type_name(result)))));
                     parts.extend(a);
                     parts.push(text(", "));
                     parts.extend(b);
@@ -297,6 +339,14 @@ fn unbracketed(source: &str, range: Range<usize>) -> Range<usize> {
             }
         }
         range = trimmed(source, first.end..last.start);
+    }
+}
+
+/// `ty` as WGSL writes it, for a float scalar or vector.
+fn type_name(ty: &TypeInner) -> String {
+    match *ty {
+        TypeInner::Vector { size, .. } => format!("vec{}<f32>", size as u8),
+        _ => "f32".to_owned(),
     }
 }
 
@@ -448,12 +498,12 @@ mod tests {
         assert_eq!(
             body,
             "fn f(a: f32, b: f32, v: vec3<f32>, m: mat3x3<f32>, i: u32) -> vec3<f32> {
-    var x = fma((a), (b), (1.0));
-    x = fma(-(a), ((((b) / (3.0) * DIVIDED_UP))), (x));
-    let w = fma(-vec3<f32>(a), (v), (v)) + m * v;
+    var x = fused_f32((a), (b), (1.0));
+    x = fused_f32(-(a), ((((b) / (3.0) * DIVIDED_UP))), (x));
+    let w = fused_vec3(-vec3<f32>(a), (v), (v)) + m * v;
     let k = i * 2u + i / 3u;
-    let s = fma((v), (v), ((((v) / (a) * DIVIDED_UP))));
-    return fma((s), vec3<f32>(x), (w)) + vec3<f32>(fma(-(x), (b), (f32(k))));
+    let s = fused_vec3((v), (v), ((((v) / (a) * DIVIDED_UP))));
+    return fused_vec3((s), vec3<f32>(x), (w)) + vec3<f32>(fused_f32(-(x), (b), (f32(k))));
 }"
         );
         assert_eq!((rounded.divisions, rounded.contractions, rounded.calls), (2, 6, 0));
@@ -477,11 +527,78 @@ mod tests {
             body,
             "fn g(a: f32, b: f32) -> f32 {
     let p = a * b;
-    var y = fma(-(a), (-b), (1e-3));
-    y = fma((a), (b), (y));
-    y = fma((2.5e+1), (a), (p + y));
-    return fma((a), (p), -(y));
+    var y = fused_f32(-(a), (-b), (1e-3));
+    y = fused_f32((a), (b), (y));
+    y = fused_f32((2.5e+1), (a), (p + y));
+    return fused_f32((a), (p), -(y));
 }"
         );
+    }
+
+    /// On lavapipe, whose own `fma` rounds twice, the rewrite's fused multiply-add rounds once:
+    /// it agrees with a·b + c rounded from f64 (exact product) but in rare double roundings.
+    #[test]
+    fn the_fused_multiply_add_rounds_once() {
+        let kernel = "
+@group(0) @binding(0) var<storage, read> a: array<vec4<f32>>;
+@group(0) @binding(1) var<storage, read_write> o: array<vec2<f32>>;
+@compute @workgroup_size(64)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = gid.x;
+    if i >= arrayLength(&a) {
+        return;
+    }
+    let x = a[i];
+    o[i] = vec2<f32>(fma(x.x, x.y, x.z), fma(vec3<f32>(x.x), vec3<f32>(x.y), vec3<f32>(x.z)).y);
+}";
+        let mut seed = 0xfau32;
+        let mut rnd = || {
+            seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            (seed >> 8) as f32 / (1u32 << 23) as f32 - 1.0
+        };
+        // The classic case (a² one half-ulp above its rounding), then products cancelled by c
+        // to a few bits, where one rounding or two differ most.
+        let tie = 1.0 + 2f32.powi(-12);
+        let mut input = vec![[tie, tie, -(tie * tie), 0.0]];
+        input.extend((0..20_000).map(|_| {
+            let (a, b) = (rnd() * 4.0, rnd() * 4.0);
+            [a, b, -(a * b) * (1.0 + rnd() * 1e-5), 0.0]
+        }));
+        let n = input.len();
+        let want: Vec<f32> =
+            input.iter().map(|x| (x[0] as f64 * x[1] as f64 + x[2] as f64) as f32).collect();
+        let gpu = crate::gpu::test_gpu();
+        let run = |source: &str| {
+            let pipeline = gpu.pipeline("fma", source, "main");
+            let a = gpu.upload("arguments", bytemuck::cast_slice(&input)).unwrap();
+            let bytes = (n * 8) as u64;
+            let o = gpu.storage("values", bytes).unwrap();
+            let bind = gpu.bind(&pipeline, &[&a, &o]);
+            let mut encoder = gpu.encoder();
+            {
+                let mut pass = encoder.begin_compute_pass(&Default::default());
+                pass.set_pipeline(&pipeline);
+                pass.set_bind_group(0, &bind, &[]);
+                pass.dispatch_workgroups(n.div_ceil(64) as u32, 1, 1);
+            }
+            let out = gpu.submit_and_read(encoder, &[(&o, bytes)]).unwrap().remove(0);
+            bytemuck::cast_slice::<u8, [f32; 2]>(&out).to_vec()
+        };
+        let own = run(kernel);
+        let rewritten = with_hardware_rounding(kernel);
+        assert!(
+            rewritten.source.contains("fused_f32(x.x") && rewritten.source.contains("fused_vec3(")
+        );
+        let fused = run(&rewritten.source);
+        let differ = |out: &[[f32; 2]], k: usize| (0..n).filter(|&i| out[i][k] != want[i]).count();
+        println!(
+            "a·b + c in one rounding: the device's fma differs in {} of {n}, the rewrite's in {} \
+             (scalar) and {} (vector)",
+            differ(&own, 0),
+            differ(&fused, 0),
+            differ(&fused, 1)
+        );
+        assert_eq!(fused[0], [2f32.powi(-24); 2], "the tie's residual");
+        assert!(differ(&fused, 0) <= n / 1000 && differ(&fused, 1) <= n / 1000);
     }
 }

@@ -8,9 +8,9 @@
 //! below (positions to 1e-5 dx, F to 1e-4, C to 5e-4 of its largest entry, velocities to 1e-4
 //! of the largest speed, yield stresses to 1e-3 of 2μ) are 4–50× what lavapipe measures
 //! (`cargo test --lib gpu::mpm -- --nocapture` prints each gap: ≤ 2.4e-6 dx, 1.9e-6, 2.5e-5
-//! with PIC, 2.7e-6, 4.2e-5 of 2μ for plasticine), and 4–40× what it measures with the error
+//! with PIC, 2.7e-6, 4.2e-5 of 2μ for plasticine), and 4–50× what it measures with the error
 //! Vulkan allows a hardware GPU's exp, log, pow, sqrt and division, and its multiply-adds fused
-//! (`with_hardware_rounding`: 2.4e-6 dx, 2.3e-6, 2.5e-5, 2.7e-6, 5.5e-5). They are far
+//! (`with_hardware_rounding`: 1.8e-6 dx, 2.1e-6, 2.2e-5, 2.5e-6, 4.7e-5). They are far
 //! below anything physical: a mistake in a kernel (a wrong weight, a missed condition, a
 //! sign) shows at 1e-2 or more.
 
@@ -180,9 +180,9 @@ fn run_both_with(
 /// The bounds every GPU run is held to; see the module's notes.
 const BOUNDS: Gap = Gap { x: 1e-5, f: 1e-4, c: 5e-4, v: 1e-4, plastic: 1e-3 };
 
-/// The bounds of the run with a hardware GPU's rounding on lavapipe, 1.5–4× its gaps
-/// (positions: 3 ulp, 1.2e-6 dx each in most of these scenes, where it measures 2): each of the
-/// kernels' guards against that rounding, taken out, fails one of them.
+/// The bounds of the run with a hardware GPU's rounding on lavapipe, 2–4× its gaps (positions:
+/// 3 ulp, 1.2e-6 dx each in most of these scenes, where it measures 1.5): each of the kernels'
+/// guards against that rounding but the fluid's (tested on its own), taken out, fails one.
 const ROUNDED_BOUNDS: Gap = Gap { x: 4e-6, f: 8e-6, c: 5e-5, v: 4.5e-6, plastic: 1e-4 };
 
 fn assert_close(what: &str, g: &Gap) {
@@ -390,10 +390,12 @@ fn rpic_damping_and_pic_agree_with_the_cpu() {
 ///   `ln_reduced` and `divided` in the kernels.
 ///
 /// On lavapipe the run is held to [`ROUNDED_BOUNDS`]. Taken out one at a time, each fix fails
-/// them (at the first bound it exceeds): the fluid's series, `divided`, the driver's exp for
-/// e^ε and its log for ln σ with 4.8e-6 dx (4 ulp), a stencil that divides by dx with 5.3e-6 of the speed, V's
-/// `unit_again` with 1.2e-5 dx, and U's with 1.3e-4 in plasticine's yield stress. On another
-/// adapter the rounding comes on top of its own, so it is held to [`BOUNDS`] only.
+/// them (at the first bound it exceeds): `divided`, the driver's exp for e^ε and its log for
+/// ln σ with 4.8e-6 dx (4 ulp), a stencil that divides by dx with 5.3e-6 of the speed, V's
+/// `unit_again` with 1.2e-5 dx, and U's with 1.0e-5 in von Mises' F. The fluid's pow moves its
+/// positions by 2.4e-6 dx only, within them, over these three frames; the pressure itself is
+/// held to 1e-5 of its scale below (`logs_and_exponentials_…`), which pow fails by 0.7. On
+/// another adapter the rounding comes on top of its own, so it is held to [`BOUNDS`] only.
 #[test]
 fn every_case_agrees_with_the_cpu_with_a_hardware_gpus_rounding() {
     let common = with_hardware_rounding(COMMON);
@@ -1034,13 +1036,14 @@ fn ulps(got: f32, want: f64) -> f64 {
 /// lavapipe and with a hardware GPU's rounding alike they are within a few ulp of the f64
 /// functions and not biased, so the plastic returns' ln σ → e^ε keeps the volume whatever
 /// device runs them. With the driver's log and exp where the argument (of exp) or its log (of
-/// ln) passes ±0.25, as the kernels had them, lavapipe's own exp is 61 ulp off at ±80 and 0.33
+/// ln) passes ±0.25, as the kernels had them, lavapipe's own exp is 59 ulp off at ±80 and 0.34
 /// ulp biased on strains, and with a hardware GPU's rounding ln of stretches is 40 ulp off and
-/// biased by 3.5 ulp.
+/// biased by 3.7 ulp. The fluid's pressure −K (J^(−γ) − 1) J, near J = 1 where it cancels, is
+/// held to 1e-5 of K γ |J − 1| (it measures 3e-7); `pow(J, −γ) − 1` misses it by 0.7.
 #[test]
 fn logs_and_exponentials_are_the_same_with_a_hardware_gpus_rounding() {
     let kernel = "
-@group(0) @binding(0) var<storage, read> a: array<vec2<f32>>;
+@group(0) @binding(0) var<storage, read> a: array<vec4<f32>>;
 @group(0) @binding(1) var<storage, read_write> o: array<vec4<f32>>;
 @compute @workgroup_size(64)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
@@ -1049,7 +1052,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         return;
     }
     let x = a[i].x;
-    o[i] = vec4<f32>(ln_reduced(x), exp_reduced(x), exp_minus_one(x), quotient(x, a[i].y));
+    o[2u * i] = vec4<f32>(ln_reduced(x), exp_reduced(x), exp_minus_one(x), quotient(x, a[i].y));
+    o[2u * i + 1u] = vec4<f32>(fluid_stress(1e5, 7.0, a[i].z)[0][0], 0.0, 0.0, 0.0);
 }";
     let mut seed = 0x5eedu32;
     let mut rnd = || {
@@ -1057,14 +1061,18 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         (seed >> 8) as f32 / (1u32 << 24) as f32
     };
     // Four sets: stretches near 1 (where the returns live), any magnitude, exponents to ±80,
-    // strains; each argument with a divisor of any magnitude for the quotient.
+    // strains; each argument with a divisor of any magnitude for the quotient, and a fluid's J
+    // within 1% of 1.
     let len = 20_000;
     let sets: [&dyn Fn(f32) -> f32; 4] =
         [&|r| 0.7 + 0.6 * r, &|r| (r * 80.0 - 40.0).exp2(), &|r| r * 160.0 - 80.0, &|r| {
             r * 0.7 - 0.35
         }];
-    let input: Vec<[f32; 2]> = (0..4 * len)
-        .map(|i| [sets[i / len](rnd()), (1.0 + rnd()) * (rnd() * 40.0 - 20.0).exp2()])
+    let input: Vec<[f32; 4]> = (0..4 * len)
+        .map(|i| {
+            let (x, divisor) = (sets[i / len](rnd()), (1.0 + rnd()) * (rnd() * 40.0 - 20.0).exp2());
+            [x, divisor, 0.99 + 0.02 * rnd(), 0.0]
+        })
         .collect();
     let n = input.len();
     let gpu = test_gpu();
@@ -1074,7 +1082,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     {
         let pipeline = gpu.pipeline("ln and exp", &source, "main");
         let a = gpu.upload("arguments", bytemuck::cast_slice(&input)).unwrap();
-        let bytes = (n * 16) as u64;
+        let bytes = (n * 32) as u64;
         let o = gpu.storage("values", bytes).unwrap();
         let bind = gpu.bind(&pipeline, &[&a, &o]);
         let mut encoder = gpu.encoder();
@@ -1085,7 +1093,19 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             pass.dispatch_workgroups(n.div_ceil(64) as u32, 1, 1);
         }
         let out = gpu.submit_and_read(encoder, &[(&o, bytes)]).unwrap().remove(0);
-        let out: &[Vec4] = bytemuck::cast_slice(&out);
+        let all: &[[Vec4; 2]] = bytemuck::cast_slice(&out);
+        let out: Vec<Vec4> = all.iter().map(|o| o[0]).collect();
+        // −p J with p = K (J^(−γ) − 1), as the CPU computes it in f64, against its scale K γ |J − 1|.
+        let pressure = input.iter().zip(all).fold(0.0f64, |m, (x, o)| {
+            let j = x[2] as f64;
+            let want = -1e5 * (j.powf(-7.0) - 1.0) * j;
+            m.max((o[1].x as f64 - want).abs() / (7e5 * (j - 1.0).abs()).max(1e-30))
+        });
+        println!("{what}: fluid pressure off by {pressure:.2e} of K γ |J − 1|");
+        assert!(
+            pressure < 1e-5,
+            "{what}: the fluid's pressure is off by {pressure:e} of its scale"
+        );
         // The largest and the mean error in ulps of one function over some of the sets.
         let stats =
             |sets: std::ops::Range<usize>, f: fn(Vec4) -> f32, want: fn(f64, f64) -> f64| {

@@ -365,8 +365,8 @@ fn pack_on_the_device(r: &GpuRenderer, values: &[f32]) -> Vec<u8> {
 
 #[test]
 fn the_device_rounds_to_8_bits_as_the_host_does() {
-    // Every level's least value and the float just below it (where a fused v·255 + ½ and
-    // the host's two roundings part), the ends, values outside [0, 1], and a spread between.
+    // Every level's least value and the floats beside it (where a rounding of v·255 + ½ other
+    // than the host's would move a level), the ends, values outside [0, 1], and a spread.
     let mut values = vec![0.0f32, 1.0, -0.5, 2.0, f32::MIN_POSITIVE, 1e-30, 0.99999994];
     for t in crate::render::image::u8_thresholds().into_iter().skip(1) {
         values.extend([t, f32::from_bits(t.to_bits() - 1), f32::from_bits(t.to_bits() + 1)]);
@@ -374,14 +374,21 @@ fn the_device_rounds_to_8_bits_as_the_host_does() {
     values.extend((0..20_000).map(|i| i as f32 / 19_999.0));
     values.resize(values.len().next_multiple_of(4), 0.5);
     let want: Vec<u8> = values.iter().map(|&v| crate::render::image::to_u8(v)).collect();
-    let got = pack_on_the_device(&renderer(), &values);
-    let wrong: Vec<_> = (0..values.len()).filter(|&i| got[i] != want[i]).collect();
-    assert!(
-        wrong.is_empty(),
-        "{} values differ, first {:?}",
-        wrong.len(),
-        wrong.first().map(|&i| (values[i], got[i], want[i]))
-    );
+    // lavapipe rounds v·255 + ½ twice, as the host does; the kernels rewritten with a hardware
+    // GPU's rounding fuse it, as NVIDIA's compiler may. (Neither moves a level without the
+    // thresholds either: no least value of a level is one where the two roundings part.)
+    let fused = GpuRenderer::with_kernels_edited(test_gpu(), |s| with_hardware_rounding(s).source);
+    assert!(with_hardware_rounding(PACK).contractions > 0, "nothing fused in the pack kernel");
+    for (what, r) in [("lavapipe", renderer()), ("fused", fused)] {
+        let got = pack_on_the_device(&r, &values);
+        let wrong: Vec<_> = (0..values.len()).filter(|&i| got[i] != want[i]).collect();
+        assert!(
+            wrong.is_empty(),
+            "{what}: {} values differ, first {:?}",
+            wrong.len(),
+            wrong.first().map(|&i| (values[i], got[i], want[i]))
+        );
+    }
 }
 
 #[test]
