@@ -585,21 +585,34 @@ const NINTH: f32 = 0.11111111;
 const ELEVENTH: f32 = 0.09090909;
 
 // a / b as the CPU rounds it, but in rare ties: Vulkan lets a GPU's division be 2.5 ulp off,
-// the same way each time. One Newton step on the residual, exact with a fused multiply-add,
-// takes the quotient back to within the rounding of its last addition; where the division is
-// exact already (the residual under half an ulp), the sum rounds back to the same quotient.
-// A device whose fma rounds twice (lavapipe) gets a residual off by the product's rounding:
-// a tenth of its quotients are then an ulp off, on either side, and a biased division's bias
-// is still taken out.
+// the same way each time. One Newton step, q + (a − q·b)/b, takes the quotient back to within
+// the rounding of its last addition, and where the division was exact already (the residual
+// under half an ulp) the sum rounds back to the same quotient. The residual is summed from
+// q·b's four products of 12-bit halves, each exact in f32 and a few ulp of a from each other,
+// so neither a device that fuses a multiply with an add nor one that never does changes it
+// (an fma-based residual would be exact only on the first: lavapipe's fma rounds twice).
 fn quotient(a: f32, b: f32) -> f32 {
     let q = a / b;
-    return q + fma(-q, b, a) / b;
+    if !(abs(q) < 1e30 && abs(b) < 1e30) {
+        return q;
+    }
+    let qh = high_half(q);
+    let ql = q - qh;
+    let bh = high_half(b);
+    let bl = b - bh;
+    let residual = ((a - qh * bh) - (qh * bl + ql * bh)) - ql * bl;
+    return q + residual / b;
 }
 
 // quotient(a, b) of each component.
 fn divided(a: vec3<f32>, b: f32) -> vec3<f32> {
-    let q = a / b;
-    return q + fma(-q, vec3<f32>(b), a) / b;
+    return vec3<f32>(quotient(a.x, b), quotient(a.y, b), quotient(a.z, b));
+}
+
+// x with the low 12 bits of its significand cleared: 12 significant bits, so products of two
+// such halves are exact in f32, and x − high_half(x) is exact too.
+fn high_half(x: f32) -> f32 {
+    return bitcast<f32>(bitcast<u32>(x) & 0xfffff000u);
 }
 
 // ln x for x > 0: x = m·2ᵏ with m in [√½, √2), and ln m = 2 atanh(s) with s = (m − 1)/(m + 1),

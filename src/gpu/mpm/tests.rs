@@ -6,11 +6,11 @@
 //! elastic solver carries such differences along without amplifying them much over the short
 //! runs here (tens of substeps, a fraction of the material's wave-crossing time). The bounds
 //! below (positions to 1e-5 dx, F to 1e-4, C to 5e-4 of its largest entry, velocities to 1e-4
-//! of the largest speed, yield stresses to 1e-3 of 2μ) are 4–50× what lavapipe measures
-//! (`cargo test --lib gpu::mpm -- --nocapture` prints each gap: ≤ 2.4e-6 dx, 1.9e-6, 2.5e-5
-//! with PIC, 2.7e-6, 4.2e-5 of 2μ for plasticine), and 4–50× what it measures with the error
+//! of the largest speed, yield stresses to 1e-3 of 2μ) are 5–55× what lavapipe measures
+//! (`cargo test --lib gpu::mpm -- --nocapture` prints each gap: ≤ 1.8e-6 dx, 1.8e-6, 2.4e-5
+//! with PIC, 2.7e-6, 4.2e-5 of 2μ for plasticine), and 5–50× what it measures with the error
 //! Vulkan allows a hardware GPU's exp, log, pow, sqrt and division, and its multiply-adds fused
-//! (`with_hardware_rounding`: 1.8e-6 dx, 2.1e-6, 2.2e-5, 2.5e-6, 4.7e-5). They are far
+//! (`with_hardware_rounding`: 1.8e-6 dx, 2.1e-6, 2.2e-5, 2.4e-6, 4.7e-5). They are far
 //! below anything physical: a mistake in a kernel (a wrong weight, a missed condition, a
 //! sign) shows at 1e-2 or more.
 
@@ -180,7 +180,7 @@ fn run_both_with(
 /// The bounds every GPU run is held to; see the module's notes.
 const BOUNDS: Gap = Gap { x: 1e-5, f: 1e-4, c: 5e-4, v: 1e-4, plastic: 1e-3 };
 
-/// The bounds of the run with a hardware GPU's rounding on lavapipe, 2–4× its gaps (positions:
+/// The bounds of the run with a hardware GPU's rounding on lavapipe, 1.9–4× its gaps (positions:
 /// 3 ulp, 1.2e-6 dx each in most of these scenes, where it measures 1.5): each of the kernels'
 /// guards against that rounding but the fluid's (tested on its own), taken out, fails one.
 const ROUNDED_BOUNDS: Gap = Gap { x: 4e-6, f: 8e-6, c: 5e-5, v: 4.5e-6, plastic: 1e-4 };
@@ -1122,8 +1122,14 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             ("exp to ±80", stats(2..3, |r| r.y, |x, _| x.exp()), 1.5, 0.05),
             ("exp of strains", stats(3..4, |r| r.y, |x, _| x.exp()), 1.5, 0.05),
             ("expm1 of strains", stats(3..4, |r| r.z, |x, _| x.exp_m1()), 4.0, 0.05),
-            ("quotient", stats(0..4, |r| r.w, |a, b| a / b), 1.5, 0.01),
+            ("quotient", stats(0..4, |r| r.w, |a, b| a / b), 0.51, 0.01),
         ];
+        // The quotient rounded as the CPU rounds a / b: a rare tie of its last addition aside.
+        let misrounded = (0..n)
+            .filter(|&i| out[i].w != (input[i][0] as f64 / input[i][1] as f64) as f32)
+            .count();
+        println!("{what}: {misrounded} of {n} quotients rounded otherwise than the CPU's");
+        assert!(misrounded <= n / 1000, "{what}: {misrounded} of {n} quotients misrounded");
         for (name, (worst, mean), worst_bound, mean_bound) in rows {
             println!("{what}: {name}: worst {worst:.2} ulp, mean {mean:+.4} ulp");
             assert!(worst <= worst_bound, "{what}: {name} is {worst} ulp off");
