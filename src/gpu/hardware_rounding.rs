@@ -569,19 +569,13 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             input.iter().map(|x| (x[0] as f64 * x[1] as f64 + x[2] as f64) as f32).collect();
         let gpu = crate::gpu::test_gpu();
         let run = |source: &str| {
-            let pipeline = gpu.pipeline("fma", source, "main");
-            let a = gpu.upload("arguments", bytemuck::cast_slice(&input)).unwrap();
-            let bytes = (n * 8) as u64;
-            let o = gpu.storage("values", bytes).unwrap();
-            let bind = gpu.bind(&pipeline, &[&a, &o]);
-            let mut encoder = gpu.encoder();
-            {
-                let mut pass = encoder.begin_compute_pass(&Default::default());
-                pass.set_pipeline(&pipeline);
-                pass.set_bind_group(0, &bind, &[]);
-                pass.dispatch_workgroups(n.div_ceil(64) as u32, 1, 1);
-            }
-            let out = gpu.submit_and_read(encoder, &[(&o, bytes)]).unwrap().remove(0);
+            let out = crate::gpu::run_test_kernel(
+                &gpu,
+                source,
+                bytemuck::cast_slice(&input),
+                (n * 8) as u64,
+                n,
+            );
             bytemuck::cast_slice::<u8, [f32; 2]>(&out).to_vec()
         };
         let own = run(kernel);

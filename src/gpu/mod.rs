@@ -31,6 +31,31 @@ pub(crate) fn test_gpu() -> Gpu {
     test_gpu_with(|_| {})
 }
 
+/// What `entry` of the WGSL `source` writes to its `binding(1)` (`out_bytes` of it), given
+/// `input` at `binding(0)`, over `threads` invocations in workgroups of 64: for tests of one
+/// kernel function against the host.
+#[cfg(test)]
+pub(crate) fn run_test_kernel(
+    gpu: &Gpu,
+    source: &str,
+    input: &[u8],
+    out_bytes: u64,
+    threads: usize,
+) -> Vec<u8> {
+    let pipeline = gpu.pipeline("test kernel", source, "main");
+    let a = gpu.upload("test input", input).unwrap();
+    let o = gpu.storage("test output", out_bytes).unwrap();
+    let bind = gpu.bind(&pipeline, &[&a, &o]);
+    let mut encoder = gpu.encoder();
+    {
+        let mut pass = encoder.begin_compute_pass(&Default::default());
+        pass.set_pipeline(&pipeline);
+        pass.set_bind_group(0, &bind, &[]);
+        pass.dispatch_workgroups(threads.div_ceil(64) as u32, 1, 1);
+    }
+    gpu.submit_and_read(encoder, &[(&o, out_bytes)]).unwrap().remove(0)
+}
+
 /// [`test_gpu`] with storage bindings of at most `bytes`, enforced by wgpu: tests split inputs
 /// across bindings with small scenes, and binding more is a validation error.
 #[cfg(test)]

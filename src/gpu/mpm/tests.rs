@@ -21,7 +21,7 @@ use super::{
     STORAGE_BUFFERS, TRANSFER,
 };
 use crate::gpu::hardware_rounding::with_hardware_rounding;
-use crate::gpu::{test_gpu, test_gpu_with_binding_limit};
+use crate::gpu::{run_test_kernel, test_gpu, test_gpu_with_binding_limit};
 use crate::physics::boundary::{GridBoundary, ParticleBoundary, Surface};
 use crate::physics::clock::{CflBound, Clock};
 use crate::physics::material::{Material, Model};
@@ -994,19 +994,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     for (what, source) in
         [("lavapipe", source.clone()), ("rounded", with_hardware_rounding(&source).source)]
     {
-        let pipeline = gpu.pipeline("svd", &source, "main");
-        let a = gpu.upload("matrices", bytemuck::cast_slice(&input)).unwrap();
         let bytes = (n * 7 * 16) as u64;
-        let o = gpu.storage("decompositions", bytes).unwrap();
-        let bind = gpu.bind(&pipeline, &[&a, &o]);
-        let mut encoder = gpu.encoder();
-        {
-            let mut pass = encoder.begin_compute_pass(&Default::default());
-            pass.set_pipeline(&pipeline);
-            pass.set_bind_group(0, &bind, &[]);
-            pass.dispatch_workgroups(n.div_ceil(64) as u32, 1, 1);
-        }
-        let out = gpu.submit_and_read(encoder, &[(&o, bytes)]).unwrap().remove(0);
+        let out = run_test_kernel(&gpu, &source, bytemuck::cast_slice(&input), bytes, n);
         let out: &[Vec4] = bytemuck::cast_slice(&out);
         let mut sum = 0.0f64;
         for (i, m) in mats.iter().enumerate() {
@@ -1080,19 +1069,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     for (what, source) in
         [("lavapipe", source.clone()), ("rounded", with_hardware_rounding(&source).source)]
     {
-        let pipeline = gpu.pipeline("ln and exp", &source, "main");
-        let a = gpu.upload("arguments", bytemuck::cast_slice(&input)).unwrap();
         let bytes = (n * 32) as u64;
-        let o = gpu.storage("values", bytes).unwrap();
-        let bind = gpu.bind(&pipeline, &[&a, &o]);
-        let mut encoder = gpu.encoder();
-        {
-            let mut pass = encoder.begin_compute_pass(&Default::default());
-            pass.set_pipeline(&pipeline);
-            pass.set_bind_group(0, &bind, &[]);
-            pass.dispatch_workgroups(n.div_ceil(64) as u32, 1, 1);
-        }
-        let out = gpu.submit_and_read(encoder, &[(&o, bytes)]).unwrap().remove(0);
+        let out = run_test_kernel(&gpu, &source, bytemuck::cast_slice(&input), bytes, n);
         let all: &[[Vec4; 2]] = bytemuck::cast_slice(&out);
         let out: Vec<Vec4> = all.iter().map(|o| o[0]).collect();
         // −p J with p = K (J^(−γ) − 1), as the CPU computes it in f64, against its scale K γ |J − 1|.
