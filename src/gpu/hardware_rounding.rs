@@ -46,30 +46,31 @@ pub(crate) fn with_hardware_rounding(source: &str) -> Rounded {
     let (text, calls) = with_rounded_calls(&fused);
     let fused_functions: String = ["f32", "vec2<f32>", "vec3<f32>", "vec4<f32>"]
         .iter()
-        .map(|ty| FUSED.replace("NAME", &fused_name(ty)).replace("TYPE", ty))
+        .map(|ty| {
+            let unsigned = ty.replace("f32", "u32");
+            FUSED.replace("NAME", &fused_name(ty)).replace("UTYPE", &unsigned).replace("TYPE", ty)
+        })
         .collect();
     Rounded { source: format!("{fused_functions}{PRELUDE}{text}"), calls, divisions, contractions }
 }
 
 /// a·b + c rounded once, as a fused multiply-add, where a device's own `fma` rounds twice
-/// (lavapipe's): a·b = p + e exactly by Dekker's product of 12-bit halves, p + c = s + r exactly
-/// by Knuth's sum, then s + (r + e), which is a·b + c correctly rounded but in rare double
-/// roundings. The halves are exact only where the device fuses none of these steps itself, as
-/// on lavapipe; arguments past 7e34 (whose halves would overflow) round twice.
+/// (lavapipe's): a·b = p + e exactly by Dekker's product of halves of 12 significant bits (cut
+/// from the bits, so no contraction of the device's changes them, and each product of two is
+/// exact in f32), p + c = s + r exactly by Knuth's sum, then s + (r + e), which is a·b + c
+/// correctly rounded but in rare double roundings. Where p or s is not finite, p + c.
 const FUSED: &str = "fn NAME(a: TYPE, b: TYPE, c: TYPE) -> TYPE {
     let p = a * b;
-    let ta = 4097.0 * a;
-    let ah = ta - (ta - a);
+    let ah = bitcast<TYPE>(bitcast<UTYPE>(a) & UTYPE(0xfffff000u));
     let al = a - ah;
-    let tb = 4097.0 * b;
-    let bh = tb - (tb - b);
+    let bh = bitcast<TYPE>(bitcast<UTYPE>(b) & UTYPE(0xfffff000u));
     let bl = b - bh;
     let e = ((ah * bh - p) + ah * bl + al * bh) + al * bl;
     let s = p + c;
     let v = s - p;
     let r = (p - (s - v)) + (c - v);
-    let split = abs(ta) < TYPE(3e38) & abs(tb) < TYPE(3e38);
-    return select(p + c, s + (r + e), split);
+    let finite = abs(p) < TYPE(3e38) & abs(s) < TYPE(3e38);
+    return select(p + c, s + (r + e), finite);
 }
 ";
 
