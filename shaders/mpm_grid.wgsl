@@ -87,4 +87,3 @@ fn update_nodes(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     grid[idx] = vec4<f32>(v, mass);
 }
-
