@@ -91,6 +91,16 @@ const MODEL_SNOW: u32 = 5u;
 const MODEL_PLASTICINE: u32 = 6u;
 const MODEL_FLUID: u32 = 7u;
 
+// The model of every particle of a job that has one (`ANY_MODEL` when it has several): the
+// transfer kernel is compiled for it, so a GPU keeps no registers for the other models' code and
+// a software adapter, running every case of a switch under a mask, skips theirs.
+const ANY_MODEL: u32 = 4294967295u;
+override ONLY_MODEL: u32 = ANY_MODEL;
+
+fn model_of(mat: Material) -> u32 {
+    return select(mat.model, ONLY_MODEL, ONLY_MODEL != ANY_MODEL);
+}
+
 const SURFACE_STICKY: u32 = 0u;
 const SURFACE_SLIP: u32 = 1u;
 const SURFACE_SEPARATE: u32 = 2u;
@@ -679,8 +689,8 @@ fn fluid_stress(bulk_modulus: f32, gamma: f32, j: f32) -> mat3x3<f32> {
     return diagonal3(vec3<f32>(clamp(-p * j, -STRESS_LIMIT, STRESS_LIMIT)));
 }
 
-fn principal_stress(mat: Material, sigma: vec3<f32>, log_jp: f32) -> vec3<f32> {
-    switch mat.model {
+fn principal_stress(model: u32, mat: Material, sigma: vec3<f32>, log_jp: f32) -> vec3<f32> {
+    switch model {
         case MODEL_FIXED_COROTATED: {
             return fixed_corotated_principal(mat.mu, mat.lambda, sigma);
         }
@@ -698,7 +708,8 @@ fn principal_stress(mat: Material, sigma: vec3<f32>, log_jp: f32) -> vec3<f32> {
 fn project_and_stress(mat: Material, f_trial: mat3x3<f32>, yield0: f32, log_jp0: f32, dt: f32) -> Projected {
     let mu = mat.mu;
     let lambda = mat.lambda;
-    switch mat.model {
+    let model = model_of(mat);
+    switch model {
         case MODEL_NEO_HOOKEAN: {
             let j = max(determinant(f_trial), SIGMA_FLOOR * SIGMA_FLOOR * SIGMA_FLOOR);
             let b = f_trial * transpose(f_trial);
@@ -714,12 +725,12 @@ fn project_and_stress(mat: Material, f_trial: mat3x3<f32>, yield0: f32, log_jp0:
         default: {}
     }
     let svd = svd3(f_trial);
-    if mat.model == MODEL_PLASTICINE && yield0 <= 0.0 {
+    if model == MODEL_PLASTICINE && yield0 <= 0.0 {
         // Failed: stress-free debris keeping the rotation of F_trial.
         return Projected(svd.u * transpose(svd.v), mat3x3<f32>(), yield0, log_jp0);
     }
     var plastic = Plastic(false, svd.s, yield0, log_jp0);
-    switch mat.model {
+    switch model {
         case MODEL_VON_MISES: {
             let r = von_mises(svd.s, mu, yield0);
             plastic = Plastic(r.changed, r.sigma, yield0 + 2.0 * mu * mat.p.y * r.yield_stress, log_jp0);
@@ -749,8 +760,8 @@ fn project_and_stress(mat: Material, f_trial: mat3x3<f32>, yield0: f32, log_jp0:
         sigma = plastic.sigma;
     }
     var tau = mat3x3<f32>();
-    if !(mat.model == MODEL_PLASTICINE && plastic.yield_stress <= 0.0) {
-        tau = rotate_diagonal(svd.u, principal_stress(mat, sigma, plastic.log_jp));
+    if !(model == MODEL_PLASTICINE && plastic.yield_stress <= 0.0) {
+        tau = rotate_diagonal(svd.u, principal_stress(model, mat, sigma, plastic.log_jp));
     }
     return Projected(f_e, tau, plastic.yield_stress, plastic.log_jp);
 }

@@ -337,6 +337,17 @@ impl Gpu {
 
     /// A compute pipeline of `entry` in WGSL `source`, its bind group layout inferred.
     pub fn pipeline(&self, label: &str, source: &str, entry: &str) -> wgpu::ComputePipeline {
+        self.pipeline_with(label, source, entry, &[])
+    }
+
+    /// [`Gpu::pipeline`] with values for the module's `override` constants (by name).
+    pub fn pipeline_with(
+        &self,
+        label: &str,
+        source: &str,
+        entry: &str,
+        constants: &[(&str, f64)],
+    ) -> wgpu::ComputePipeline {
         let module = self.device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some(label),
             source: wgpu::ShaderSource::Wgsl(source.into()),
@@ -346,7 +357,10 @@ impl Gpu {
             layout: None,
             module: &module,
             entry_point: Some(entry),
-            compilation_options: Default::default(),
+            compilation_options: wgpu::PipelineCompilationOptions {
+                constants,
+                ..Default::default()
+            },
             cache: None,
         })
     }

@@ -220,6 +220,13 @@ fn material_to_gpu(m: &Material) -> GpuMaterial {
     GpuMaterial { model, mu: m.mu, lambda: m.lambda, density: m.density, p }
 }
 
+/// The shader's model code of every material, when they share one.
+fn one_model(materials: &[Material]) -> Option<u32> {
+    let mut models = materials.iter().map(|m| material_to_gpu(m).model);
+    let first = models.next()?;
+    models.all(|m| m == first).then_some(first)
+}
+
 fn surface_to_gpu(s: Surface) -> (u32, f32) {
     match s {
         Surface::Sticky => (0, 0.0),
@@ -443,15 +450,21 @@ struct Kernels {
 
 impl Kernels {
     /// The kernels, each the shared functions and its own source, through `edit` (which tests
-    /// use to give them a hardware GPU's rounding).
-    fn new(gpu: &Gpu, edit: &dyn Fn(&str) -> String) -> Self {
-        let k = |label: &str, source: &str, entry: &str| {
-            gpu.pipeline(label, &edit(&format!("{COMMON}\n{source}")), entry)
-        };
+    /// use to give them a hardware GPU's rounding). With `only_model` (the shader's model code
+    /// of every material), the transfer kernel is compiled for that model alone.
+    fn new(gpu: &Gpu, edit: &dyn Fn(&str) -> String, only_model: Option<u32>) -> Self {
+        let source = |source: &str| edit(&format!("{COMMON}\n{source}"));
+        let k = |label: &str, text: &str, entry: &str| gpu.pipeline(label, &source(text), entry);
+        let model = only_model.map(|m| ("ONLY_MODEL", f64::from(m)));
         Self {
             keys: k("mpm keys", KEYS, "keys_of_cells"),
             ranges: k("mpm ranges", RANGES, "ranges_of_cells"),
-            transfer: k("mpm transfer", TRANSFER, "transfer_of_particles"),
+            transfer: gpu.pipeline_with(
+                "mpm transfer",
+                &source(TRANSFER),
+                "transfer_of_particles",
+                model.as_slice(),
+            ),
             node_box: k("mpm box", BOX, "size_grid_pass"),
             grid: k("mpm grid", GRID, "update_nodes"),
             g2p: k("mpm g2p", G2P, "gather_particles"),
@@ -559,14 +572,16 @@ impl GpuSimulation {
     /// Loads `sim` (at rest, or as set up) onto `gpu`. Fails when a buffer would exceed the
     /// adapter's limits or the grid has more nodes than a u32 counts.
     pub fn new(gpu: Gpu, sim: Simulation) -> Result<Self, GpuError> {
-        Self::with_kernels_edited(gpu, sim, &str::to_owned)
+        Self::with_kernels_edited(gpu, sim, &str::to_owned, true)
     }
 
-    /// [`GpuSimulation::new`] with each kernel's source through `edit` first.
+    /// [`GpuSimulation::new`] with each kernel's source through `edit` first, and the transfer
+    /// kernel compiled for the job's one model when it has one and `specialise` holds.
     fn with_kernels_edited(
         gpu: Gpu,
         mut sim: Simulation,
         edit: &dyn Fn(&str) -> String,
+        specialise: bool,
     ) -> Result<Self, GpuError> {
         let nodes = sim.params.grid.node_count() as u64;
         gpu.require_storage_buffers("the GPU solver", STORAGE_BUFFERS)?;
@@ -578,7 +593,8 @@ impl GpuSimulation {
                 "lower simulation.grid_resolution, or use the CPU backend",
             ));
         }
-        let kernels = Kernels::new(&gpu, edit);
+        let only_model = one_model(&sim.params.materials).filter(|_| specialise);
+        let kernels = Kernels::new(&gpu, edit, only_model);
         let incremental = sim.kinematics == Kinematics::Incremental;
         let kin = sim.incremental_state();
         let buffers = Buffers::new(&gpu, &kernels, &sim, &sim.state.particles, kin.as_ref())

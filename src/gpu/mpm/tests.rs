@@ -18,13 +18,13 @@ use glam::{Mat3, Vec3, Vec4};
 
 use super::{
     BOX, CLOCK, COMMON, DEFORM, G2P, GRID, GpuSimulation, KEYS, KINEMATICS, ORDER, RANGES,
-    STORAGE_BUFFERS, TRANSFER,
+    STORAGE_BUFFERS, TRANSFER, one_model,
 };
 use crate::gpu::hardware_rounding::with_hardware_rounding;
 use crate::gpu::{run_test_kernel, test_gpu, test_gpu_with_binding_limit};
 use crate::physics::boundary::{GridBoundary, ParticleBoundary, Surface};
 use crate::physics::clock::{CflBound, Clock};
-use crate::physics::material::{Material, Model};
+use crate::physics::material::{Material, Model, PlasticState};
 use crate::physics::{
     CpuSimulation, DeformedGaussians, FrameError, FrameStats, GridSpec, Kinematics, Particles,
     SimParams, SimState, Simulation, SimulationBackend, Unstable,
@@ -161,7 +161,7 @@ fn run_both_with(
     let dx = sim.params.grid.dx;
     let stress = 2.0 * sim.params.materials[0].mu;
     let mut cpu = CpuSimulation::new(sim.clone());
-    let mut gpu = GpuSimulation::with_kernels_edited(test_gpu(), sim, edit).unwrap();
+    let mut gpu = GpuSimulation::with_kernels_edited(test_gpu(), sim, edit, true).unwrap();
     for frame in 1..=frames {
         let a = cpu.advance_frame(frame).unwrap();
         let b = gpu.advance_frame(frame).unwrap();
@@ -316,6 +316,52 @@ fn every_material_agrees_with_the_cpu() {
     assert_cases_agree(material_cases());
 }
 
+/// A ball of three models in turn (elastic, von Mises, snow), as a scene of several material
+/// regions is: the transfer kernel that picks each particle's model is the one that runs.
+fn ball_of_three_models() -> Simulation {
+    let mut sim = ball(Model::FixedCorotated, walls(), vec![]);
+    let models = [
+        Model::FixedCorotated,
+        Model::VonMises { yield_stress: 300.0, hardening: 0.5 },
+        Model::SNOW,
+    ];
+    sim.params.materials = models.map(|m| Material::new(m, 2e4, 0.3, 1000.0)).to_vec();
+    let p = &mut sim.state.particles;
+    for i in 0..p.len() {
+        let k = i % models.len();
+        p.material[i] = k as u32;
+        p.plastic[i] = PlasticState::initial(&sim.params.materials[k]);
+    }
+    sim
+}
+
+#[test]
+fn a_scene_of_several_models_agrees_with_the_cpu() {
+    let sim = ball_of_three_models();
+    assert_eq!(one_model(&sim.params.materials), None);
+    assert_cases_agree(vec![("three models", sim)]);
+}
+
+/// The transfer kernel compiled for a job's one model leaves out the others' code, and nothing
+/// of what it computes: every material's run is the general kernel's, bit for bit.
+#[test]
+fn the_kernel_compiled_for_one_model_computes_the_general_kernels_bits() {
+    for (name, sim) in material_cases() {
+        assert!(one_model(&sim.params.materials).is_some(), "{name}");
+        let run = |specialise: bool| {
+            let edit = &str::to_owned;
+            let mut g =
+                GpuSimulation::with_kernels_edited(test_gpu(), sim.clone(), edit, specialise)
+                    .unwrap();
+            for frame in 1..=2 {
+                g.advance_frame(frame).unwrap();
+            }
+            bits(&g.checkpoint_state().unwrap().0)
+        };
+        assert!(run(true) == run(false), "{name}: the compiled-for-one-model run differs");
+    }
+}
+
 /// A ball pushed through the floor, so that over a quarter of its particles are clamped to the
 /// safe region's low edge, on a grid whose origin (−0.7) puts x/dx there a rounding below 0.5: base
 /// −1 before the stencil keeps it at 0. Both backends measure those particles' weights from the
@@ -424,7 +470,8 @@ fn incremental_kinematics_agree_with_the_cpu() {
         let mut sim = ball(Model::NeoHookean, walls(), vec![]);
         sim.kinematics = Kinematics::Incremental;
         let mut cpu = CpuSimulation::new(sim.clone());
-        let mut gpu = GpuSimulation::with_kernels_edited(test_gpu(), sim.clone(), edit).unwrap();
+        let mut gpu =
+            GpuSimulation::with_kernels_edited(test_gpu(), sim.clone(), edit, true).unwrap();
         for frame in 1..=3 {
             cpu.advance_frame(frame).unwrap();
             gpu.advance_frame(frame).unwrap();
