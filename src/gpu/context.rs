@@ -155,9 +155,14 @@ impl Gpu {
         lower(&mut limits);
         // Timestamps between commands, where the adapter has them: profiling needs nothing else.
         let timestamps = report.timestamps;
+        let mut features = if timestamps { TIMESTAMPS } else { wgpu::Features::empty() };
+        // The tests' model of a hardware GPU's rounding fuses multiply-adds in f64.
+        if cfg!(test) {
+            features |= adapter.features() & wgpu::Features::SHADER_F64;
+        }
         let desc = wgpu::DeviceDescriptor {
             label: Some("physsplat"),
-            required_features: if timestamps { TIMESTAMPS } else { wgpu::Features::empty() },
+            required_features: features,
             required_limits: limits.clone(),
             ..Default::default()
         };

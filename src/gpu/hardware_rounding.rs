@@ -6,7 +6,9 @@
 //! lavapipe (Mesa 22.3) also rounds `fma(a, b, c)` twice, as a multiplication and an addition,
 //! which Vulkan allows, and fuses no `a * b + c`: for a = 1 + 2⁻¹², `fma(a, a, −round(a²))` is 0
 //! there, where one rounding gives 2⁻²⁴. A GPU that fuses (NVIDIA's does) rounds those once, so
-//! the rewrite fuses them in code of its own, exact where the device itself fuses nothing.
+//! the rewrite fuses them in f64, exact where the device itself fuses nothing. Its compiler
+//! also folds (a + b) − a to b, so code that recovers a sum's rounding error in f32 (Knuth's
+//! exact sum) gets 0 there; the kernels recover none that way.
 
 use std::cmp::Reverse;
 use std::ops::Range;
@@ -47,30 +49,22 @@ pub(crate) fn with_hardware_rounding(source: &str) -> Rounded {
     let fused_functions: String = ["f32", "vec2<f32>", "vec3<f32>", "vec4<f32>"]
         .iter()
         .map(|ty| {
-            let unsigned = ty.replace("f32", "u32");
-            FUSED.replace("NAME", &fused_name(ty)).replace("UTYPE", &unsigned).replace("TYPE", ty)
+            let wide = ty.replace("f32", "f64");
+            FUSED.replace("NAME", &fused_name(ty)).replace("DTYPE", &wide).replace("TYPE", ty)
         })
         .collect();
-    Rounded { source: format!("{fused_functions}{PRELUDE}{text}"), calls, divisions, contractions }
+    let source = format!("enable wgpu_f64;\n{fused_functions}{PRELUDE}{text}");
+    Rounded { source, calls, divisions, contractions }
 }
 
 /// a·b + c rounded once, as a fused multiply-add, where a device's own `fma` rounds twice
-/// (lavapipe's): a·b = p + e exactly by Dekker's product of halves of 12 significant bits (cut
-/// from the bits, so no contraction of the device's changes them, and each product of two is
-/// exact in f32), p + c = s + r exactly by Knuth's sum, then s + (r + e), which is a·b + c
-/// correctly rounded but in rare double roundings. Where p or s is not finite, p + c.
+/// (lavapipe's): in f64, where a·b is exact and the sum rounds at 2⁻⁵³, then to f32, which is
+/// a·b + c correctly rounded but where the f64 sum lands on a midpoint of f32s. Not by Dekker's
+/// product and Knuth's sum in f32: lavapipe's compiler folds (p + c) − p to c, so the sum's
+/// error came out 0 and 3041 of 20 001 random a·b + c were rounded twice anyway. The device
+/// must have f64 in shaders (`wgpu::Features::SHADER_F64`; lavapipe and NVIDIA's have).
 const FUSED: &str = "fn NAME(a: TYPE, b: TYPE, c: TYPE) -> TYPE {
-    let p = a * b;
-    let ah = bitcast<TYPE>(bitcast<UTYPE>(a) & UTYPE(0xfffff000u));
-    let al = a - ah;
-    let bh = bitcast<TYPE>(bitcast<UTYPE>(b) & UTYPE(0xfffff000u));
-    let bl = b - bh;
-    let e = ((ah * bh - p) + ah * bl + al * bh) + al * bl;
-    let s = p + c;
-    let v = s - p;
-    let r = (p - (s - v)) + (c - v);
-    let finite = abs(p) < TYPE(3e38) & abs(s) < TYPE(3e38);
-    return select(p + c, s + (r + e), finite);
+    return TYPE(DTYPE(a) * DTYPE(b) + DTYPE(c));
 }
 ";
 
@@ -565,6 +559,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             let (a, b) = (rnd() * 4.0, rnd() * 4.0);
             [a, b, -(a * b) * (1.0 + rnd() * 1e-5), 0.0]
         }));
+        // And any a·b + c, whose sum rounds.
+        input.extend((0..20_000).map(|_| [rnd() * 4.0, rnd() * 4.0, rnd() * 3.0, 0.0]));
         let n = input.len();
         let want: Vec<f32> =
             input.iter().map(|x| (x[0] as f64 * x[1] as f64 + x[2] as f64) as f32).collect();
