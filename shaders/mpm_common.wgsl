@@ -318,7 +318,45 @@ fn any_orthonormal(v: vec3<f32>) -> vec3<f32> {
 // small h = (1 − |v|²)/2, so each entry rounds on its own: a factor 1 + h rounded near 1,
 // where floats below are twice as close as above, would shrink U Σ Vᵀ's volume on average.
 fn unit_again(v: vec3<f32>) -> vec3<f32> {
-    return v + v * (0.5 * (1.0 - dot(v, v)));
+    return v + v * half_deficit(v);
+}
+
+// (1 − |v|²)/2 for v near unit length, to some 1e-12, where |v|² rounded to f32 would leave h
+// only to steps of 3e-8 below 1 and 6e-8 above: then a correction of one step below is never
+// applied and one above always is, and U Σ Vᵀ loses 5e-8 of its volume on average (math::svd
+// computes h in f64). Here |v|² is summed in 64-bit fixed point from integers: each entry at
+// 2⁻³¹ (exact for |v_i| ≥ 2⁻⁸), squared as 16-bit halves into two words, 1 subtracted, and the
+// small difference converted back. Not by Knuth's exact sums in f32: a compiler may fold
+// (a + b) − a to b (lavapipe's does), and their errors come out 0.
+fn half_deficit(v: vec3<f32>) -> f32 {
+    // Far from unit length, or not finite: as rounded. Within, each |v_i| < 1.23, so the words
+    // below cannot overflow.
+    let rounded = dot(v, v);
+    if !(abs(rounded - 1.0) < 0.5) {
+        return 0.5 * (1.0 - rounded);
+    }
+    let x = vec3<u32>(round(abs(v) * 2147483648.0));
+    let a = x >> vec3<u32>(16u);
+    let b = x & vec3<u32>(0xffffu);
+    // x² = a² 2³² + 2ab 2¹⁶ + b²: the high words a² + (ab >> 15), the low words b² and ab << 17.
+    let ab = a * b;
+    let high = a * a + (ab >> vec3<u32>(15u));
+    let low0 = b * b;
+    let low1 = ab << vec3<u32>(17u);
+    var low = 0u;
+    var carries = 0u;
+    for (var k = 0; k < 3; k++) {
+        for (var w = 0; w < 2; w++) {
+            let word = select(low1[k], low0[k], w == 0);
+            let sum = low + word;
+            carries += select(0u, 1u, sum < word);
+            low = sum;
+        }
+    }
+    // |v|² − 1 in units of 2⁻⁶², with 1 = 2³⁰ in the high word; small, so the high word fits i32.
+    let over = bitcast<i32>(high.x + high.y + high.z + carries - 0x40000000u);
+    let excess = f32(over) * 4294967296.0 + f32(low);
+    return ldexp(-excess, -63);
 }
 
 fn svd3(m: mat3x3<f32>) -> Svd {

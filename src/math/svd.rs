@@ -279,6 +279,14 @@ trait Lane:
     fn select(mask: Self::Mask, t: Self, f: Self) -> Self;
     fn all(mask: Self::Mask) -> bool;
     fn or(a: Self::Mask, b: Self::Mask) -> Self::Mask;
+    /// (1 − (x² + y² + z²))/2 from products and sums in f64, so its only rounding is the last.
+    fn half_deficit(x: Self, y: Self, z: Self) -> Self;
+}
+
+#[inline(always)]
+fn half_deficit_f64(x: f32, y: f32, z: f32) -> f32 {
+    let (x, y, z) = (f64::from(x), f64::from(y), f64::from(z));
+    (0.5 * (1.0 - (x * x + y * y + z * z))) as f32
 }
 
 impl Lane for f32 {
@@ -319,6 +327,10 @@ impl Lane for f32 {
     #[inline(always)]
     fn or(a: bool, b: bool) -> bool {
         a | b
+    }
+    #[inline(always)]
+    fn half_deficit(x: Self, y: Self, z: Self) -> Self {
+        half_deficit_f64(x, y, z)
     }
 }
 
@@ -419,6 +431,14 @@ impl Lane for Fl {
         }
         Ml(m)
     }
+    #[inline(always)]
+    fn half_deficit(x: Self, y: Self, z: Self) -> Self {
+        let mut r = [0.0; LANES];
+        for i in 0..LANES {
+            r[i] = half_deficit_f64(x.0[i], y.0[i], z.0[i]);
+        }
+        Fl(r)
+    }
 }
 
 /// A 3-vector of lanes.
@@ -461,10 +481,13 @@ impl<L: Lane> V3<L> {
     /// from 1: multiplications and additions only, which every device rounds exactly (the
     /// GPU kernels' `unit_again`). As v + v·h with the small h = (1 − |v|²)/2, so that each
     /// entry rounds on its own: v·(1 + h) would round the factor near 1, where floats below
-    /// are twice as close as above, and shrink U Σ Vᵀ's volume by 1.5e-7 on average.
+    /// are twice as close as above, and shrink U Σ Vᵀ's volume by 1.5e-7 on average. h in
+    /// f64 ([`Lane::half_deficit`]): from |v|² rounded to f32 it would come in steps of 3e-8
+    /// below 1 and 6e-8 above, so a correction of one step below would never be applied and
+    /// one above always, shrinking the volume by 5e-8 on average.
     #[inline(always)]
     fn unit_again(self) -> Self {
-        let h = L::splat(0.5) * (L::splat(1.0) - self.dot(self));
+        let h = L::half_deficit(self.x, self.y, self.z);
         V3 { x: self.x + self.x * h, y: self.y + self.y * h, z: self.z + self.z * h }
     }
     #[inline(always)]
@@ -782,7 +805,7 @@ mod tests {
     }
 
     /// U's and V's columns are unit vectors to the rounding of their entries: their squared
-    /// lengths are within 3.5e-7 of 1 here. Without `unit_again` they carry the rounding of
+    /// lengths are within 2.4e-7 of 1 here (3.5e-7 with h from |v|² in f32). Without `unit_again` they carry the rounding of
     /// every rotation and division that made them, 1.2e-6 here, and on a GPU whose division
     /// rounds up each time, more, and always the same way.
     #[test]
@@ -804,8 +827,8 @@ mod tests {
 
     /// U Σ Vᵀ keeps the volume of near-rotations (MPM's F) without a bias of round-off: a
     /// plastic return builds F_E from it every substep, so a bias would compound. The mean of
-    /// det(U Σ Vᵀ)/det A − 1 is −4.9e-8 here; with `unit_again` as v·(1 + h) it was −1.5e-7,
-    /// and without it −1.7e-7.
+    /// det(U Σ Vᵀ)/det A − 1 is −1.4e-9 here; with `unit_again`'s h from |v|² in f32 it was
+    /// −4.9e-8, as v·(1 + h) −1.5e-7, and without it −1.7e-7.
     #[test]
     fn near_rotations_keep_their_volume_on_average() {
         let mut seed = 0x1234u64;
@@ -824,7 +847,7 @@ mod tests {
         }
         let bias = sum / n as f64;
         println!("mean det(U Σ Vᵀ) / det A − 1: {bias:.2e}");
-        assert!(bias.abs() < 1e-7, "U Σ Vᵀ changes the volume by {bias:e} on average");
+        assert!(bias.abs() < 1e-8, "U Σ Vᵀ changes the volume by {bias:e} on average");
     }
 
     #[test]

@@ -7,10 +7,10 @@
 //! runs here (tens of substeps, a fraction of the material's wave-crossing time). The bounds
 //! below (positions to 1e-5 dx, F to 1e-4, C to 5e-4 of its largest entry, velocities to 1e-4
 //! of the largest speed, yield stresses to 1e-3 of 2μ) are 5–55× what lavapipe measures
-//! (`cargo test --lib gpu::mpm -- --nocapture` prints each gap: ≤ 1.8e-6 dx, 1.8e-6, 2.4e-5
-//! with PIC, 2.7e-6, 4.2e-5 of 2μ for plasticine), and 5–50× what it measures with the error
+//! (`cargo test --lib gpu::mpm -- --nocapture` prints each gap: ≤ 1.8e-6 dx, 1.7e-6, 2.4e-5
+//! with PIC, 2.5e-6, 4.9e-5 of 2μ for plasticine), and 5–50× what it measures with the error
 //! Vulkan allows a hardware GPU's exp, log, pow, sqrt and division, and its multiply-adds fused
-//! (`with_hardware_rounding`: 1.8e-6 dx, 2.1e-6, 2.2e-5, 2.4e-6, 4.7e-5). They are far
+//! (`with_hardware_rounding`: 1.8e-6 dx, 1.7e-6, 2.3e-5, 2.3e-6, 4.8e-5). They are far
 //! below anything physical: a mistake in a kernel (a wrong weight, a missed condition, a
 //! sign) shows at 1e-2 or more.
 
@@ -180,7 +180,7 @@ fn run_both_with(
 /// The bounds every GPU run is held to; see the module's notes.
 const BOUNDS: Gap = Gap { x: 1e-5, f: 1e-4, c: 5e-4, v: 1e-4, plastic: 1e-3 };
 
-/// The bounds of the run with a hardware GPU's rounding on lavapipe, 1.9–4× its gaps (positions:
+/// The bounds of the run with a hardware GPU's rounding on lavapipe, 2–5× its gaps (positions:
 /// 3 ulp, 1.2e-6 dx each in most of these scenes, where it measures 1.5): each of the kernels'
 /// guards against that rounding but the fluid's (tested on its own), taken out, fails one.
 const ROUNDED_BOUNDS: Gap = Gap { x: 4e-6, f: 8e-6, c: 5e-5, v: 4.5e-6, plastic: 1e-4 };
@@ -998,9 +998,10 @@ fn frames_run_report_their_device_time_and_the_same_bits_as_frames_without_times
 /// The kernels' SVD keeps the volume of near-rotations (F in MPM) without a bias of
 /// round-off, on lavapipe and with a hardware GPU's rounding, as `math::svd`'s does on the CPU:
 /// a plastic return builds F_E = U Σ Vᵀ every substep, so a bias compounds. The mean of
-/// det(U Σ Vᵀ)/det A − 1 over 20 000 of them is −5.1e-8 on lavapipe and −5.2e-9 with the
-/// rounding. Before `unit_again`, the rounding made it +9.1e-6 and lavapipe −1.7e-7; with
-/// `unit_again` as v·(1 + h), lavapipe made it −1.5e-7.
+/// det(U Σ Vᵀ)/det A − 1 over 20 000 of them is +2.4e-9 on lavapipe and +1.0e-9 with the
+/// rounding. With `unit_again`'s h from |v|² rounded to f32 it was −5.1e-8 on lavapipe (as
+/// the CPU's −4.9e-8 then); before `unit_again`, the rounding made it +9.1e-6 and lavapipe
+/// −1.7e-7; with `unit_again` as v·(1 + h), lavapipe made it −1.5e-7.
 #[test]
 fn the_svd_keeps_the_volume_of_near_rotations_on_average() {
     let kernel = "
@@ -1057,7 +1058,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         }
         let bias = sum / n as f64;
         println!("{what}: mean det(U Σ Vᵀ) / det A − 1: {bias:.2e}");
-        assert!(bias.abs() < 1e-7, "{what}: U Σ Vᵀ changes the volume by {bias:e} on average");
+        assert!(bias.abs() < 1e-8, "{what}: U Σ Vᵀ changes the volume by {bias:e} on average");
     }
 }
 
