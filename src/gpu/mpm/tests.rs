@@ -1163,3 +1163,55 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         }
     }
 }
+
+/// `half_deficit` is (1 − |v|²)/2 to 1e-11 on near-unit vectors, on lavapipe and with a
+/// hardware GPU's rounding (9.1e-13 off at worst on both), where from |v|² rounded to f32 it is
+/// 6.4e-8 off: the SVD's `unit_again` takes its correction from it. Knuth's exact sums in f32
+/// did little better on lavapipe, whose compiler folds their errors away.
+#[test]
+fn the_deficit_of_a_near_unit_vector_is_exact_but_for_its_rounding() {
+    let kernel = "
+@group(0) @binding(0) var<storage, read> a: array<vec4<f32>>;
+@group(0) @binding(1) var<storage, read_write> o: array<f32>;
+@compute @workgroup_size(64)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = gid.x;
+    if i >= arrayLength(&a) {
+        return;
+    }
+    o[i] = half_deficit(a[i].xyz);
+}";
+    let mut seed = 0x5eedu32;
+    let mut rnd = || {
+        seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+        (seed >> 8) as f32 / (1u32 << 23) as f32 - 1.0
+    };
+    // Random directions a few ulp off unit length, some with tiny entries, and the axes.
+    let mut vs: Vec<Vec3> = (0..20_000)
+        .map(|i| {
+            let mut v = Vec3::new(rnd(), rnd(), rnd());
+            if i % 5 == 0 {
+                v.z *= 1e-6;
+            }
+            v.normalize() * (1.0 + rnd() * 3e-7)
+        })
+        .collect();
+    vs.extend([Vec3::X, -Vec3::Y, Vec3::Z * (1.0 + f32::EPSILON)]);
+    let input: Vec<f32> = vs.iter().flat_map(|v| [v.x, v.y, v.z, 0.0]).collect();
+    let gpu = test_gpu();
+    let source = format!("{COMMON}\n{kernel}");
+    for (what, source) in
+        [("lavapipe", source.clone()), ("rounded", with_hardware_rounding(&source).source)]
+    {
+        let n = vs.len();
+        let out = run_test_kernel(&gpu, &source, bytemuck::cast_slice(&input), (n * 4) as u64, n);
+        let out: &[f32] = bytemuck::cast_slice(&out);
+        let worst = vs
+            .iter()
+            .zip(out)
+            .map(|(v, &h)| (f64::from(h) - 0.5 * (1.0 - v.as_dvec3().length_squared())).abs())
+            .fold(0.0, f64::max);
+        println!("{what}: half_deficit off by {worst:.1e} at worst");
+        assert!(worst < 1e-11, "{what}: half_deficit is off by {worst:e}");
+    }
+}
