@@ -450,8 +450,9 @@ fn every_case_agrees_with_the_cpu_with_a_hardware_gpus_rounding() {
     assert!(divisions >= 15 && fused >= 50, "only {divisions} divisions and {fused} fused");
     let edit = |s: &str| with_hardware_rounding(s).source;
     let bound = if test_gpu().report.name.contains("llvmpipe") { &ROUNDED_BOUNDS } else { &BOUNDS };
-    let cases = material_cases().into_iter().chain(boundary_cases()).chain(rpic_cases());
-    for (i, (name, sim)) in cases.enumerate() {
+    let several = ("three models", ball_of_three_models());
+    let cases = material_cases().into_iter().chain([several]);
+    for (i, (name, sim)) in cases.chain(boundary_cases()).chain(rpic_cases()).enumerate() {
         let (g, _, rounded) = run_both_with(sim.clone(), 3, &edit);
         if i == 0 {
             // The rewritten kernels compute something else: this is not the run above again.
