@@ -353,6 +353,14 @@ impl Gpu {
         entry: &str,
         constants: &[(&str, f64)],
     ) -> wgpu::ComputePipeline {
+        #[cfg(test)]
+        assert!(
+            !source.starts_with("enable wgpu_f64;")
+                || self.device.features().contains(wgpu::Features::SHADER_F64),
+            "the tests' model of a hardware GPU's rounding needs f64 in shaders \
+             (wgpu::Features::SHADER_F64), which {} lacks",
+            self.report.describe()
+        );
         let module = self.device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some(label),
             source: wgpu::ShaderSource::Wgsl(source.into()),
