@@ -546,11 +546,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let x = a[i];
     o[i] = vec2<f32>(fma(x.x, x.y, x.z), fma(vec3<f32>(x.x), vec3<f32>(x.y), vec3<f32>(x.z)).y);
 }";
-        let mut seed = 0xfau32;
-        let mut rnd = || {
-            seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-            (seed >> 8) as f32 / (1u32 << 23) as f32 - 1.0
-        };
+        let mut lcg = crate::gpu::Lcg(0xfa);
+        let mut rnd = || lcg.signed();
         // The classic case (a² one half-ulp above its rounding), then products cancelled by c
         // to a few bits, where one rounding or two differ most.
         let tie = 1.0 + 2f32.powi(-12);

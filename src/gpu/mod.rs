@@ -84,6 +84,25 @@ fn test_gpu_with(lower: impl FnOnce(&mut wgpu::Limits)) -> Gpu {
 #[cfg(test)]
 pub(crate) struct SplitMix(pub u64);
 
+/// The 32-bit linear congruential generator of Numerical Recipes, for kernel-function tests'
+/// inputs: 24 bits a draw.
+#[cfg(test)]
+pub(crate) struct Lcg(pub u32);
+
+#[cfg(test)]
+impl Lcg {
+    /// In [0, 1).
+    pub fn unit(&mut self) -> f32 {
+        self.0 = self.0.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+        (self.0 >> 8) as f32 / (1u32 << 24) as f32
+    }
+
+    /// In [−1, 1).
+    pub fn signed(&mut self) -> f32 {
+        2.0 * self.unit() - 1.0
+    }
+}
+
 #[cfg(test)]
 impl SplitMix {
     pub fn next_u32(&mut self) -> u32 {

@@ -21,7 +21,7 @@ use super::{
     STORAGE_BUFFERS, TRANSFER, one_model,
 };
 use crate::gpu::hardware_rounding::with_hardware_rounding;
-use crate::gpu::{run_test_kernel, test_gpu, test_gpu_with_binding_limit};
+use crate::gpu::{Lcg, run_test_kernel, test_gpu, test_gpu_with_binding_limit};
 use crate::physics::boundary::{GridBoundary, ParticleBoundary, Surface};
 use crate::physics::clock::{CflBound, Clock};
 use crate::physics::material::{Material, Model, PlasticState};
@@ -48,7 +48,7 @@ fn ball(
     let centre = Vec3::new(0.5, 0.47, 0.33);
     let radius = 0.16;
     let mut p = Particles::default();
-    let mut seed = 0x9e37_79b9u32;
+    let mut lcg = Lcg(0x9e37_79b9);
     let steps = (2.0 * radius / h) as i32;
     for i in 0..steps {
         for j in 0..steps {
@@ -58,8 +58,7 @@ fn ball(
                     continue;
                 }
                 // A deterministic jitter so no two particles sit on a lattice.
-                seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-                let jitter = (seed >> 8) as f32 / (1u32 << 24) as f32 - 0.5;
+                let jitter = lcg.unit() - 0.5;
                 let x = centre + r + Vec3::splat(0.2 * h * jitter);
                 let shear = Vec3::new(r.y, r.x, 0.0) * 15.0;
                 let v = Vec3::new(0.0, 0.0, -1.5) + Vec3::new(0.3, 1.0, 2.0).cross(r) * 6.0 + shear
@@ -1022,11 +1021,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     o[7u * i + 6u] = vec4<f32>(s.s, 0.0);
 }";
     let n = 20_000usize;
-    let mut seed = 0x1234u32;
-    let mut rnd = || {
-        seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-        (seed >> 8) as f32 / (1u32 << 23) as f32 - 1.0
-    };
+    let mut lcg = Lcg(0x1234);
+    let mut rnd = || lcg.signed();
     let mats: Vec<Mat3> = (0..n)
         .map(|_| {
             let r = Mat3::from_rotation_x(rnd() * 3.0) * Mat3::from_rotation_y(rnd() * 3.0);
@@ -1093,11 +1089,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     o[2u * i] = vec4<f32>(ln_reduced(x), exp_reduced(x), exp_minus_one(x), quotient(x, a[i].y));
     o[2u * i + 1u] = vec4<f32>(fluid_stress(1e5, 7.0, a[i].z)[0][0], 0.0, 0.0, 0.0);
 }";
-    let mut seed = 0x5eedu32;
-    let mut rnd = || {
-        seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-        (seed >> 8) as f32 / (1u32 << 24) as f32
-    };
+    let mut lcg = Lcg(0x5eed);
+    let mut rnd = || lcg.unit();
     // Four sets: stretches near 1 (where the returns live), any magnitude, exponents to ±80,
     // strains; each argument with a divisor of any magnitude for the quotient, and a fluid's J
     // within 1% of 1.
@@ -1182,11 +1175,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     o[i] = half_deficit(a[i].xyz);
 }";
-    let mut seed = 0x5eedu32;
-    let mut rnd = || {
-        seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-        (seed >> 8) as f32 / (1u32 << 23) as f32 - 1.0
-    };
+    let mut lcg = Lcg(0x5eed);
+    let mut rnd = || lcg.signed();
     // Random directions a few ulp off unit length, some with tiny entries, and the axes.
     let mut vs: Vec<Vec3> = (0..20_000)
         .map(|i| {
