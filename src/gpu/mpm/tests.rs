@@ -1166,14 +1166,15 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
 fn the_deficit_of_a_near_unit_vector_is_exact_but_for_its_rounding() {
     let kernel = "
 @group(0) @binding(0) var<storage, read> a: array<vec4<f32>>;
-@group(0) @binding(1) var<storage, read_write> o: array<f32>;
+@group(0) @binding(1) var<storage, read_write> o: array<vec2<f32>>;
 @compute @workgroup_size(64)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let i = gid.x;
     if i >= arrayLength(&a) {
         return;
     }
-    o[i] = half_deficit(a[i].xyz);
+    let v = a[i].xyz;
+    o[i] = vec2<f32>(half_deficit(v), 0.5 * (1.0 - dot(v, v)));
 }";
     let mut lcg = Lcg(0x5eed);
     let mut rnd = || lcg.signed();
@@ -1195,14 +1196,20 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         [("lavapipe", source.clone()), ("rounded", with_hardware_rounding(&source).source)]
     {
         let n = vs.len();
-        let out = run_test_kernel(&gpu, &source, bytemuck::cast_slice(&input), (n * 4) as u64, n);
-        let out: &[f32] = bytemuck::cast_slice(&out);
-        let worst = vs
-            .iter()
-            .zip(out)
-            .map(|(v, &h)| (f64::from(h) - 0.5 * (1.0 - v.as_dvec3().length_squared())).abs())
-            .fold(0.0, f64::max);
-        println!("{what}: half_deficit off by {worst:.1e} at worst");
-        assert!(worst < 1e-11, "{what}: half_deficit is off by {worst:e}");
+        let out = run_test_kernel(&gpu, &source, bytemuck::cast_slice(&input), (n * 8) as u64, n);
+        let out: &[[f32; 2]] = bytemuck::cast_slice(&out);
+        let worst = |k: usize| {
+            vs.iter()
+                .zip(out)
+                .map(|(v, h)| (f64::from(h[k]) - 0.5 * (1.0 - v.as_dvec3().length_squared())).abs())
+                .fold(0.0, f64::max)
+        };
+        let (exact, rounded) = (worst(0), worst(1));
+        println!(
+            "{what}: half_deficit off by {exact:.1e} at worst, from |v|² rounded {rounded:.1e}"
+        );
+        assert!(exact < 1e-11, "{what}: half_deficit is off by {exact:e}");
+        // The vectors tell them apart: the rounded formula fails the bound by far.
+        assert!(rounded > 1e-8, "{what}: |v|² rounded is only {rounded:e} off");
     }
 }
