@@ -534,18 +534,13 @@ mod tests {
     /// it agrees with a·b + c rounded from f64 (exact product) but in rare double roundings.
     #[test]
     fn the_fused_multiply_add_rounds_once() {
-        let kernel = "
-@group(0) @binding(0) var<storage, read> a: array<vec4<f32>>;
-@group(0) @binding(1) var<storage, read_write> o: array<vec2<f32>>;
-@compute @workgroup_size(64)
-fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let i = gid.x;
-    if i >= arrayLength(&a) {
-        return;
-    }
+        let kernel = crate::gpu::test_kernel(
+            1,
+            "vec2<f32>",
+            "
     let x = a[i];
-    o[i] = vec2<f32>(fma(x.x, x.y, x.z), fma(vec3<f32>(x.x), vec3<f32>(x.y), vec3<f32>(x.z)).y);
-}";
+    o[i] = vec2<f32>(fma(x.x, x.y, x.z), fma(vec3<f32>(x.x), vec3<f32>(x.y), vec3<f32>(x.z)).y);",
+        );
         let mut lcg = crate::gpu::Lcg(0xfa);
         let mut rnd = || lcg.signed();
         // The classic case (a² one half-ulp above its rounding), then products cancelled by c
@@ -572,8 +567,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             );
             bytemuck::cast_slice::<u8, [f32; 2]>(&out).to_vec()
         };
-        let own = run(kernel);
-        let rewritten = with_hardware_rounding(kernel);
+        let own = run(&kernel);
+        let rewritten = with_hardware_rounding(&kernel);
         assert!(
             rewritten.source.contains("fused_f32(x.x") && rewritten.source.contains("fused_vec3(")
         );

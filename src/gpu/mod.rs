@@ -31,6 +31,26 @@ pub(crate) fn test_gpu() -> Gpu {
     test_gpu_with(|_| {})
 }
 
+/// A kernel for [`run_test_kernel`]: the input `a` (vec4s, `inputs` of them a thread), the
+/// output `o` (an array of `output`), and `main`, which runs `body` for each thread `i` whose
+/// inputs there are.
+#[cfg(test)]
+pub(crate) fn test_kernel(inputs: u32, output: &str, body: &str) -> String {
+    format!(
+        "@group(0) @binding(0) var<storage, read> a: array<vec4<f32>>;
+@group(0) @binding(1) var<storage, read_write> o: array<{output}>;
+@compute @workgroup_size(64)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>) {{
+    let i = gid.x;
+    if i >= arrayLength(&a) / {inputs}u {{
+        return;
+    }}
+{body}
+}}
+"
+    )
+}
+
 /// What `entry` of the WGSL `source` writes to its `binding(1)` (`out_bytes` of it), given
 /// `input` at `binding(0)`, over `threads` invocations in workgroups of 64: for tests of one
 /// kernel function against the host.

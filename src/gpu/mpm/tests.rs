@@ -21,7 +21,7 @@ use super::{
     STORAGE_BUFFERS, TRANSFER, one_model,
 };
 use crate::gpu::hardware_rounding::with_hardware_rounding;
-use crate::gpu::{Lcg, run_test_kernel, test_gpu, test_gpu_with_binding_limit};
+use crate::gpu::{Lcg, run_test_kernel, test_gpu, test_gpu_with_binding_limit, test_kernel};
 use crate::physics::boundary::{GridBoundary, ParticleBoundary, Surface};
 use crate::physics::clock::{CflBound, Clock};
 use crate::physics::material::{Material, Model, PlasticState};
@@ -1004,22 +1004,17 @@ fn frames_run_report_their_device_time_and_the_same_bits_as_frames_without_times
 /// −1.7e-7; with `unit_again` as v·(1 + h), lavapipe made it −1.5e-7.
 #[test]
 fn the_svd_keeps_the_volume_of_near_rotations_on_average() {
-    let kernel = "
-@group(0) @binding(0) var<storage, read> a: array<vec4<f32>>;
-@group(0) @binding(1) var<storage, read_write> o: array<vec4<f32>>;
-@compute @workgroup_size(64)
-fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let i = gid.x;
-    if i >= arrayLength(&a) / 3u {
-        return;
-    }
+    let kernel = test_kernel(
+        3,
+        "vec4<f32>",
+        "
     let s = svd3(mat3x3<f32>(a[3u * i].xyz, a[3u * i + 1u].xyz, a[3u * i + 2u].xyz));
     for (var k = 0u; k < 3u; k++) {
         o[7u * i + k] = vec4<f32>(s.u[k], 0.0);
         o[7u * i + 3u + k] = vec4<f32>(s.v[k], 0.0);
     }
-    o[7u * i + 6u] = vec4<f32>(s.s, 0.0);
-}";
+    o[7u * i + 6u] = vec4<f32>(s.s, 0.0);",
+    );
     let n = 20_000usize;
     let mut lcg = Lcg(0x1234);
     let mut rnd = || lcg.signed();
@@ -1076,19 +1071,14 @@ fn ulps(got: f32, want: f64) -> f64 {
 /// held to 1e-5 of K γ |J − 1| (it measures 3e-7); `pow(J, −γ) − 1` misses it by 0.7.
 #[test]
 fn logs_and_exponentials_are_the_same_with_a_hardware_gpus_rounding() {
-    let kernel = "
-@group(0) @binding(0) var<storage, read> a: array<vec4<f32>>;
-@group(0) @binding(1) var<storage, read_write> o: array<vec4<f32>>;
-@compute @workgroup_size(64)
-fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let i = gid.x;
-    if i >= arrayLength(&a) {
-        return;
-    }
+    let kernel = test_kernel(
+        1,
+        "vec4<f32>",
+        "
     let x = a[i].x;
     o[2u * i] = vec4<f32>(ln_reduced(x), exp_reduced(x), exp_minus_one(x), quotient(x, a[i].y));
-    o[2u * i + 1u] = vec4<f32>(fluid_stress(1e5, 7.0, a[i].z)[0][0], 0.0, 0.0, 0.0);
-}";
+    o[2u * i + 1u] = vec4<f32>(fluid_stress(1e5, 7.0, a[i].z)[0][0], 0.0, 0.0, 0.0);",
+    );
     let mut lcg = Lcg(0x5eed);
     let mut rnd = || lcg.unit();
     // Four sets: stretches near 1 (where the returns live), any magnitude, exponents to ±80,
@@ -1164,18 +1154,13 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
 /// did little better on lavapipe, whose compiler folds their errors away.
 #[test]
 fn the_deficit_of_a_near_unit_vector_is_exact_but_for_its_rounding() {
-    let kernel = "
-@group(0) @binding(0) var<storage, read> a: array<vec4<f32>>;
-@group(0) @binding(1) var<storage, read_write> o: array<vec2<f32>>;
-@compute @workgroup_size(64)
-fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let i = gid.x;
-    if i >= arrayLength(&a) {
-        return;
-    }
+    let kernel = test_kernel(
+        1,
+        "vec2<f32>",
+        "
     let v = a[i].xyz;
-    o[i] = vec2<f32>(half_deficit(v), 0.5 * (1.0 - dot(v, v)));
-}";
+    o[i] = vec2<f32>(half_deficit(v), 0.5 * (1.0 - dot(v, v)));",
+    );
     let mut lcg = Lcg(0x5eed);
     let mut rnd = || lcg.signed();
     // Random directions a few ulp off unit length, some with tiny entries, and the axes.
